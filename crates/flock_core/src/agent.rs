@@ -1,0 +1,71 @@
+//! One agent's onboard brain: its link-model receiver and its decision (ARCHITECTURE.md,
+//! "Agents own their decisions and know only what their links deliver").
+//!
+//! The batch engine holds N of these; an agent process holds one. Both call exactly these
+//! methods in the same order for the same tick, which is what makes a lockstep distributed run
+//! and a batch run bit-identical.
+
+use nalgebra::Vector3;
+
+use crate::decision::{decide, decision_noise, Decision};
+use crate::geometry::Kinematics;
+use crate::link::{Fate, LinkCounters, Receiver, StateMsg};
+use crate::neighbors::{Chosen, TopK};
+use crate::params::Params;
+use crate::world::Telemetry;
+
+#[derive(Clone, Debug)]
+pub struct AgentBrain {
+    pub id: u32,
+    pub seed: u64,
+    receiver: Receiver,
+    top: TopK,
+    peers: Vec<Kinematics>,
+}
+
+impl AgentBrain {
+    pub fn new(id: u32, seed: u64) -> Self {
+        AgentBrain { id, seed, receiver: Receiver::new(id, seed), top: TopK::new(2), peers: Vec::new() }
+    }
+
+    /// The state broadcast of this tick, if this is a broadcast tick (every `T_share`).
+    pub fn broadcast(&self, tel: &Telemetry, p: &Params) -> Option<StateMsg> {
+        let every = p.share_every();
+        (tel.tick % every == 0).then(|| StateMsg {
+            id: self.id,
+            seq: tel.tick / every,
+            tick: tel.tick,
+            t: tel.t,
+            pos: tel.pos,
+            vel: tel.vel,
+            phi_r: tel.phi_r,
+        })
+    }
+
+    /// A peer's broadcast reaches this agent at time `now`; `my_pos` is its own telemetry position.
+    pub fn receive(&mut self, msg: &StateMsg, my_pos: &Vector3<f64>, now: f64, p: &Params) -> Option<Fate> {
+        self.receiver.offer(msg, my_pos, now, p)
+    }
+
+    /// Decide for the tick of `tel` with what the links have delivered by then.
+    pub fn decide(&mut self, tel: &Telemetry, intruders: &[Vector3<f64>], p: &Params) -> Decision {
+        self.receiver.advance(tel.t, p);
+        self.receiver.known(tel.t, p, &mut self.peers);
+        let own = Kinematics::new(self.id, tel.pos, tel.vel, tel.phi_r);
+        let noise = decision_noise(self.seed, self.id, tel.tick, p);
+        decide(&own, &self.peers, intruders, noise, p, &mut self.top)
+    }
+
+    /// The neighbours chosen at the last decision, most influential first.
+    pub fn chosen(&self) -> &[Chosen] {
+        self.top.chosen()
+    }
+
+    pub fn link_counters(&self) -> Vec<(u32, LinkCounters)> {
+        self.receiver.counters()
+    }
+
+    pub fn known_ids(&self) -> Vec<u32> {
+        self.receiver.known_ids()
+    }
+}

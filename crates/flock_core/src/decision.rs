@@ -1,0 +1,218 @@
+//! The decision of one agent (MODEL.md sections 3 and 6): own state, the peers it knows, the
+//! intruders it sees and the parameters give its command and its chosen neighbours.
+//!
+//! This is the one function that both the batch engine and every agent process call: whatever
+//! runs it, the same inputs give the same bits.
+
+use nalgebra::Vector3;
+
+use crate::arena::{floor_ceiling, wall_attenuation, wall_course};
+use crate::geometry::{relative_geometry, Kinematics};
+use crate::interaction::pair_terms;
+use crate::intruder::{intruder_climb, intruder_course};
+use crate::navigation::{altitude_hold, course_target, vertical_smoothing};
+use crate::neighbors::{influence, Chosen, TopK};
+use crate::params::Params;
+use crate::rng::{Draws, Purpose};
+
+/// The command vector of one control tick (the paper's `(v_i, v_i^z, omega_i)`), and the
+/// unclamped totals it came from.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Decision {
+    /// Turn rate of the course reference, `clamp(dphi, -omega_max, omega_max)`.
+    pub omega: f64,
+    /// Horizontal speed, `clamp(V0 + dv, V_min, V_max)`.
+    pub v_cmd: f64,
+    /// Climb rate, `clamp(dvz, -vz_max, vz_max)`.
+    pub vz_cmd: f64,
+    pub dphi: f64,
+    pub dv: f64,
+    pub dvz: f64,
+}
+
+/// The three decision noises `(n_phi, n_v, n_z)` of agent `id` at control tick `tick`.
+pub fn decision_noise(seed: u64, id: u32, tick: u64, p: &Params) -> [f64; 3] {
+    if p.n_phi == 0.0 && p.n_v == 0.0 && p.n_z == 0.0 {
+        return [0.0; 3];
+    }
+    let mut d = Draws::at(seed, Purpose::Noise, id, 0, tick);
+    [p.n_phi * d.normal(), p.n_v * d.normal(), p.n_z * d.normal()]
+}
+
+/// Decide. `peers` may contain `own` itself (it is skipped by id); `top` receives the chosen
+/// neighbours and is reused between calls so that the step loop does not allocate.
+pub fn decide(
+    own: &Kinematics,
+    peers: &[Kinematics],
+    intruders: &[Vector3<f64>],
+    noise: [f64; 3],
+    p: &Params,
+    top: &mut TopK,
+) -> Decision {
+    top.reset(p.k);
+    for j in peers {
+        if j.id == own.id {
+            continue;
+        }
+        let terms = pair_terms(&relative_geometry(own, j, p), p);
+        top.offer(Chosen { id: j.id, influence: influence(&terms, own.speed), terms });
+    }
+    let (mut turn, mut dv, mut dvz) = (0.0, 0.0, 0.0);
+    for c in top.chosen() {
+        turn += c.terms.dphi_ali + c.terms.dphi_att;
+        dv += c.terms.dv;
+        dvz += c.terms.dvz;
+    }
+    let mut dphi = wall_attenuation(own, p) * turn + wall_course(own, p) + course_target(own, p);
+    dvz += floor_ceiling(own, p) + altitude_hold(own, p) + vertical_smoothing(own, p);
+    for k in intruders {
+        dphi += intruder_course(own, k, p);
+        dvz += intruder_climb(own, k, p);
+    }
+    dphi += noise[0];
+    dv += noise[1];
+    dvz += noise[2];
+    Decision {
+        omega: dphi.clamp(-p.omega_max, p.omega_max),
+        v_cmd: (p.v0 + dv).clamp(p.v_min, p.v_max),
+        vz_cmd: dvz.clamp(-p.vz_max, p.vz_max),
+        dphi,
+        dv,
+        dvz,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn agent(id: u32, x: f64, y: f64, z: f64, phi: f64, v: f64) -> Kinematics {
+        Kinematics::new(id, Vector3::new(x, y, z), Vector3::new(v * phi.cos(), v * phi.sin(), 0.0), phi)
+    }
+
+    #[test]
+    fn test_of_five_candidates_exactly_the_k_most_influential_are_used() {
+        let p = Params { arena: false, n_phi: 0.0, ..Params::default() };
+        let own = agent(0, 0.0, 0.0, 10.0, 0.0, 1.0);
+        let peers = vec![
+            agent(1, 3.0, 1.0, 10.0, 0.4, 1.0),
+            agent(2, -8.0, 6.0, 11.0, -1.0, 1.0),
+            agent(3, 1.0, -2.0, 12.5, 2.0, 1.0),
+            agent(4, 15.0, 3.0, 9.0, 0.1, 1.0),
+            agent(5, 0.5, 0.4, 10.0, -0.3, 1.0),
+        ];
+        let mut influences: Vec<(f64, u32)> = peers
+            .iter()
+            .map(|j| (influence(&pair_terms(&relative_geometry(&own, j, &p), &p), own.speed), j.id))
+            .collect();
+        influences.sort_by(|a, b| b.0.partial_cmp(&a.0).unwrap());
+        let expected: Vec<u32> = influences.iter().take(p.k).map(|x| x.1).collect();
+
+        let mut top = TopK::new(p.k);
+        let d = decide(&own, &peers, &[], [0.0; 3], &p, &mut top);
+        let chosen: Vec<u32> = top.chosen().iter().map(|c| c.id).collect();
+        assert_eq!(chosen, expected);
+
+        // Only the chosen contribute: the totals equal the sums over exactly those two.
+        let sum: f64 = peers
+            .iter()
+            .filter(|j| expected.contains(&j.id))
+            .map(|j| pair_terms(&relative_geometry(&own, j, &p), &p).dv)
+            .sum();
+        assert!((d.dv - sum).abs() < 1e-15);
+
+        // Every permutation of the candidates gives the same bits.
+        let mut perm = peers.clone();
+        for r in 0..perm.len() * 4 {
+            perm.swap(r % 5, (r * 3 + 1) % 5);
+            let mut t2 = TopK::new(p.k);
+            let d2 = decide(&own, &perm, &[], [0.0; 3], &p, &mut t2);
+            assert_eq!(d2, d);
+            assert_eq!(t2.chosen(), top.chosen());
+        }
+    }
+
+    #[test]
+    fn test_intruder_is_never_among_the_influential() {
+        let p = Params::default();
+        let own = agent(0, 0.0, 0.0, 10.0, 0.0, 1.0);
+        let peers = vec![agent(1, 20.0, 0.0, 10.0, 0.0, 1.0), agent(2, -20.0, 0.0, 10.0, 0.0, 1.0)];
+        let mut top = TopK::new(2);
+        decide(&own, &peers, &[Vector3::new(1.0, 0.5, 10.0)], [0.0; 3], &p, &mut top);
+        let ids: Vec<u32> = top.chosen().iter().map(|c| c.id).collect();
+        assert_eq!(ids.len(), 2);
+        assert!(ids.contains(&1) && ids.contains(&2));
+    }
+
+    #[test]
+    fn test_commands_are_clamped() {
+        let p = Params { g_att: 50.0, g_acc: 50.0, ..Params::default() };
+        let own = agent(0, 0.0, 0.0, 10.0, 0.0, 1.0);
+        let far = agent(1, 30.0, 30.0, 14.0, 0.0, 1.0);
+        let d = decide(&own, &[far], &[], [0.0; 3], &p, &mut TopK::new(2));
+        assert!(d.omega.abs() <= p.omega_max && d.v_cmd <= p.v_max && d.vz_cmd.abs() <= p.vz_max);
+        assert!(d.dphi.abs() > p.omega_max, "the unclamped total is kept");
+    }
+
+    fn finite_vec(scale: f64) -> impl Strategy<Value = Vector3<f64>> {
+        (-scale..scale, -scale..scale, -scale..scale).prop_map(|(x, y, z)| Vector3::new(x, y, z))
+    }
+
+    fn kinematics(id: u32) -> impl Strategy<Value = Kinematics> {
+        (finite_vec(1e6), prop_oneof![finite_vec(1e3), Just(Vector3::zeros())], -10.0..10.0f64)
+            .prop_map(move |(pos, vel, phi_r)| Kinematics::new(id, pos, vel, phi_r))
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        #[test]
+        fn test_every_output_is_finite_for_every_finite_input(
+            own in kinematics(0),
+            peers in prop::collection::vec(kinematics(1), 0..8),
+            coincident in any::<bool>(),
+            intruders in prop::collection::vec(finite_vec(1e6), 0..3),
+            noise in prop::array::uniform3(-10.0..10.0f64),
+            arena in any::<bool>(),
+            k in 1usize..5,
+        ) {
+            let p = Params { arena, k, ..Params::default() };
+            let mut peers: Vec<Kinematics> = peers.into_iter().enumerate()
+                .map(|(n, mut j)| { j.id = n as u32 + 1; j }).collect();
+            if coincident {
+                let mut twin = own;
+                twin.id = 99;
+                peers.push(twin);
+            }
+            let mut top = TopK::new(k);
+            let d = decide(&own, &peers, &intruders, noise, &p, &mut top);
+            for v in [d.omega, d.v_cmd, d.vz_cmd, d.dphi, d.dv, d.dvz] {
+                prop_assert!(v.is_finite(), "{:?}", d);
+            }
+            prop_assert_eq!(top.chosen().len(), k.min(peers.len()));
+        }
+
+        #[test]
+        fn test_order_of_neighbours_is_irrelevant(
+            own in kinematics(0),
+            peers in prop::collection::vec(kinematics(1), 1..10),
+            rotate in 0usize..10,
+            k in 1usize..4,
+        ) {
+            let p = Params { k, ..Params::default() };
+            let peers: Vec<Kinematics> = peers.into_iter().enumerate()
+                .map(|(n, mut j)| { j.id = n as u32 + 1; j }).collect();
+            let mut shuffled = peers.clone();
+            shuffled.rotate_left(rotate % peers.len());
+            shuffled.reverse();
+            let (mut t1, mut t2) = (TopK::new(k), TopK::new(k));
+            let d1 = decide(&own, &peers, &[], [0.0; 3], &p, &mut t1);
+            let d2 = decide(&own, &shuffled, &[], [0.0; 3], &p, &mut t2);
+            prop_assert_eq!(d1.omega.to_bits(), d2.omega.to_bits());
+            prop_assert_eq!(d1.v_cmd.to_bits(), d2.v_cmd.to_bits());
+            prop_assert_eq!(d1.vz_cmd.to_bits(), d2.vz_cmd.to_bits());
+            prop_assert_eq!(t1.chosen(), t2.chosen());
+        }
+    }
+}

@@ -1,0 +1,336 @@
+//! The batch engine: a whole scenario in one call, and many independent runs in parallel.
+//!
+//! Each control tick follows the order of a lockstep distributed run (ARCHITECTURE.md, "Clocks"):
+//! schedule, telemetry, broadcasts through the link model, decisions, physics. With a finite
+//! `R_comm`, broadcasts are offered only to receivers in the neighbouring cells of a grid of side
+//! `R_comm`, so the cost per agent-step does not grow with N (messages beyond range would be
+//! dropped by the link model anyway, without drawing anything).
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::agent::AgentBrain;
+use crate::decision::Decision;
+use crate::link::StateMsg;
+use crate::metrics;
+use crate::params::ParamError;
+use crate::scenario::Scenario;
+use crate::world::{Telemetry, World};
+
+/// What to keep of a run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RunOptions {
+    /// Keep positions, velocities, course references and chosen neighbours of recorded rows.
+    pub states: bool,
+    /// Keep the metric time series of recorded rows.
+    pub metrics: bool,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions { states: true, metrics: true }
+    }
+}
+
+/// Means over a run after the transient `T_skip` (MODEL.md section 7).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Summary {
+    pub agents: usize,
+    pub duration: f64,
+    pub seed: u64,
+    /// Ticks after `T_skip` over which the means are taken.
+    pub samples: usize,
+    pub mean_p: f64,
+    pub std_p: f64,
+    pub mean_d: f64,
+    pub mean_dmin: f64,
+    pub min_dmin: f64,
+    pub chi_p: f64,
+    /// Ticks with `d_min < d_col`.
+    pub collisions: usize,
+    pub mean_milling: f64,
+    pub final_g_ali: f64,
+    pub final_g_att: f64,
+}
+
+/// The recorded time series of a run; row r is control tick `r * record_every`, the state
+/// before that tick's decision. Arrays are flat, row-major.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Recording {
+    pub agents: usize,
+    pub k: usize,
+    pub t: Vec<f64>,
+    /// (rows, N, 3)
+    pub pos: Vec<f64>,
+    /// (rows, N, 3), over ground.
+    pub vel: Vec<f64>,
+    /// (rows, N)
+    pub phi_r: Vec<f64>,
+    /// (rows, N, k), -1 where fewer than k were known; -1 on the last row (no decision).
+    pub neighbours: Vec<i64>,
+    pub p: Vec<f64>,
+    pub d: Vec<f64>,
+    pub dmin: Vec<f64>,
+    pub milling: Vec<f64>,
+    /// (rows, 3), NaN when no intruder is in flight.
+    pub intruder_pos: Vec<f64>,
+    /// Approach index of the intruder in flight, -1 when none.
+    pub intruder_approach: Vec<i64>,
+    pub g_ali: Vec<f64>,
+    pub g_att: Vec<f64>,
+}
+
+/// A finished run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Run {
+    pub summary: Summary,
+    pub recording: Recording,
+}
+
+/// Offers broadcasts to receivers: all-to-all, or through a grid when the range is finite.
+struct Broadcaster {
+    cells: Vec<((i64, i64), usize)>,
+}
+
+impl Broadcaster {
+    fn offer_all(&mut self, brains: &mut [AgentBrain], msgs: &[StateMsg], tel: &[Telemetry], now: f64, world: &World) {
+        let p = &world.params;
+        match p.r_comm {
+            None => {
+                for (brain, own) in brains.iter_mut().zip(tel) {
+                    for m in msgs {
+                        brain.receive(m, &own.pos, now, p);
+                    }
+                }
+            }
+            Some(r) => {
+                let key = |u: &Vector3<f64>| ((u.x / r).floor() as i64, (u.y / r).floor() as i64);
+                self.cells.clear();
+                self.cells.extend(msgs.iter().enumerate().map(|(n, m)| (key(&m.pos), n)));
+                self.cells.sort_unstable();
+                for (brain, own) in brains.iter_mut().zip(tel) {
+                    let (cx, cy) = key(&own.pos);
+                    for dx in -1..=1 {
+                        let lo = self.cells.partition_point(|e| e.0 < (cx + dx, cy - 1));
+                        let hi = self.cells.partition_point(|e| e.0 <= (cx + dx, cy + 1));
+                        for &(_, n) in &self.cells[lo..hi] {
+                            brain.receive(&msgs[n], &own.pos, now, p);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Run one scenario with one seed.
+pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run, ParamError> {
+    let mut world = World::new(scenario, seed)?;
+    let n = world.n();
+    let k = scenario.params.k;
+    let ticks = scenario.ticks();
+    let mut brains: Vec<AgentBrain> = (0..n as u32).map(|i| AgentBrain::new(i, seed)).collect();
+    let mut rec = Recording { agents: n, k, ..Recording::default() };
+    let mut broadcaster = Broadcaster { cells: Vec::new() };
+    let mut tel: Vec<Telemetry> = Vec::with_capacity(n);
+    let mut msgs: Vec<StateMsg> = Vec::with_capacity(n);
+    let mut cmds: Vec<Decision> = vec![Decision::default(); n];
+    let mut series_p: Vec<f64> = Vec::new();
+    let (mut sum_d, mut sum_dmin, mut min_dmin, mut sum_mill, mut collisions) = (0.0, 0.0, f64::INFINITY, 0.0, 0usize);
+
+    for tick in 0..=ticks {
+        world.apply_schedule();
+        let now = world.time();
+        tel.clear();
+        tel.extend((0..n).map(|i| world.telemetry(i)));
+
+        let pos = world.positions();
+        let vel = world.ground_velocities();
+        let (pol, disp, dmin, mill) = (
+            metrics::polarization(&vel),
+            metrics::dispersion(&pos),
+            metrics::min_distance(&pos),
+            metrics::milling(&pos, &vel),
+        );
+        if now + 1e-9 >= world.params.t_skip {
+            series_p.push(pol);
+            sum_d += disp;
+            sum_dmin += dmin;
+            min_dmin = min_dmin.min(dmin);
+            sum_mill += mill;
+            collisions += (dmin < world.params.d_col) as usize;
+        }
+        let recorded = tick % scenario.record_every as u64 == 0;
+        if recorded {
+            rec.t.push(now);
+            if opts.metrics {
+                rec.p.push(pol);
+                rec.d.push(disp);
+                rec.dmin.push(dmin);
+                rec.milling.push(mill);
+                rec.g_ali.push(world.params.g_ali);
+                rec.g_att.push(world.params.g_att);
+                match world.intruder.as_ref().filter(|x| x.active()) {
+                    Some(x) => {
+                        rec.intruder_pos.extend_from_slice(x.pos.as_slice());
+                        rec.intruder_approach.push(x.approach);
+                    }
+                    None => {
+                        rec.intruder_pos.extend_from_slice(&[f64::NAN; 3]);
+                        rec.intruder_approach.push(-1);
+                    }
+                }
+            }
+            if opts.states {
+                for v in &world.vehicles {
+                    rec.pos.extend_from_slice(v.pos.as_slice());
+                    rec.vel.extend_from_slice(v.ground_velocity().as_slice());
+                    rec.phi_r.push(v.phi_r);
+                }
+            }
+        }
+        if tick == ticks {
+            if recorded && opts.states {
+                rec.neighbours.extend(std::iter::repeat_n(-1, n * k));
+            }
+            break;
+        }
+
+        msgs.clear();
+        msgs.extend(brains.iter().zip(&tel).filter_map(|(b, t)| b.broadcast(t, &world.params)));
+        if !msgs.is_empty() {
+            broadcaster.offer_all(&mut brains, &msgs, &tel, now, &world);
+        }
+        let intruders = world.intruder_positions();
+        for ((brain, t), cmd) in brains.iter_mut().zip(&tel).zip(cmds.iter_mut()) {
+            *cmd = brain.decide(t, &intruders, &world.params);
+        }
+        if recorded && opts.states {
+            for brain in &brains {
+                let chosen = brain.chosen();
+                rec.neighbours.extend((0..k).map(|c| chosen.get(c).map_or(-1, |x| x.id as i64)));
+            }
+        }
+        world.step(&cmds);
+    }
+
+    let samples = series_p.len();
+    let s = samples.max(1) as f64;
+    let mean_p = series_p.iter().sum::<f64>() / s;
+    let summary = Summary {
+        agents: n,
+        duration: scenario.duration,
+        seed,
+        samples,
+        mean_p,
+        std_p: (series_p.iter().map(|x| (x - mean_p) * (x - mean_p)).sum::<f64>() / s).sqrt(),
+        mean_d: sum_d / s,
+        mean_dmin: sum_dmin / s,
+        min_dmin,
+        chi_p: metrics::susceptibility(&series_p, n),
+        collisions,
+        mean_milling: sum_mill / s,
+        final_g_ali: world.params.g_ali,
+        final_g_att: world.params.g_att,
+    };
+    Ok(Run { summary, recording: rec })
+}
+
+/// Run many (scenario, seed) jobs in parallel on `threads` threads (all cores when `None`).
+/// Every job is independent and deterministic, so the results never depend on the thread count.
+pub fn simulate_many(
+    jobs: &[(Scenario, u64)],
+    threads: Option<usize>,
+    opts: RunOptions,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Vec<Result<Run, ParamError>>, ParamError> {
+    let mut builder = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = threads {
+        builder = builder.num_threads(t.max(1));
+    }
+    let pool = builder.build().map_err(|e| ParamError(format!("thread pool: {e}")))?;
+    Ok(pool.install(|| {
+        jobs.par_iter()
+            .map(|(sc, seed)| {
+                let r = simulate(sc, *seed, opts);
+                progress(1);
+                r
+            })
+            .collect()
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::{LossModel, Params};
+
+    fn short(agents: usize, duration: f64, p: Params) -> Scenario {
+        Scenario::steady(agents, duration, p)
+    }
+
+    #[test]
+    fn test_same_seed_same_scenario_identical_trajectories_whatever_the_thread_count() {
+        let p = Params {
+            loss_model: LossModel::Bernoulli,
+            p_loss: 0.1,
+            jitter: 0.3,
+            sigma_gps: 0.1,
+            sigma_wind: 0.2,
+            t_skip: 5.0,
+            ..Params::default()
+        };
+        // Debug prints floats in their shortest round-trip form: equal text is equal bits (NaN included).
+        let same = |a: &Run, b: &Run| assert_eq!(format!("{a:?}"), format!("{b:?}"));
+        let jobs: Vec<(Scenario, u64)> = (0..6).map(|s| (short(8, 20.0, p.clone()), s)).collect();
+        let one = simulate_many(&jobs, Some(1), RunOptions::default(), &|_| {}).unwrap();
+        let all = simulate_many(&jobs, Some(4), RunOptions::default(), &|_| {}).unwrap();
+        for (a, b) in one.iter().zip(&all) {
+            same(a.as_ref().unwrap(), b.as_ref().unwrap());
+        }
+        let again = simulate(&jobs[2].0, 2, RunOptions::default()).unwrap();
+        same(&again, one[2].as_ref().unwrap());
+        let other = simulate(&jobs[2].0, 3, RunOptions::default()).unwrap();
+        assert_ne!(other.recording.pos, again.recording.pos, "another seed, another run");
+    }
+
+    #[test]
+    fn recording_has_the_documented_shapes() {
+        let sc = Scenario { record_every: 2, ..short(5, 10.0, Params::default()) };
+        let r = simulate(&sc, 1, RunOptions::default()).unwrap().recording;
+        let rows = 11; // ticks 0, 2, ..., 20
+        assert_eq!(r.t.len(), rows);
+        assert_eq!(r.pos.len(), rows * 5 * 3);
+        assert_eq!(r.neighbours.len(), rows * 5 * 2);
+        assert_eq!(r.p.len(), rows);
+        assert!(r.neighbours[..(rows - 1) * 10].iter().all(|&x| (0..5).contains(&x)));
+    }
+
+    #[test]
+    fn finite_range_grid_gives_the_same_trajectories_as_all_to_all() {
+        // A range larger than the swarm: the grid path and the plain path must agree exactly.
+        let mut p = Params { r_comm: Some(1e6), ..Params::default() };
+        let a = simulate(&short(12, 30.0, p.clone()), 4, RunOptions::default()).unwrap();
+        p.r_comm = None;
+        let b = simulate(&short(12, 30.0, p), 4, RunOptions::default()).unwrap();
+        assert_eq!(a.recording.pos, b.recording.pos);
+    }
+
+    #[test]
+    fn schedule_changes_gains_at_the_right_tick() {
+        let mut sc = short(4, 10.0, Params::default());
+        sc.schedule.push(crate::scenario::Event { t: 5.0, param: "g_ali".into(), value: 0.05 });
+        let r = simulate(&sc, 0, RunOptions::default()).unwrap().recording;
+        assert_eq!(r.g_ali[9], 0.2);
+        assert_eq!(r.g_ali[10], 0.05);
+    }
+
+    #[test]
+    fn the_swarm_stays_cohesive_without_collisions_in_paper_sim() {
+        let sc = short(10, 200.0, Params::default());
+        let s = simulate(&sc, 11, RunOptions::default()).unwrap().summary;
+        assert!(s.mean_d < 15.0, "cohesive: D = {}", s.mean_d);
+        assert!(s.min_dmin > 0.3, "no near-collisions: {}", s.min_dmin);
+    }
+}

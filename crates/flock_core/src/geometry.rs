@@ -1,0 +1,150 @@
+//! Relative geometry of a pair (MODEL.md section 1, paper eq. 17).
+//!
+//! Angles are carried as cosines and sines built from unit vectors rather than through `atan2`:
+//! the terms only ever need `sin` and `cos` of the viewing angle and of the heading difference,
+//! and dot/cross products give them without transcendental calls in the hot loop.
+
+use nalgebra::Vector3;
+
+use crate::params::Params;
+
+/// Below this horizontal speed the course is undefined and the course reference is used instead.
+pub const V_COURSE_MIN: f64 = 0.05;
+
+/// `wrap(a)`: the angle in [-pi, pi).
+#[inline]
+pub fn wrap(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    (a + PI).rem_euclid(TAU) - PI
+}
+
+/// What one agent looks like to the model: position, velocity, course reference, and the course
+/// derived from them, as a unit vector `(cos phi, sin phi)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Kinematics {
+    pub id: u32,
+    pub pos: Vector3<f64>,
+    pub vel: Vector3<f64>,
+    pub phi_r: f64,
+    /// Horizontal speed `V`.
+    pub speed: f64,
+    pub cos_phi: f64,
+    pub sin_phi: f64,
+}
+
+impl Kinematics {
+    /// Course `phi = atan2(vy, vx)`, or the course reference `phi_r` when `V < 0.05`.
+    pub fn new(id: u32, pos: Vector3<f64>, vel: Vector3<f64>, phi_r: f64) -> Self {
+        let speed = vel.x.hypot(vel.y);
+        let (cos_phi, sin_phi) = if speed >= V_COURSE_MIN {
+            (vel.x / speed, vel.y / speed)
+        } else {
+            let (s, c) = phi_r.sin_cos();
+            (c, s)
+        };
+        Kinematics { id, pos, vel, phi_r, speed, cos_phi, sin_phi }
+    }
+
+    /// The course angle itself.
+    pub fn course(&self) -> f64 {
+        self.sin_phi.atan2(self.cos_phi)
+    }
+}
+
+/// Where j is as seen by i (MODEL.md section 1).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairGeometry {
+    /// `d_ij^c`, the distance with the vertical axis down-weighted by `sigma_z`.
+    pub d: f64,
+    pub cos_psi: f64,
+    pub sin_psi: f64,
+    /// `sin(dphi)`, `dphi = wrap(phi_j - phi_i)`.
+    pub sin_dphi: f64,
+    /// `d_ij^z = z_j - z_i`.
+    pub dz: f64,
+}
+
+/// The unit vector of the horizontal bearing from `from` to `to`, and the horizontal distance.
+/// Coincident points get the bearing (1, 0), which is `atan2(0, 0) = 0`.
+#[inline]
+pub fn horizontal_bearing(from: &Vector3<f64>, to: &Vector3<f64>) -> (f64, f64, f64) {
+    let dx = to.x - from.x;
+    let dy = to.y - from.y;
+    let rho = dx.hypot(dy);
+    if rho > 0.0 {
+        (dx / rho, dy / rho, rho)
+    } else {
+        (1.0, 0.0, 0.0)
+    }
+}
+
+/// `cos` and `sin` of the viewing angle `psi = wrap(atan2(dy, dx) - phi_i)` of point `to` from `i`.
+#[inline]
+pub fn viewing_angle(i: &Kinematics, to: &Vector3<f64>) -> (f64, f64) {
+    let (bx, by, _) = horizontal_bearing(&i.pos, to);
+    (bx * i.cos_phi + by * i.sin_phi, by * i.cos_phi - bx * i.sin_phi)
+}
+
+/// `d_ij^c = sqrt(dx^2 + dy^2 + (dz / sigma_z)^2)` (paper eq. 17).
+#[inline]
+pub fn weighted_distance(from: &Vector3<f64>, to: &Vector3<f64>, sigma_z: f64) -> f64 {
+    let dx = to.x - from.x;
+    let dy = to.y - from.y;
+    let dzw = (to.z - from.z) / sigma_z;
+    (dx * dx + dy * dy + dzw * dzw).sqrt()
+}
+
+/// The geometry of j relative to i.
+#[inline]
+pub fn relative_geometry(i: &Kinematics, j: &Kinematics, p: &Params) -> PairGeometry {
+    let (cos_psi, sin_psi) = viewing_angle(i, &j.pos);
+    PairGeometry {
+        d: weighted_distance(&i.pos, &j.pos, p.sigma_z),
+        cos_psi,
+        sin_psi,
+        sin_dphi: j.sin_phi * i.cos_phi - j.cos_phi * i.sin_phi,
+        dz: j.pos.z - i.pos.z,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn agent(x: f64, y: f64, z: f64, phi: f64) -> Kinematics {
+        Kinematics::new(0, Vector3::new(x, y, z), Vector3::new(phi.cos(), phi.sin(), 0.0), phi)
+    }
+
+    #[test]
+    fn angles_equal_their_atan2_definitions() {
+        let p = Params::default();
+        for (xi, yi, phii, xj, yj, phij) in [
+            (0.0, 0.0, 0.3, 2.0, 1.0, -2.9),
+            (1.0, -4.0, 3.1, -2.0, 7.0, 0.5),
+            (5.0, 5.0, -1.2, 5.0, 5.0, 2.0),
+        ] {
+            let i = agent(xi, yi, 10.0, phii);
+            let j = agent(xj, yj, 11.0, phij);
+            let g = relative_geometry(&i, &j, &p);
+            let psi = wrap((yj - yi).atan2(xj - xi) - phii);
+            let dphi = wrap(phij - phii);
+            assert!((g.cos_psi - psi.cos()).abs() < 1e-12);
+            assert!((g.sin_psi - psi.sin()).abs() < 1e-12);
+            assert!((g.sin_dphi - dphi.sin()).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn slow_agents_use_their_course_reference() {
+        let k = Kinematics::new(0, Vector3::zeros(), Vector3::new(0.01, 0.0, 0.0), 1.0);
+        assert!((k.course() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn wrap_lands_in_half_open_interval() {
+        use std::f64::consts::PI;
+        assert_eq!(wrap(PI), -PI);
+        assert!((wrap(3.0 * PI + 0.1) - (-PI + 0.1)).abs() < 1e-12);
+        assert!((wrap(-0.2) + 0.2).abs() < 1e-15);
+    }
+}

@@ -1,0 +1,185 @@
+//! Intruders: how an agent avoids one, and the path an intruder flies (MODEL.md section 5).
+//!
+//! An intruder is never a social neighbour and never among the influential ones: it acts only
+//! through the avoidance terms below.
+
+use nalgebra::Vector3;
+
+use crate::geometry::{viewing_angle, weighted_distance, Kinematics};
+use crate::params::Params;
+
+/// Course term away from intruder k, with the [fix] sign that turns i away from it:
+/// `-g_rep sin(psi) (1 + cos(psi)) exp(-(d / l_rep)^2)`.
+#[inline]
+pub fn intruder_course(i: &Kinematics, intruder: &Vector3<f64>, p: &Params) -> f64 {
+    let (cos_psi, sin_psi) = viewing_angle(i, intruder);
+    let r = weighted_distance(&i.pos, intruder, p.sigma_z) / p.l_rep;
+    -p.g_rep * sin_psi * (1.0 + cos_psi) * (-r * r).exp()
+}
+
+/// Climb term: `g_zi tanh(dz_ik / a_z) exp(-(d / l_z)^2)`, `dz_ik = z_i - z_k`: climbs when above.
+#[inline]
+pub fn intruder_climb(i: &Kinematics, intruder: &Vector3<f64>, p: &Params) -> f64 {
+    let r = weighted_distance(&i.pos, intruder, p.sigma_z) / p.l_z;
+    p.g_zi * ((i.pos.z - intruder.z) / p.a_z).tanh() * (-r * r).exp()
+}
+
+/// Where an intruder is in its cycle of approaches.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Phase {
+    /// Not in the arena; the next approach starts at `until`.
+    Waiting { until: f64 },
+    /// Steering at the swarm barycentre.
+    Inbound,
+    /// Within `d_lock` once: holding its heading until `R_I` beyond the barycentre.
+    Locked,
+    /// No more approaches.
+    Done,
+}
+
+/// An intruder flying repeated approaches at the swarm (scenario "intruder").
+#[derive(Clone, Debug, PartialEq)]
+pub struct IntruderPath {
+    pub pos: Vector3<f64>,
+    pub heading: f64,
+    pub phase: Phase,
+    /// Index of the current (or last) approach; -1 before the first.
+    pub approach: i64,
+    /// Attack angles in radians, cycled over approaches (0 = frontal).
+    pub attack_angles: Vec<f64>,
+    /// Number of approaches to fly; 0 = unlimited.
+    pub approaches: u64,
+}
+
+impl IntruderPath {
+    pub fn new(start: f64, attack_angles: Vec<f64>, approaches: u64) -> Self {
+        let angles = if attack_angles.is_empty() { vec![0.0] } else { attack_angles };
+        IntruderPath {
+            pos: Vector3::new(f64::NAN, f64::NAN, f64::NAN),
+            heading: 0.0,
+            phase: Phase::Waiting { until: start },
+            approach: -1,
+            attack_angles: angles,
+            approaches,
+        }
+    }
+
+    /// True while the intruder is in flight (agents react to it).
+    pub fn active(&self) -> bool {
+        matches!(self.phase, Phase::Inbound | Phase::Locked)
+    }
+
+    /// The attack angle of the current approach.
+    pub fn attack_angle(&self) -> f64 {
+        let n = self.attack_angles.len() as i64;
+        self.attack_angles[self.approach.max(0).rem_euclid(n) as usize]
+    }
+
+    /// Advance by one physics step of length `h` ending at time `t_end`, given the swarm
+    /// barycentre and mean course at the start of the step.
+    pub fn step(&mut self, t: f64, h: f64, barycentre: &Vector3<f64>, mean_course: f64, p: &Params) {
+        match self.phase {
+            Phase::Done => {}
+            Phase::Waiting { until } => {
+                if t + 1e-9 >= until {
+                    if self.approaches != 0 && (self.approach + 1) as u64 >= self.approaches {
+                        self.phase = Phase::Done;
+                        return;
+                    }
+                    self.approach += 1;
+                    let bearing = mean_course + self.attack_angle();
+                    self.pos = Vector3::new(
+                        barycentre.x + p.r_i * bearing.cos(),
+                        barycentre.y + p.r_i * bearing.sin(),
+                        p.z_i,
+                    );
+                    self.heading = (barycentre.y - self.pos.y).atan2(barycentre.x - self.pos.x);
+                    self.phase = Phase::Inbound;
+                }
+            }
+            Phase::Inbound => {
+                let dx = barycentre.x - self.pos.x;
+                let dy = barycentre.y - self.pos.y;
+                if dx.hypot(dy) < p.d_lock {
+                    self.phase = Phase::Locked;
+                } else {
+                    self.heading = dy.atan2(dx);
+                }
+                self.fly(h, p);
+            }
+            Phase::Locked => {
+                self.fly(h, p);
+                let ox = self.pos.x - barycentre.x;
+                let oy = self.pos.y - barycentre.y;
+                let away = ox * self.heading.cos() + oy * self.heading.sin() > 0.0;
+                if away && ox.hypot(oy) >= p.r_i {
+                    self.phase = Phase::Waiting { until: t + h + p.t_pause };
+                    self.pos = Vector3::new(f64::NAN, f64::NAN, f64::NAN);
+                }
+            }
+        }
+    }
+
+    fn fly(&mut self, h: f64, p: &Params) {
+        self.pos.x += p.v_i * h * self.heading.cos();
+        self.pos.y += p.v_i * h * self.heading.sin();
+        self.pos.z = p.z_i;
+    }
+
+    /// Velocity of the intruder (zero when not in flight).
+    pub fn velocity(&self, p: &Params) -> Vector3<f64> {
+        if self.active() {
+            Vector3::new(p.v_i * self.heading.cos(), p.v_i * self.heading.sin(), 0.0)
+        } else {
+            Vector3::zeros()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn me() -> Kinematics {
+        Kinematics::new(0, Vector3::new(0.0, 0.0, 10.0), Vector3::new(1.0, 0.0, 0.0), 0.0)
+    }
+
+    #[test]
+    fn test_intruder_ahead_left_turns_agent_right() {
+        let p = Params::default();
+        assert!(intruder_course(&me(), &Vector3::new(2.0, 1.5, 10.0), &p) < 0.0);
+        assert!(intruder_course(&me(), &Vector3::new(2.0, -1.5, 10.0), &p) > 0.0);
+    }
+
+    #[test]
+    fn test_intruder_one_metre_below_makes_agent_climb() {
+        let p = Params::default();
+        assert!(intruder_climb(&me(), &Vector3::new(0.5, 0.0, 9.0), &p) > 0.0);
+        assert!(intruder_climb(&me(), &Vector3::new(0.5, 0.0, 11.0), &p) < 0.0);
+    }
+
+    #[test]
+    fn test_frontal_approach_starts_ahead_and_passes_through_the_swarm() {
+        let p = Params::default();
+        let mut path = IntruderPath::new(0.0, vec![0.0], 1);
+        let b = Vector3::new(0.0, 0.0, 10.0);
+        path.step(0.0, 0.05, &b, 0.0, &p);
+        assert!(path.active());
+        assert!((path.pos.x - p.r_i).abs() < 1e-12 && path.pos.y.abs() < 1e-12, "starts straight ahead");
+        let mut t = 0.05;
+        let mut closest = f64::INFINITY;
+        while path.active() && t < 100.0 {
+            path.step(t, 0.05, &b, 0.0, &p);
+            if path.active() {
+                closest = closest.min(path.pos.x.hypot(path.pos.y));
+            }
+            t += 0.05;
+        }
+        assert!(closest < 0.1, "flies through the barycentre: {closest}");
+        assert!(matches!(path.phase, Phase::Waiting { .. }));
+        // The approach took (2 R_I) / V_I.
+        assert!((t - 2.0 * p.r_i / p.v_i).abs() < 0.2, "took {t}");
+        path.step(t + p.t_pause + 1.0, 0.05, &b, 0.0, &p);
+        assert_eq!(path.phase, Phase::Done, "one approach only");
+    }
+}

@@ -1,0 +1,34 @@
+//! flock_core: the bio-inspired 3D flocking model of Verdoucq et al. (MODEL.md), exact and fast.
+//!
+//! One file per concept of the paper: [`interaction`] (the four pairwise terms), [`neighbors`]
+//! (influence and the k most influential), [`arena`], [`navigation`], [`intruder`],
+//! [`decision`] (the one decision function), [`dynamics`], [`link`], [`rng`], [`metrics`];
+//! [`world`] and [`agent`] are the simulator's and an agent's sides, [`engine`] the batch engine.
+//! The Python bindings live in `python.rs`, behind the `python` feature.
+
+pub mod agent;
+pub mod arena;
+pub mod decision;
+pub mod dynamics;
+pub mod engine;
+pub mod geometry;
+pub mod interaction;
+pub mod intruder;
+pub mod link;
+pub mod metrics;
+pub mod navigation;
+pub mod neighbors;
+pub mod params;
+pub mod rng;
+pub mod scenario;
+pub mod world;
+
+#[cfg(feature = "python")]
+mod python;
+
+pub use agent::AgentBrain;
+pub use decision::{decide, Decision};
+pub use engine::{simulate, simulate_many, Run, RunOptions, Summary};
+pub use params::{LossModel, ParamError, Params};
+pub use scenario::Scenario;
+pub use world::{Telemetry, World};

@@ -1,0 +1,54 @@
+//! Altitude hold, vertical smoothing and course target (MODEL.md section 5, paper eqs. 19-20).
+
+use crate::geometry::{wrap, Kinematics};
+use crate::params::Params;
+
+/// Altitude hold (paper eq. 19) with the [fix] restoring sign: `-g_perp tanh((z - z_alt) / a_z)`.
+#[inline]
+pub fn altitude_hold(i: &Kinematics, p: &Params) -> f64 {
+    -p.g_perp * ((i.pos.z - p.z_alt) / p.a_z).tanh()
+}
+
+/// Vertical smoothing with the [fix] damping sign: `-g_par sin(vz / max(|v|, 0.1))`.
+#[inline]
+pub fn vertical_smoothing(i: &Kinematics, p: &Params) -> f64 {
+    -p.g_par * (i.vel.z / i.vel.norm().max(0.1)).sin()
+}
+
+/// Course target (paper eq. 20, off by default): `g_nav sin(wrap(phi_target - phi_i))`.
+#[inline]
+pub fn course_target(i: &Kinematics, p: &Params) -> f64 {
+    if p.g_nav == 0.0 {
+        return 0.0;
+    }
+    p.g_nav * wrap(p.phi_target - i.course()).sin()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn test_altitude_hold_restores_towards_z_alt() {
+        let p = Params::default();
+        let high = Kinematics::new(0, Vector3::new(0.0, 0.0, 12.0), Vector3::new(1.0, 0.0, 0.0), 0.0);
+        let low = Kinematics::new(0, Vector3::new(0.0, 0.0, 8.0), Vector3::new(1.0, 0.0, 0.0), 0.0);
+        assert!(altitude_hold(&high, &p) < 0.0);
+        assert!(altitude_hold(&low, &p) > 0.0);
+    }
+
+    #[test]
+    fn test_vertical_smoothing_damps_climb() {
+        let p = Params::default();
+        let climbing = Kinematics::new(0, Vector3::new(0.0, 0.0, 10.0), Vector3::new(1.0, 0.0, 0.5), 0.0);
+        assert!(vertical_smoothing(&climbing, &p) < 0.0);
+    }
+
+    #[test]
+    fn test_course_target_turns_towards_target() {
+        let p = Params { g_nav: 0.3, phi_target: 1.0, ..Params::default() };
+        let i = Kinematics::new(0, Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0), 0.0);
+        assert!(course_target(&i, &p) > 0.0);
+    }
+}

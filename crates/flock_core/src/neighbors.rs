@@ -1,0 +1,96 @@
+//! Choosing the influential neighbours (MODEL.md section 3, paper eq. 18).
+//!
+//! `I_ij = sqrt(dv^2 + dvz^2 + (V_i (dphi_ali + dphi_att))^2)`; the k largest are kept, ties to the
+//! lower id, so the choice is a function of the set of candidates, never of their order.
+
+use crate::interaction::PairTerms;
+
+/// Influence of one neighbour (paper eq. 18), `speed` being i's horizontal speed `V_i`.
+#[inline]
+pub fn influence(t: &PairTerms, speed: f64) -> f64 {
+    let turn = speed * (t.dphi_ali + t.dphi_att);
+    (t.dv * t.dv + t.dvz * t.dvz + turn * turn).sqrt()
+}
+
+/// A candidate kept by [`TopK`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Chosen {
+    pub id: u32,
+    pub influence: f64,
+    pub terms: PairTerms,
+}
+
+/// The k most influential candidates, sorted by decreasing influence then increasing id.
+/// Keeps its buffer between uses so the step loop does not allocate.
+#[derive(Clone, Debug, Default)]
+pub struct TopK {
+    k: usize,
+    kept: Vec<Chosen>,
+}
+
+impl TopK {
+    pub fn new(k: usize) -> Self {
+        TopK { k, kept: Vec::with_capacity(k + 1) }
+    }
+
+    /// Start a new selection of `k` candidates.
+    pub fn reset(&mut self, k: usize) {
+        self.k = k;
+        self.kept.clear();
+    }
+
+    /// `a` ranks before `b`: larger influence, or equal influence and lower id.
+    #[inline]
+    fn before(a: &Chosen, b: &Chosen) -> bool {
+        a.influence > b.influence || (a.influence == b.influence && a.id < b.id)
+    }
+
+    /// Offer a candidate. Non-finite influences are never chosen.
+    #[inline]
+    pub fn offer(&mut self, c: Chosen) {
+        if !c.influence.is_finite() || self.k == 0 {
+            return;
+        }
+        if self.kept.len() == self.k {
+            if !Self::before(&c, &self.kept[self.k - 1]) {
+                return;
+            }
+            self.kept.pop();
+        }
+        let at = self.kept.iter().position(|x| Self::before(&c, x)).unwrap_or(self.kept.len());
+        self.kept.insert(at, c);
+    }
+
+    /// The chosen, most influential first.
+    pub fn chosen(&self) -> &[Chosen] {
+        &self.kept
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn c(id: u32, influence: f64) -> Chosen {
+        Chosen { id, influence, terms: PairTerms::default() }
+    }
+
+    #[test]
+    fn ties_go_to_the_lower_id_whatever_the_order() {
+        let mut a = TopK::new(2);
+        for x in [c(5, 1.0), c(2, 1.0), c(9, 0.5), c(3, 1.0)] {
+            a.offer(x);
+        }
+        let ids: Vec<u32> = a.chosen().iter().map(|x| x.id).collect();
+        assert_eq!(ids, vec![2, 3]);
+    }
+
+    #[test]
+    fn nan_influence_is_never_chosen() {
+        let mut a = TopK::new(2);
+        a.offer(c(1, f64::NAN));
+        a.offer(c(2, 0.1));
+        assert_eq!(a.chosen().len(), 1);
+        assert_eq!(a.chosen()[0].id, 2);
+    }
+}

@@ -1,0 +1,176 @@
+//! The simulator's truth (ARCHITECTURE.md, "The sim owns the truth"): vehicle dynamics, wind,
+//! GPS, intruders, the gain schedule and the clock. The batch engine and the `sim-node` process
+//! both drive one `World`; agents only ever see its telemetry.
+
+use nalgebra::Vector3;
+
+use crate::decision::Decision;
+use crate::dynamics::{gps_position, gust_step, initial_gust, integrate_step, StepConstants, VehicleState};
+use crate::intruder::IntruderPath;
+use crate::metrics;
+use crate::params::{ParamError, Params};
+use crate::rng::{Draws, Purpose};
+use crate::scenario::{Event, Scenario};
+
+/// Initial agents are at least this far apart (MODEL.md section 6).
+pub const MIN_INITIAL_SPACING: f64 = 1.5;
+/// Rejection-sampling attempts per agent before the disc is widened by 10 %: a disc too small for
+/// N agents 1.5 m apart would otherwise never fill (documented in the README's model notes).
+const ATTEMPTS_BEFORE_WIDENING: u64 = 1000;
+
+/// What an agent's autopilot reports of its own vehicle at a control tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Telemetry {
+    pub id: u32,
+    pub tick: u64,
+    pub t: f64,
+    /// GPS position (true position plus GPS noise).
+    pub pos: Vector3<f64>,
+    /// Velocity over ground.
+    pub vel: Vector3<f64>,
+    pub phi_r: f64,
+}
+
+/// Initial conditions: uniform in a disc of radius `r_init` at `z_alt +- 1`, at least 1.5 m apart,
+/// courses uniform, speed `V0`.
+pub fn initial_states(n: usize, seed: u64, p: &Params) -> Vec<VehicleState> {
+    let mut out: Vec<VehicleState> = Vec::with_capacity(n);
+    let mut radius = p.r_init;
+    for i in 0..n as u32 {
+        let mut attempt = 0u64;
+        loop {
+            let mut d = Draws::at(seed, Purpose::Init, i, 0, attempt);
+            let r = radius * d.uniform().sqrt();
+            let a = std::f64::consts::TAU * d.uniform();
+            let z = p.z_alt + 2.0 * d.uniform() - 1.0;
+            let course = std::f64::consts::TAU * d.uniform() - std::f64::consts::PI;
+            let pos = Vector3::new(r * a.cos(), r * a.sin(), z);
+            let spacing2 = MIN_INITIAL_SPACING * MIN_INITIAL_SPACING;
+            if out.iter().all(|s| (s.pos - pos).norm_squared() >= spacing2) {
+                out.push(VehicleState {
+                    pos,
+                    vel: Vector3::new(p.v0 * course.cos(), p.v0 * course.sin(), 0.0),
+                    phi_r: course,
+                    wind: initial_gust(seed, i, p),
+                });
+                break;
+            }
+            attempt += 1;
+            if attempt % ATTEMPTS_BEFORE_WIDENING == 0 {
+                radius *= 1.1;
+            }
+        }
+    }
+    out
+}
+
+/// The simulated world of one run.
+#[derive(Clone, Debug)]
+pub struct World {
+    pub params: Params,
+    pub seed: u64,
+    pub vehicles: Vec<VehicleState>,
+    pub intruder: Option<IntruderPath>,
+    /// Current control tick; sim time is `tick * dt_c`.
+    pub tick: u64,
+    schedule: Vec<Event>,
+    next_event: usize,
+    consts: StepConstants,
+    physics_step: u64,
+}
+
+impl World {
+    pub fn new(scenario: &Scenario, seed: u64) -> Result<Self, ParamError> {
+        scenario.check()?;
+        let p = scenario.params.clone();
+        let mut schedule = scenario.schedule.clone();
+        schedule.sort_by(|a, b| a.t.total_cmp(&b.t));
+        Ok(World {
+            vehicles: initial_states(scenario.agents, seed, &p),
+            intruder: scenario
+                .intruder
+                .as_ref()
+                .map(|plan| IntruderPath::new(plan.start, plan.attack_angles.clone(), plan.approaches)),
+            consts: StepConstants::new(&p),
+            params: p,
+            seed,
+            tick: 0,
+            schedule,
+            next_event: 0,
+            physics_step: 0,
+        })
+    }
+
+    pub fn n(&self) -> usize {
+        self.vehicles.len()
+    }
+
+    /// Sim time of the current tick, `tick * dt_c` (a product, never a running sum, so every
+    /// process computes the same bits).
+    pub fn time(&self) -> f64 {
+        self.tick as f64 * self.params.dt_c
+    }
+
+    /// Apply the schedule's events due at the current tick; returns what changed.
+    pub fn apply_schedule(&mut self) -> Vec<(String, f64)> {
+        let now = self.time();
+        let mut changed = Vec::new();
+        while self.next_event < self.schedule.len() && self.schedule[self.next_event].t <= now + 1e-9 {
+            let e = &self.schedule[self.next_event];
+            // Checked when the scenario was accepted, so this cannot fail.
+            self.params.set(&e.param, e.value).expect("scheduled value was checked");
+            changed.push((e.param.clone(), e.value));
+            self.next_event += 1;
+        }
+        changed
+    }
+
+    /// Telemetry of vehicle `i` at the current tick.
+    pub fn telemetry(&self, i: usize) -> Telemetry {
+        let s = &self.vehicles[i];
+        Telemetry {
+            id: i as u32,
+            tick: self.tick,
+            t: self.time(),
+            pos: gps_position(&s.pos, self.seed, i as u32, self.tick, &self.params),
+            vel: s.ground_velocity(),
+            phi_r: s.phi_r,
+        }
+    }
+
+    /// Positions of the intruders in flight.
+    pub fn intruder_positions(&self) -> Vec<Vector3<f64>> {
+        self.intruder.iter().filter(|k| k.active()).map(|k| k.pos).collect()
+    }
+
+    /// Integrate from the current tick to the next with one command per vehicle.
+    pub fn step(&mut self, commands: &[Decision]) {
+        assert_eq!(commands.len(), self.vehicles.len(), "one command per vehicle");
+        let substeps = self.params.substeps();
+        let t0 = self.time();
+        for s in 0..substeps {
+            if let Some(intruder) = self.intruder.as_mut() {
+                let pos: Vec<Vector3<f64>> = self.vehicles.iter().map(|v| v.pos).collect();
+                let vel: Vector3<f64> = self.vehicles.iter().map(|v| v.ground_velocity()).sum();
+                let b = metrics::barycentre(&pos);
+                intruder.step(t0 + s as f64 * self.consts.h, self.consts.h, &b, vel.y.atan2(vel.x), &self.params);
+            }
+            for (i, (v, c)) in self.vehicles.iter_mut().zip(commands).enumerate() {
+                integrate_step(v, c, &self.consts);
+                gust_step(v, self.seed, i as u32, self.physics_step, &self.consts);
+            }
+            self.physics_step += 1;
+        }
+        self.tick += 1;
+    }
+
+    /// True positions of every vehicle.
+    pub fn positions(&self) -> Vec<Vector3<f64>> {
+        self.vehicles.iter().map(|v| v.pos).collect()
+    }
+
+    /// True velocities over ground of every vehicle.
+    pub fn ground_velocities(&self) -> Vec<Vector3<f64>> {
+        self.vehicles.iter().map(|v| v.ground_velocity()).collect()
+    }
+}
