@@ -1,0 +1,516 @@
+//! The Python bindings, `flockz._core`: one thin layer over the crate, and the only file that
+//! knows about Python. Arrays cross as numpy float64; parameters and scenarios as JSON text,
+//! which Python's `json` writes with exactly round-tripping floats.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+use nalgebra::Vector3;
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+
+use crate::agent::AgentBrain;
+use crate::decision::{decide, Decision};
+use crate::engine::{simulate as run_one, simulate_many, Run, RunOptions};
+use crate::geometry::{relative_geometry, Kinematics};
+use crate::interaction::pair_terms;
+use crate::link::{Fate, StateMsg};
+use crate::metrics;
+use crate::neighbors::{influence, TopK};
+use crate::params::{ParamError, Params};
+use crate::scenario::Scenario;
+use crate::world::{Telemetry, World};
+
+fn value_error(e: ParamError) -> PyErr {
+    PyValueError::new_err(e.0)
+}
+
+fn vec3(s: &[f64], what: &str) -> PyResult<Vector3<f64>> {
+    if s.len() != 3 {
+        return Err(PyValueError::new_err(format!("{what} must have 3 components, got {}", s.len())));
+    }
+    Ok(Vector3::new(s[0], s[1], s[2]))
+}
+
+fn finite(s: &[f64], what: &str) -> PyResult<()> {
+    if s.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(PyValueError::new_err(format!("{what} must be finite")))
+    }
+}
+
+/// `[x, y, z, vx, vy, vz, phi_r]` -> kinematics.
+fn own_row(id: u32, row: &[f64]) -> PyResult<Kinematics> {
+    if row.len() != 7 {
+        return Err(PyValueError::new_err(format!("own state must be [x,y,z,vx,vy,vz,phi_r], got {} values", row.len())));
+    }
+    finite(row, "own state")?;
+    Ok(Kinematics::new(id, Vector3::new(row[0], row[1], row[2]), Vector3::new(row[3], row[4], row[5]), row[6]))
+}
+
+/// `[id, x, y, z, vx, vy, vz, phi_r]` -> kinematics.
+fn peer_row(row: &[f64]) -> PyResult<Kinematics> {
+    if row.len() != 8 {
+        return Err(PyValueError::new_err(format!("peer state must be [id,x,y,z,vx,vy,vz,phi_r], got {} values", row.len())));
+    }
+    finite(row, "peer state")?;
+    if row[0] < 0.0 || row[0] > u32::MAX as f64 || row[0].fract() != 0.0 {
+        return Err(PyValueError::new_err(format!("peer id {} must be a non-negative integer", row[0])));
+    }
+    own_row(row[0] as u32, &row[1..])
+}
+
+fn decision_dict<'py>(py: Python<'py>, d: &Decision, top: &TopK) -> PyResult<Bound<'py, PyDict>> {
+    let out = PyDict::new(py);
+    out.set_item("omega", d.omega)?;
+    out.set_item("v_cmd", d.v_cmd)?;
+    out.set_item("vz_cmd", d.vz_cmd)?;
+    out.set_item("dphi", d.dphi)?;
+    out.set_item("dv", d.dv)?;
+    out.set_item("dvz", d.dvz)?;
+    out.set_item("neighbours", top.chosen().iter().map(|c| c.id).collect::<Vec<u32>>())?;
+    out.set_item("influences", top.chosen().iter().map(|c| c.influence).collect::<Vec<f64>>())?;
+    Ok(out)
+}
+
+/// The default parameters (preset `paper-sim`) as a JSON object.
+#[pyfunction]
+fn default_params_json() -> String {
+    Params::default().to_json()
+}
+
+/// Check a scenario as the engine reads it; returns its normalised JSON.
+#[pyfunction]
+fn check_scenario_json(scenario_json: &str) -> PyResult<String> {
+    Ok(Scenario::from_json(scenario_json).map_err(value_error)?.to_json())
+}
+
+/// The decision function with a fixed parameter set: what an agent process calls every tick.
+#[pyclass(module = "flockz._core")]
+struct Model {
+    params: Params,
+    top: TopK,
+}
+
+#[pymethods]
+impl Model {
+    #[new]
+    fn new(params_json: &str) -> PyResult<Self> {
+        let params = Params::from_json(params_json).map_err(value_error)?;
+        Ok(Model { top: TopK::new(params.k), params })
+    }
+
+    fn params_json(&self) -> String {
+        self.params.to_json()
+    }
+
+    /// Decide for `own` = [x,y,z,vx,vy,vz,phi_r] given peers (M, 8) = [id, x..phi_r], intruders
+    /// (K, 3) and the drawn noises [n_phi, n_v, n_z].
+    fn decide<'py>(
+        &mut self,
+        py: Python<'py>,
+        own: PyReadonlyArray1<'py, f64>,
+        peers: PyReadonlyArray2<'py, f64>,
+        intruders: PyReadonlyArray2<'py, f64>,
+        noise: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let own = own_row(u32::MAX, own.as_slice()?)?;
+        let peers_view = peers.as_array();
+        let mut ks = Vec::with_capacity(peers_view.nrows());
+        for row in peers_view.rows() {
+            ks.push(peer_row(&row.to_vec())?);
+        }
+        let intr_view = intruders.as_array();
+        let mut intr = Vec::with_capacity(intr_view.nrows());
+        for row in intr_view.rows() {
+            let row = row.to_vec();
+            finite(&row, "intruder")?;
+            intr.push(vec3(&row, "intruder")?);
+        }
+        let noise = noise.as_slice()?;
+        if noise.len() != 3 {
+            return Err(PyValueError::new_err("noise must be [n_phi, n_v, n_z]"));
+        }
+        finite(noise, "noise")?;
+        let d = decide(&own, &ks, &intr, [noise[0], noise[1], noise[2]], &self.params, &mut self.top);
+        decision_dict(py, &d, &self.top)
+    }
+
+    /// The four social terms and the influence of `peer` (8,) on `own` (7,).
+    fn pair_terms<'py>(
+        &self,
+        py: Python<'py>,
+        own: PyReadonlyArray1<'py, f64>,
+        peer: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let i = own_row(u32::MAX, own.as_slice()?)?;
+        let j = peer_row(peer.as_slice()?)?;
+        let t = pair_terms(&relative_geometry(&i, &j, &self.params), &self.params);
+        let out = PyDict::new(py);
+        out.set_item("dphi_ali", t.dphi_ali)?;
+        out.set_item("dphi_att", t.dphi_att)?;
+        out.set_item("dv", t.dv)?;
+        out.set_item("dvz", t.dvz)?;
+        out.set_item("influence", influence(&t, i.speed))?;
+        Ok(out)
+    }
+}
+
+fn array<'py, const D: usize>(py: Python<'py>, v: Vec<f64>, shape: [usize; D]) -> PyResult<Bound<'py, PyAny>> {
+    Ok(PyArray1::from_vec(py, v).reshape(shape.to_vec())?.into_any())
+}
+
+fn array_i64<'py, const D: usize>(py: Python<'py>, v: Vec<i64>, shape: [usize; D]) -> PyResult<Bound<'py, PyAny>> {
+    Ok(PyArray1::from_vec(py, v).reshape(shape.to_vec())?.into_any())
+}
+
+fn summary_dict<'py>(py: Python<'py>, run: &Run) -> PyResult<Bound<'py, PyDict>> {
+    let s = &run.summary;
+    let d = PyDict::new(py);
+    d.set_item("agents", s.agents)?;
+    d.set_item("duration", s.duration)?;
+    d.set_item("seed", s.seed)?;
+    d.set_item("samples", s.samples)?;
+    d.set_item("mean_p", s.mean_p)?;
+    d.set_item("std_p", s.std_p)?;
+    d.set_item("mean_d", s.mean_d)?;
+    d.set_item("mean_dmin", s.mean_dmin)?;
+    d.set_item("min_dmin", s.min_dmin)?;
+    d.set_item("chi_p", s.chi_p)?;
+    d.set_item("collisions", s.collisions)?;
+    d.set_item("mean_milling", s.mean_milling)?;
+    d.set_item("final_g_ali", s.final_g_ali)?;
+    d.set_item("final_g_att", s.final_g_att)?;
+    Ok(d)
+}
+
+fn run_dict<'py>(py: Python<'py>, run: Run, opts: RunOptions) -> PyResult<Bound<'py, PyDict>> {
+    let out = PyDict::new(py);
+    out.set_item("summary", summary_dict(py, &run)?)?;
+    let r = run.recording;
+    let (rows, n, k) = (r.t.len(), r.agents, r.k);
+    out.set_item("t", array(py, r.t, [rows])?)?;
+    if opts.states {
+        out.set_item("pos", array(py, r.pos, [rows, n, 3])?)?;
+        out.set_item("vel", array(py, r.vel, [rows, n, 3])?)?;
+        out.set_item("phi_r", array(py, r.phi_r, [rows, n])?)?;
+        out.set_item("neighbours", array_i64(py, r.neighbours, [rows, n, k])?)?;
+    }
+    if opts.metrics {
+        out.set_item("P", array(py, r.p, [rows])?)?;
+        out.set_item("D", array(py, r.d, [rows])?)?;
+        out.set_item("dmin", array(py, r.dmin, [rows])?)?;
+        out.set_item("milling", array(py, r.milling, [rows])?)?;
+        out.set_item("intruder_pos", array(py, r.intruder_pos, [rows, 3])?)?;
+        out.set_item("intruder_approach", array_i64(py, r.intruder_approach, [rows])?)?;
+        out.set_item("g_ali", array(py, r.g_ali, [rows])?)?;
+        out.set_item("g_att", array(py, r.g_att, [rows])?)?;
+    }
+    Ok(out)
+}
+
+/// Run one scenario (JSON) with one seed, the GIL released.
+#[pyfunction]
+#[pyo3(signature = (scenario_json, seed, states=true, metrics=true))]
+fn simulate<'py>(py: Python<'py>, scenario_json: &str, seed: u64, states: bool, metrics: bool) -> PyResult<Bound<'py, PyDict>> {
+    let sc = Scenario::from_json(scenario_json).map_err(value_error)?;
+    let opts = RunOptions { states, metrics };
+    let run = py.allow_threads(|| run_one(&sc, seed, opts)).map_err(value_error)?;
+    run_dict(py, run, opts)
+}
+
+/// Run many (scenario, seed) jobs on `threads` threads (all cores when None), the GIL released.
+/// `progress(done)` is called from the calling thread a few times a second; Ctrl-C is honoured
+/// between those calls (the runs in flight finish, the rest is abandoned).
+#[pyfunction]
+#[pyo3(signature = (scenario_jsons, seeds, threads=None, states=false, metrics=false, progress=None))]
+fn sweep<'py>(
+    py: Python<'py>,
+    scenario_jsons: Vec<String>,
+    seeds: Vec<u64>,
+    threads: Option<usize>,
+    states: bool,
+    metrics: bool,
+    progress: Option<Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyList>> {
+    if scenario_jsons.len() != seeds.len() {
+        return Err(PyValueError::new_err(format!(
+            "{} scenarios but {} seeds: give one seed per scenario",
+            scenario_jsons.len(),
+            seeds.len()
+        )));
+    }
+    let mut jobs = Vec::with_capacity(seeds.len());
+    for (n, (text, seed)) in scenario_jsons.iter().zip(&seeds).enumerate() {
+        let sc = Scenario::from_json(text).map_err(|e| PyValueError::new_err(format!("job {n}: {}", e.0)))?;
+        jobs.push((sc, *seed));
+    }
+    let opts = RunOptions { states, metrics };
+    let progress: Option<Py<PyAny>> = progress.map(|b| b.unbind());
+    let done = AtomicUsize::new(0);
+    let cancelled = std::sync::atomic::AtomicBool::new(false);
+    let results = py.allow_threads(|| {
+        std::thread::scope(|scope| {
+            let worker = scope.spawn(|| {
+                simulate_many(&jobs, threads, opts, &|n| {
+                    done.fetch_add(n, Ordering::Relaxed);
+                })
+            });
+            loop {
+                if worker.is_finished() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(100));
+                let keep_going = Python::with_gil(|py| -> PyResult<()> {
+                    if let Some(cb) = &progress {
+                        cb.bind(py).call1((done.load(Ordering::Relaxed),))?;
+                    }
+                    py.check_signals()
+                });
+                if keep_going.is_err() {
+                    cancelled.store(true, Ordering::Relaxed);
+                    break;
+                }
+            }
+            worker.join().expect("sweep worker panicked")
+        })
+    });
+    py.check_signals()?;
+    if cancelled.load(Ordering::Relaxed) {
+        return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err("sweep interrupted"));
+    }
+    if let Some(cb) = &progress {
+        cb.bind(py).call1((done.load(Ordering::Relaxed),))?;
+    }
+    let out = PyList::empty(py);
+    for r in results.map_err(value_error)? {
+        out.append(run_dict(py, r.map_err(value_error)?, opts)?)?;
+    }
+    Ok(out)
+}
+
+fn telemetry_row(t: &Telemetry) -> [f64; 7] {
+    [t.pos.x, t.pos.y, t.pos.z, t.vel.x, t.vel.y, t.vel.z, t.phi_r]
+}
+
+fn telemetry_from(id: u32, tick: u64, t: f64, row: &[f64]) -> PyResult<Telemetry> {
+    let k = own_row(id, row)?;
+    Ok(Telemetry { id, tick, t, pos: k.pos, vel: k.vel, phi_r: k.phi_r })
+}
+
+/// The simulator's side of a run (the `sim-node` process): truth, dynamics, intruders, schedule.
+#[pyclass(module = "flockz._core")]
+struct Sim {
+    world: World,
+    ticks: u64,
+}
+
+#[pymethods]
+impl Sim {
+    #[new]
+    fn new(scenario_json: &str, seed: u64) -> PyResult<Self> {
+        let sc = Scenario::from_json(scenario_json).map_err(value_error)?;
+        Ok(Sim { ticks: sc.ticks(), world: World::new(&sc, seed).map_err(value_error)? })
+    }
+
+    #[getter]
+    fn tick(&self) -> u64 {
+        self.world.tick
+    }
+
+    #[getter]
+    fn time(&self) -> f64 {
+        self.world.time()
+    }
+
+    /// Control ticks of the whole run.
+    #[getter]
+    fn ticks(&self) -> u64 {
+        self.ticks
+    }
+
+    #[getter]
+    fn agents(&self) -> usize {
+        self.world.n()
+    }
+
+    fn params_json(&self) -> String {
+        self.world.params.to_json()
+    }
+
+    /// Apply the schedule's events due at this tick; returns [(param, value)].
+    fn apply_schedule(&mut self) -> Vec<(String, f64)> {
+        self.world.apply_schedule()
+    }
+
+    /// Telemetry of every vehicle at this tick, (N, 7) = [x, y, z, vx, vy, vz, phi_r].
+    fn telemetry<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let n = self.world.n();
+        let flat: Vec<f64> = (0..n).flat_map(|i| telemetry_row(&self.world.telemetry(i))).collect();
+        array(py, flat, [n, 7])
+    }
+
+    /// Intruders as (K, 7) = [x, y, z, vx, vy, vz, active], with their approach indices.
+    fn intruders<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, Vec<i64>)> {
+        let p = &self.world.params;
+        let mut flat = Vec::new();
+        let mut approach = Vec::new();
+        for k in self.world.intruder.iter() {
+            let v = k.velocity(p);
+            let pos = if k.active() { k.pos } else { Vector3::zeros() };
+            flat.extend_from_slice(&[pos.x, pos.y, pos.z, v.x, v.y, v.z, k.active() as u8 as f64]);
+            approach.push(k.approach);
+        }
+        let rows = approach.len();
+        Ok((array(py, flat, [rows, 7])?, approach))
+    }
+
+    /// Positions of the intruders in flight, (K, 3): what agents react to.
+    fn intruder_positions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let pos = self.world.intruder_positions();
+        let rows = pos.len();
+        array(py, pos.iter().flat_map(|p| [p.x, p.y, p.z]).collect(), [rows, 3])
+    }
+
+    /// True state: (pos (N,3), ground velocity (N,3), phi_r (N,)).
+    fn truth<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        let n = self.world.n();
+        let pos = self.world.positions().iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+        let vel = self.world.ground_velocities().iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+        let phi = self.world.vehicles.iter().map(|v| v.phi_r).collect();
+        Ok((array(py, pos, [n, 3])?, array(py, vel, [n, 3])?, array(py, phi, [n])?))
+    }
+
+    /// Polarization, dispersion, minimum distance and milling of the true state.
+    fn metrics(&self) -> (f64, f64, f64, f64) {
+        let pos = self.world.positions();
+        let vel = self.world.ground_velocities();
+        (metrics::polarization(&vel), metrics::dispersion(&pos), metrics::min_distance(&pos), metrics::milling(&pos, &vel))
+    }
+
+    /// Integrate to the next tick with commands (N, 3) = [omega, v_cmd, vz_cmd].
+    fn step(&mut self, commands: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
+        let c = commands.as_array();
+        if c.nrows() != self.world.n() || c.ncols() != 3 {
+            return Err(PyValueError::new_err(format!("commands must be ({}, 3), got {:?}", self.world.n(), c.shape())));
+        }
+        let mut cmds = Vec::with_capacity(c.nrows());
+        for row in c.rows() {
+            let row = row.to_vec();
+            finite(&row, "command")?;
+            cmds.push(Decision { omega: row[0], v_cmd: row[1], vz_cmd: row[2], ..Decision::default() });
+        }
+        self.world.step(&cmds);
+        Ok(())
+    }
+}
+
+/// One agent's brain (the `agent` process): link-model receiver and decision.
+#[pyclass(module = "flockz._core")]
+struct Agent {
+    brain: AgentBrain,
+    params: Params,
+}
+
+#[pymethods]
+impl Agent {
+    #[new]
+    fn new(id: u32, seed: u64, params_json: &str) -> PyResult<Self> {
+        Ok(Agent { brain: AgentBrain::new(id, seed), params: Params::from_json(params_json).map_err(value_error)? })
+    }
+
+    #[getter]
+    fn id(&self) -> u32 {
+        self.brain.id
+    }
+
+    fn params_json(&self) -> String {
+        self.params.to_json()
+    }
+
+    /// Set a schedulable parameter (a `params` message); refuses unknown names and bad values.
+    fn set_param(&mut self, name: &str, value: f64) -> PyResult<()> {
+        self.params.set(name, value).map_err(value_error)
+    }
+
+    /// The state broadcast for telemetry (7,) at `tick`, `t`: (seq, row) or None off-period.
+    fn broadcast(&self, tick: u64, t: f64, telemetry: PyReadonlyArray1<'_, f64>) -> PyResult<Option<u64>> {
+        let tel = telemetry_from(self.brain.id, tick, t, telemetry.as_slice()?)?;
+        Ok(self.brain.broadcast(&tel, &self.params).map(|m| m.seq))
+    }
+
+    /// A peer's state broadcast reached this agent at `now`; returns the link model's verdict:
+    /// "delivered", "pending", "lost", "out_of_range" or "ignored" (own or already seen).
+    #[allow(clippy::too_many_arguments)]
+    fn receive(
+        &mut self,
+        id: u32,
+        seq: u64,
+        tick: u64,
+        t: f64,
+        state: PyReadonlyArray1<'_, f64>,
+        my_pos: PyReadonlyArray1<'_, f64>,
+        now: f64,
+    ) -> PyResult<&'static str> {
+        let k = own_row(id, state.as_slice()?)?;
+        let me = vec3(my_pos.as_slice()?, "my_pos")?;
+        finite(me.as_slice(), "my_pos")?;
+        if !t.is_finite() || !now.is_finite() {
+            return Err(PyValueError::new_err("times must be finite"));
+        }
+        let msg = StateMsg { id, seq, tick, t, pos: k.pos, vel: k.vel, phi_r: k.phi_r };
+        Ok(match self.brain.receive(&msg, &me, now, &self.params) {
+            None => "ignored",
+            Some(Fate::Delivered { at }) if at <= now + crate::link::TIME_EPS => "delivered",
+            Some(Fate::Delivered { .. }) => "pending",
+            Some(Fate::Lost) => "lost",
+            Some(Fate::OutOfRange) => "out_of_range",
+        })
+    }
+
+    /// Decide for telemetry (7,) at `tick`, `t` with intruders (K, 3): (omega, v_cmd, vz_cmd).
+    fn decide(&mut self, tick: u64, t: f64, telemetry: PyReadonlyArray1<'_, f64>, intruders: PyReadonlyArray2<'_, f64>) -> PyResult<(f64, f64, f64)> {
+        let tel = telemetry_from(self.brain.id, tick, t, telemetry.as_slice()?)?;
+        let view = intruders.as_array();
+        let mut intr = Vec::with_capacity(view.nrows());
+        for row in view.rows() {
+            let row = row.to_vec();
+            finite(&row, "intruder")?;
+            intr.push(vec3(&row, "intruder")?);
+        }
+        let d = self.brain.decide(&tel, &intr, &self.params);
+        Ok((d.omega, d.v_cmd, d.vz_cmd))
+    }
+
+    /// Neighbours chosen at the last decision and their influences.
+    fn chosen(&self) -> (Vec<u32>, Vec<f64>) {
+        self.brain.chosen().iter().map(|c| (c.id, c.influence)).unzip()
+    }
+
+    /// Ids of the peers currently known.
+    fn known_ids(&self) -> Vec<u32> {
+        self.brain.known_ids()
+    }
+
+    /// {peer: (delivered, dropped, late, stale)} for every link into this agent.
+    fn link_counters(&self) -> Vec<(u32, u64, u64, u64, u64)> {
+        self.brain.link_counters().into_iter().map(|(id, c)| (id, c.delivered, c.dropped, c.late, c.stale)).collect()
+    }
+}
+
+#[pymodule]
+#[pyo3(name = "_core")]
+fn core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_function(wrap_pyfunction!(default_params_json, m)?)?;
+    m.add_function(wrap_pyfunction!(check_scenario_json, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(sweep, m)?)?;
+    m.add_class::<Model>()?;
+    m.add_class::<Sim>()?;
+    m.add_class::<Agent>()?;
+    Ok(())
+}
