@@ -4,14 +4,14 @@
 //! floor and ceiling push vertically with logistic profiles. With `arena = false` none of these act
 //! (the authors' phase-diagram runs were in unbounded space).
 
-use crate::geometry::Kinematics;
+use crate::geometry::{norm2, Kinematics};
 use crate::params::Params;
 
 /// Distance to the wall, `max(0, R_a - rho)`: 0 outside the arena [fix], so an agent that got out
 /// is turned back at full strength instead of seeing a growing distance.
 #[inline]
 pub fn wall_distance(i: &Kinematics, p: &Params) -> f64 {
-    (p.r_a - i.pos.x.hypot(i.pos.y)).max(0.0)
+    (p.r_a - norm2(i.pos.x, i.pos.y)).max(0.0)
 }
 
 /// Course term of the wall:
@@ -22,7 +22,7 @@ pub fn wall_course(i: &Kinematics, p: &Params) -> f64 {
     if !p.arena {
         return 0.0;
     }
-    let rho = i.pos.x.hypot(i.pos.y);
+    let rho = norm2(i.pos.x, i.pos.y);
     let (nx, ny) = if rho > 0.0 { (i.pos.x / rho, i.pos.y / rho) } else { (1.0, 0.0) };
     let cos_t = i.cos_phi * nx + i.sin_phi * ny;
     let sin_t = i.sin_phi * nx - i.cos_phi * ny;

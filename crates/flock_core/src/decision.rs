@@ -35,8 +35,8 @@ pub fn decision_noise(seed: u64, id: u32, tick: u64, p: &Params) -> [f64; 3] {
     if p.n_phi == 0.0 && p.n_v == 0.0 && p.n_z == 0.0 {
         return [0.0; 3];
     }
-    let mut d = Draws::at(seed, Purpose::Noise, id, 0, tick);
-    [p.n_phi * d.normal(), p.n_v * d.normal(), p.n_z * d.normal()]
+    let [a, b, c] = Draws::at(seed, Purpose::Noise, id, 0, tick).normal3();
+    [p.n_phi * a, p.n_v * b, p.n_z * c]
 }
 
 /// Decide. `peers` may contain `own` itself (it is skipped by id); `top` receives the chosen

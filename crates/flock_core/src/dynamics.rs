@@ -76,8 +76,7 @@ pub fn gust_step(s: &mut VehicleState, seed: u64, id: u32, step: u64, c: &StepCo
     if c.wind_kick == 0.0 {
         return;
     }
-    let mut d = Draws::at(seed, Purpose::Wind, id, 0, step);
-    let kick = Vector3::new(d.normal(), d.normal(), d.normal()) * c.wind_kick;
+    let kick = Vector3::from(Draws::at(seed, Purpose::Wind, id, 0, step).normal3()) * c.wind_kick;
     s.wind = s.wind * c.wind_decay + kick;
 }
 
@@ -86,8 +85,7 @@ pub fn initial_gust(seed: u64, id: u32, p: &Params) -> Vector3<f64> {
     if p.sigma_wind == 0.0 {
         return Vector3::zeros();
     }
-    let mut d = Draws::at(seed, Purpose::Wind, id, 1, 0);
-    Vector3::new(d.normal(), d.normal(), d.normal()) * p.sigma_wind
+    Vector3::from(Draws::at(seed, Purpose::Wind, id, 1, 0).normal3()) * p.sigma_wind
 }
 
 /// The position of vehicle `id` as its GPS reports it at control tick `tick`.
@@ -96,8 +94,7 @@ pub fn gps_position(pos: &Vector3<f64>, seed: u64, id: u32, tick: u64, p: &Param
     if p.sigma_gps == 0.0 {
         return *pos;
     }
-    let mut d = Draws::at(seed, Purpose::Gps, id, 0, tick);
-    pos + Vector3::new(d.normal(), d.normal(), d.normal()) * p.sigma_gps
+    pos + Vector3::from(Draws::at(seed, Purpose::Gps, id, 0, tick).normal3()) * p.sigma_gps
 }
 
 /// The position set-point a real autopilot would get for this command: `u + v_cmd T` with

@@ -12,7 +12,8 @@ use serde::Serialize;
 
 use crate::agent::AgentBrain;
 use crate::decision::Decision;
-use crate::link::StateMsg;
+use crate::geometry::Kinematics;
+use crate::link::{self, StateMsg};
 use crate::metrics;
 use crate::params::ParamError;
 use crate::scenario::Scenario;
@@ -25,11 +26,14 @@ pub struct RunOptions {
     pub states: bool,
     /// Keep the metric time series of recorded rows.
     pub metrics: bool,
+    /// Run every message through the link model even when it is perfect (see
+    /// [`crate::link::is_perfect`]); only tests that check the shortcut need this.
+    pub full_links: bool,
 }
 
 impl Default for RunOptions {
     fn default() -> Self {
-        RunOptions { states: true, metrics: true }
+        RunOptions { states: true, metrics: true, full_links: false }
     }
 }
 
@@ -135,6 +139,7 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
     let mut broadcaster = Broadcaster { cells: Vec::new() };
     let mut tel: Vec<Telemetry> = Vec::with_capacity(n);
     let mut msgs: Vec<StateMsg> = Vec::with_capacity(n);
+    let mut known: Vec<Kinematics> = Vec::with_capacity(n);
     let mut cmds: Vec<Decision> = vec![Decision::default(); n];
     let mut series_p: Vec<f64> = Vec::new();
     let (mut sum_d, mut sum_dmin, mut min_dmin, mut sum_mill, mut collisions) = (0.0, 0.0, f64::INFINITY, 0.0, 0usize);
@@ -197,14 +202,22 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
             break;
         }
 
-        msgs.clear();
-        msgs.extend(brains.iter().zip(&tel).filter_map(|(b, t)| b.broadcast(t, &world.params)));
-        if !msgs.is_empty() {
-            broadcaster.offer_all(&mut brains, &msgs, &tel, now, &world);
-        }
         let intruders = world.intruder_positions();
-        for ((brain, t), cmd) in brains.iter_mut().zip(&tel).zip(cmds.iter_mut()) {
-            *cmd = brain.decide(t, &intruders, &world.params);
+        if !opts.full_links && link::is_perfect(&world.params) {
+            known.clear();
+            known.extend(tel.iter().map(|t| Kinematics::new(t.id, t.pos, t.vel, t.phi_r)));
+            for ((brain, t), cmd) in brains.iter_mut().zip(&tel).zip(cmds.iter_mut()) {
+                *cmd = brain.decide_with(t, &known, &intruders, &world.params);
+            }
+        } else {
+            msgs.clear();
+            msgs.extend(brains.iter().zip(&tel).filter_map(|(b, t)| b.broadcast(t, &world.params)));
+            if !msgs.is_empty() {
+                broadcaster.offer_all(&mut brains, &msgs, &tel, now, &world);
+            }
+            for ((brain, t), cmd) in brains.iter_mut().zip(&tel).zip(cmds.iter_mut()) {
+                *cmd = brain.decide(t, &intruders, &world.params);
+            }
         }
         if recorded && opts.states {
             for brain in &brains {
@@ -315,6 +328,14 @@ mod tests {
         p.r_comm = None;
         let b = simulate(&short(12, 30.0, p), 4, RunOptions::default()).unwrap();
         assert_eq!(a.recording.pos, b.recording.pos);
+    }
+
+    #[test]
+    fn perfect_link_shortcut_is_exact() {
+        let sc = Scenario { params: Params { t_skip: 0.0, ..Params::default() }, ..short(9, 40.0, Params::default()) };
+        let fast = simulate(&sc, 5, RunOptions::default()).unwrap();
+        let full = simulate(&sc, 5, RunOptions { full_links: true, ..RunOptions::default() }).unwrap();
+        assert_eq!(format!("{fast:?}"), format!("{full:?}"));
     }
 
     #[test]

@@ -11,6 +11,22 @@ use crate::params::Params;
 /// Below this horizontal speed the course is undefined and the course reference is used instead.
 pub const V_COURSE_MIN: f64 = 0.05;
 
+/// `sqrt(x^2 + y^2)`. Not `f64::hypot`: libm's hypot guards against overflow at 1e154 m at five
+/// times the cost, and it sits in the innermost loop.
+#[inline]
+pub fn norm2(x: f64, y: f64) -> f64 {
+    (x * x + y * y).sqrt()
+}
+
+/// `tanh(x)` from one `exp`: libm's tanh goes through `expm1` and costs about three times as
+/// much. The absolute error stays below 1e-16 (the relative error grows only for |x| < 1e-8,
+/// where the value itself is below 1e-8).
+#[inline]
+pub fn tanh(x: f64) -> f64 {
+    let e = (-2.0 * x.abs()).exp();
+    ((1.0 - e) / (1.0 + e)).copysign(x)
+}
+
 /// `wrap(a)`: the angle in [-pi, pi).
 #[inline]
 pub fn wrap(a: f64) -> f64 {
@@ -35,7 +51,7 @@ pub struct Kinematics {
 impl Kinematics {
     /// Course `phi = atan2(vy, vx)`, or the course reference `phi_r` when `V < 0.05`.
     pub fn new(id: u32, pos: Vector3<f64>, vel: Vector3<f64>, phi_r: f64) -> Self {
-        let speed = vel.x.hypot(vel.y);
+        let speed = norm2(vel.x, vel.y);
         let (cos_phi, sin_phi) = if speed >= V_COURSE_MIN {
             (vel.x / speed, vel.y / speed)
         } else {
@@ -70,7 +86,7 @@ pub struct PairGeometry {
 pub fn horizontal_bearing(from: &Vector3<f64>, to: &Vector3<f64>) -> (f64, f64, f64) {
     let dx = to.x - from.x;
     let dy = to.y - from.y;
-    let rho = dx.hypot(dy);
+    let rho = norm2(dx, dy);
     if rho > 0.0 {
         (dx / rho, dy / rho, rho)
     } else {
@@ -138,6 +154,17 @@ mod tests {
     fn slow_agents_use_their_course_reference() {
         let k = Kinematics::new(0, Vector3::zeros(), Vector3::new(0.01, 0.0, 0.0), 1.0);
         assert!((k.course() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn one_exp_tanh_matches_libm() {
+        for i in -4000..=4000 {
+            let x = i as f64 * 0.005 + 1e-3;
+            assert!((tanh(x) - x.tanh()).abs() < 2e-16, "{x}");
+        }
+        assert_eq!(tanh(0.0), 0.0);
+        assert_eq!(tanh(1e300), 1.0);
+        assert_eq!(tanh(-1e300), -1.0);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! The four pairwise social terms of agent i reacting to neighbour j (MODEL.md section 2,
 //! paper eqs. 13-16). Each is a pure function of the pair geometry and the parameters.
 
-use crate::geometry::PairGeometry;
+use crate::geometry::{tanh, PairGeometry};
 use crate::params::Params;
 
 /// The four terms of one pair, and the influence they add up to (paper eq. 18).
@@ -42,7 +42,7 @@ pub fn speed_term(g: &PairGeometry, p: &Params) -> f64 {
 pub fn vertical_term(g: &PairGeometry, p: &Params) -> f64 {
     let s = if g.dz >= 0.0 { 1.0 } else { -1.0 };
     let r = g.d / p.l_z;
-    p.g_z * ((g.dz - s * p.d0_z) / p.a_z).tanh() * (-r * r).exp()
+    p.g_z * tanh((g.dz - s * p.d0_z) / p.a_z) * (-r * r).exp()
 }
 
 /// All four terms of one pair.

@@ -5,7 +5,7 @@
 
 use nalgebra::Vector3;
 
-use crate::geometry::{viewing_angle, weighted_distance, Kinematics};
+use crate::geometry::{tanh, viewing_angle, weighted_distance, Kinematics};
 use crate::params::Params;
 
 /// Course term away from intruder k, with the [fix] sign that turns i away from it:
@@ -21,7 +21,7 @@ pub fn intruder_course(i: &Kinematics, intruder: &Vector3<f64>, p: &Params) -> f
 #[inline]
 pub fn intruder_climb(i: &Kinematics, intruder: &Vector3<f64>, p: &Params) -> f64 {
     let r = weighted_distance(&i.pos, intruder, p.sigma_z) / p.l_z;
-    p.g_zi * ((i.pos.z - intruder.z) / p.a_z).tanh() * (-r * r).exp()
+    p.g_zi * tanh((i.pos.z - intruder.z) / p.a_z) * (-r * r).exp()
 }
 
 /// Where an intruder is in its cycle of approaches.

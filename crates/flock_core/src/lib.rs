@@ -8,6 +8,7 @@
 
 pub mod agent;
 pub mod arena;
+pub mod bench;
 pub mod decision;
 pub mod dynamics;
 pub mod engine;

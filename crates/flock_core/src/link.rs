@@ -9,13 +9,24 @@
 
 use nalgebra::Vector3;
 
-use crate::geometry::Kinematics;
+use crate::geometry::{norm2, Kinematics};
 use crate::params::{LossModel, Params};
 use crate::rng::{Draws, Purpose};
 
 /// Slack when comparing delivery times with tick times: times are sums of tick periods and
 /// latencies, and a message due exactly at a tick must count as delivered by it.
 pub const TIME_EPS: f64 = 1e-9;
+
+/// True when the link model delivers every broadcast at once to everyone, every tick: then what
+/// each agent knows of each peer is exactly the peer's telemetry of this tick.
+pub fn is_perfect(p: &Params) -> bool {
+    let lossless = match p.loss_model {
+        LossModel::None => true,
+        LossModel::Bernoulli => p.p_loss == 0.0,
+        LossModel::GilbertElliott => p.p_gb == 0.0 || p.p_bad == 0.0,
+    };
+    lossless && p.l0 == 0.0 && p.jitter == 0.0 && p.r_comm.is_none() && p.share_every() == 1
+}
 
 /// One state broadcast (the wire's `State` message).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -76,7 +87,7 @@ impl GilbertElliott {
 pub fn link_fate(seed: u64, to: u32, msg: &StateMsg, receiver_pos: &Vector3<f64>, ge: &mut GilbertElliott, p: &Params) -> Fate {
     let from = msg.id;
     if let Some(r) = p.r_comm {
-        if (msg.pos.x - receiver_pos.x).hypot(msg.pos.y - receiver_pos.y) > r {
+        if norm2(msg.pos.x - receiver_pos.x, msg.pos.y - receiver_pos.y) > r {
             return Fate::OutOfRange;
         }
     }

@@ -3,6 +3,8 @@
 
 use nalgebra::Vector3;
 
+use crate::geometry::norm2;
+
 /// Polarization `P = |sum_i v_i / |v_i|| / N` (3D unit velocities; an agent at rest counts as 0).
 pub fn polarization(vel: &[Vector3<f64>]) -> f64 {
     if vel.is_empty() {
@@ -45,7 +47,7 @@ pub fn milling(pos: &[Vector3<f64>], vel: &[Vector3<f64>]) -> f64 {
     let mut sum = 0.0;
     for (u, v) in pos.iter().zip(vel) {
         let (rx, ry) = (u.x - b.x, u.y - b.y);
-        let norm = rx.hypot(ry) * v.x.hypot(v.y);
+        let norm = norm2(rx, ry) * norm2(v.x, v.y);
         if norm > 0.0 {
             sum += (rx * v.y - ry * v.x) / norm;
         }

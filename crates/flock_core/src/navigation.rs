@@ -1,12 +1,12 @@
 //! Altitude hold, vertical smoothing and course target (MODEL.md section 5, paper eqs. 19-20).
 
-use crate::geometry::{wrap, Kinematics};
+use crate::geometry::{tanh, wrap, Kinematics};
 use crate::params::Params;
 
 /// Altitude hold (paper eq. 19) with the [fix] restoring sign: `-g_perp tanh((z - z_alt) / a_z)`.
 #[inline]
 pub fn altitude_hold(i: &Kinematics, p: &Params) -> f64 {
-    -p.g_perp * ((i.pos.z - p.z_alt) / p.a_z).tanh()
+    -p.g_perp * tanh((i.pos.z - p.z_alt) / p.a_z)
 }
 
 /// Vertical smoothing with the [fix] damping sign: `-g_par sin(vz / max(|v|, 0.1))`.

@@ -76,6 +76,16 @@ fn decision_dict<'py>(py: Python<'py>, d: &Decision, top: &TopK) -> PyResult<Bou
     Ok(out)
 }
 
+/// Nanoseconds per pair interaction with `n` agents all considering each other.
+#[pyfunction]
+#[pyo3(signature = (n, reps, seed=1))]
+fn pair_interaction_ns(py: Python<'_>, n: usize, reps: usize, seed: u64) -> PyResult<f64> {
+    if n < 2 || reps == 0 {
+        return Err(PyValueError::new_err("need n >= 2 and reps >= 1"));
+    }
+    Ok(py.allow_threads(|| crate::bench::pair_interaction_ns(n, reps, seed)))
+}
+
 /// The default parameters (preset `paper-sim`) as a JSON object.
 #[pyfunction]
 fn default_params_json() -> String {
@@ -217,7 +227,7 @@ fn run_dict<'py>(py: Python<'py>, run: Run, opts: RunOptions) -> PyResult<Bound<
 #[pyo3(signature = (scenario_json, seed, states=true, metrics=true))]
 fn simulate<'py>(py: Python<'py>, scenario_json: &str, seed: u64, states: bool, metrics: bool) -> PyResult<Bound<'py, PyDict>> {
     let sc = Scenario::from_json(scenario_json).map_err(value_error)?;
-    let opts = RunOptions { states, metrics };
+    let opts = RunOptions { states, metrics, full_links: false };
     let run = py.allow_threads(|| run_one(&sc, seed, opts)).map_err(value_error)?;
     run_dict(py, run, opts)
 }
@@ -248,7 +258,7 @@ fn sweep<'py>(
         let sc = Scenario::from_json(text).map_err(|e| PyValueError::new_err(format!("job {n}: {}", e.0)))?;
         jobs.push((sc, *seed));
     }
-    let opts = RunOptions { states, metrics };
+    let opts = RunOptions { states, metrics, full_links: false };
     let progress: Option<Py<PyAny>> = progress.map(|b| b.unbind());
     let done = AtomicUsize::new(0);
     let cancelled = std::sync::atomic::AtomicBool::new(false);
@@ -509,6 +519,7 @@ fn core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(check_scenario_json, m)?)?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(sweep, m)?)?;
+    m.add_function(wrap_pyfunction!(pair_interaction_ns, m)?)?;
     m.add_class::<Model>()?;
     m.add_class::<Sim>()?;
     m.add_class::<Agent>()?;

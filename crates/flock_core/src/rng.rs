@@ -1,12 +1,20 @@
 //! Counter-based randomness (MODEL.md section 6, "All randomness ...").
 //!
-//! Every draw is a pure function of `(seed, purpose, a, b, counter)`: the ChaCha8 stream cipher is
-//! keyed by `(seed, purpose)`, its 64-bit stream id holds the agent or link ids `(a, b)` and its block
-//! position the tick or sequence number. Nothing is carried from one draw to the next, so a result
-//! cannot depend on thread count, process layout or message arrival order.
+//! Every draw is a pure function of `(seed, purpose, a, b, counter)`. The coordinates are folded
+//! into one 64-bit key by SplitMix64's mixing function (each fold is a bijection of the running
+//! key, so distinct coordinates give distinct keys up to 64-bit collisions), and the draws at a
+//! coordinate are the SplitMix64 sequence from that key: SplitMix64 is itself counter-based (its
+//! n-th output is a fixed hash of `key + n * gamma`) and passes BigCrush. Nothing is carried from
+//! one coordinate to the next, so a result cannot depend on thread count, process layout or
+//! message arrival order. (ChaCha8 was measured too: at one key per agent and tick, its four-block
+//! refill cost a fifth of the whole agent-step.)
+//!
+//! Normals come from `rand_distr`'s ziggurat; it may take a variable number of draws, all from the
+//! same coordinate, so this changes nothing to the determinism.
 
-use rand_chacha::rand_core::{RngCore, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use rand_core::{RngCore, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+use rand_xoshiro::SplitMix64;
 
 /// What a draw is for; part of the key, so two purposes never share a stream.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -28,24 +36,22 @@ pub enum Purpose {
     GilbertElliott = 7,
 }
 
-/// Words of ChaCha output reserved per counter value: 4 blocks of 16 words, i.e. 32 f64 draws.
-const WORDS_PER_COUNTER: u128 = 64;
+/// One SplitMix64 output from `x`: the mixing step used to fold coordinates into the key.
+#[inline]
+fn fold(key: u64, x: u64) -> u64 {
+    SplitMix64::seed_from_u64(key ^ x).next_u64()
+}
 
-/// A short sequence of draws at one `(seed, purpose, a, b, counter)` coordinate.
+/// The draws at one `(seed, purpose, a, b, counter)` coordinate.
 pub struct Draws {
-    rng: ChaCha8Rng,
+    rng: SplitMix64,
 }
 
 impl Draws {
-    /// The draws at this coordinate. At most 32 values may be taken from one coordinate.
+    #[inline]
     pub fn at(seed: u64, purpose: Purpose, a: u32, b: u32, counter: u64) -> Self {
-        let mut key = [0u8; 32];
-        key[..8].copy_from_slice(&seed.to_le_bytes());
-        key[8..16].copy_from_slice(&(purpose as u64).to_le_bytes());
-        let mut rng = ChaCha8Rng::from_seed(key);
-        rng.set_stream(((a as u64) << 32) | b as u64);
-        rng.set_word_pos(counter as u128 * WORDS_PER_COUNTER);
-        Draws { rng }
+        let key = fold(fold(fold(seed, purpose as u64), ((a as u64) << 32) | b as u64), counter);
+        Draws { rng: SplitMix64::seed_from_u64(key) }
     }
 
     /// Uniform in [0, 1) with 53 random bits.
@@ -54,13 +60,16 @@ impl Draws {
         (self.rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
-    /// Standard normal by Box-Muller (one value per pair of uniforms, so the count of draws per
-    /// value is fixed and easy to reason about).
+    /// A standard normal.
     #[inline]
     pub fn normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.uniform(); // in (0, 1]: ln is finite
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        StandardNormal.sample(&mut self.rng)
+    }
+
+    /// Three standard normals (a 3-vector of noise).
+    #[inline]
+    pub fn normal3(&mut self) -> [f64; 3] {
+        [self.normal(), self.normal(), self.normal()]
     }
 }
 
@@ -101,6 +110,22 @@ mod tests {
         let var = s2 / n as f64 - mean * mean;
         assert!(mean.abs() < 0.03, "mean {mean}");
         assert!((var - 1.0).abs() < 0.05, "var {var}");
+    }
+
+    #[test]
+    fn neighbouring_coordinates_are_uncorrelated() {
+        // Adjacent ticks of one agent, and adjacent agents at one tick, must not be correlated.
+        let n = 20_000u64;
+        let (mut sxy, mut sxz) = (0.0, 0.0);
+        for c in 0..n {
+            let x = Draws::at(5, Purpose::Noise, 1, 0, c).normal();
+            let y = Draws::at(5, Purpose::Noise, 1, 0, c + 1).normal();
+            let z = Draws::at(5, Purpose::Noise, 2, 0, c).normal();
+            sxy += x * y;
+            sxz += x * z;
+        }
+        assert!((sxy / n as f64).abs() < 0.03);
+        assert!((sxz / n as f64).abs() < 0.03);
     }
 
     #[test]

@@ -1,0 +1,332 @@
+"""The recorder process: everything said under ``flockz/<swarm>/`` into one MCAP file.
+
+It subscribes to ``flockz/<swarm>/**``, checks each sample against the wire schema of its key
+(:func:`flockz.wire.decode_on_key`, plus a sequence guard on agent broadcasts) and writes the
+valid ones, byte for byte as received, to the channel of their key; invalid ones are counted per
+key kind and reason and dropped. Presence changes of liveliness tokens (``alive/agent/<id>``,
+``alive/sim``, ``alive/recorder``) are written as ``Event`` messages on ``flockz/<swarm>/events``.
+When it stops (``stop_event``, or SIGINT/SIGTERM when run as a module) it writes a final metadata
+record ``flockz.recorder`` with counts per topic, rejections, lost agents and notes, then closes
+the file. See :mod:`flockz.mcaplog` for the layout and the crash-safety flushes.
+
+Zenoh delivers samples on its own threads; they are queued and written by one thread, so the
+log is in arrival order and the writer needs no locking against itself.
+
+Run as ``python -m flockz.recorder --out run.mcap --swarm S --connect tcp/127.0.0.1:7447``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import signal
+import sys
+import threading
+import time
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any, NamedTuple
+
+import zenoh
+
+from flockz import keys, mcaplog, transport, wire
+
+RECORDER_METADATA = "flockz.recorder"
+_ROLES = {keys.ALIVE_AGENT: "agent", keys.ALIVE_SIM: "sim", keys.ALIVE_RECORDER: "recorder"}
+
+
+class _Item(NamedTuple):
+    liveliness: bool
+    key: str
+    kind: zenoh.SampleKind
+    payload: bytes
+    recv_ns: int
+    sent_ns: int | None
+
+
+@dataclass
+class RecorderStats:
+    """What a recording held, also written as the ``flockz.recorder`` metadata record."""
+
+    topics: dict[str, int] = field(default_factory=dict)
+    rejections: dict[str, dict[str, int]] = field(default_factory=dict)
+    events: int = 0
+    lost_agents: list[int] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def messages(self) -> int:
+        """Messages written, events included."""
+        return sum(self.topics.values())
+
+    def as_metadata(self) -> dict[str, Any]:
+        """The record's values (non-strings become JSON in the file)."""
+        return {
+            "messages": str(self.messages),
+            "topics": self.topics,
+            "rejected": str(sum(sum(r.values()) for r in self.rejections.values())),
+            "rejections": self.rejections,
+            "events": str(self.events),
+            "lost_agents": self.lost_agents,
+            "notes": self.notes,
+        }
+
+
+class _Recording:
+    """The per-sample logic, separate from the session so that it runs on one thread."""
+
+    def __init__(
+        self, logger: mcaplog.McapLogger, swarm: str, n_agents: int | None, n_intruders: int | None
+    ) -> None:
+        self.logger = logger
+        self.swarm = swarm
+        self.n_agents = n_agents
+        self.n_intruders = n_intruders
+        self.rejections = wire.Rejections()
+        self.seq_guard = wire.Deduper()
+        self.events = 0
+        self.alive_agents: set[int] = set()
+        self.lost_agents: set[int] = set()
+        self.notes: list[str] = []
+        self._events_key = keys.events_key(swarm)
+
+    def handle(self, item: _Item) -> None:
+        if item.liveliness:
+            self._presence(item)
+        else:
+            self._data(item)
+
+    def _data(self, item: _Item) -> None:
+        kind = _kind_label(item.key)
+        if item.kind != zenoh.SampleKind.PUT:
+            self.rejections.add(kind, "delete")
+            return
+        try:
+            parsed, msg = wire.decode_on_key(
+                item.key, item.payload, n_agents=self.n_agents, n_intruders=self.n_intruders
+            )
+            if parsed.kind == keys.EVENTS:
+                # The events topic is the recorder's own account of presence, not a bus topic.
+                raise wire.WireError("reserved", "events are written by the recorder")
+            if parsed.kind == keys.STATE:
+                self.seq_guard.check(msg["id"], msg["seq"])
+        except wire.WireError as exc:
+            self.rejections.add(kind, exc.reason)
+            return
+        self.logger.log_bytes(
+            item.key,
+            item.payload,
+            item.recv_ns,
+            item.sent_ns if item.sent_ns is not None else item.recv_ns,
+            keys.MESSAGE_TYPE[parsed.kind],
+        )
+
+    def _presence(self, item: _Item) -> None:
+        try:
+            parsed = keys.parse_key(item.key)
+        except keys.KeyExprError:
+            parsed = None
+        if parsed is None or parsed.kind not in _ROLES:
+            self.rejections.add("alive", "bad_key")
+            return
+        role = _ROLES[parsed.kind]
+        if parsed.id is not None and self.n_agents is not None and parsed.id >= self.n_agents:
+            self.rejections.add("alive", "range")
+            return
+        alive = item.kind == zenoh.SampleKind.PUT
+        if parsed.id is not None:
+            if alive:
+                self.alive_agents.add(parsed.id)
+            else:
+                self.alive_agents.discard(parsed.id)
+                self.lost_agents.add(parsed.id)
+        if not alive:
+            who = f"agent {parsed.id}" if parsed.id is not None else role
+            self.notes.append(f"{who} lost (token {item.key} went away at {item.recv_ns} ns)")
+        event = {
+            "v": wire.VERSION,
+            "kind": "alive" if alive else "lost",
+            "role": role,
+            "id": parsed.id,
+            "key": item.key,
+            "wall_ns": item.recv_ns,
+        }
+        self.logger.log(self._events_key, event, item.recv_ns, item.recv_ns, "Event")
+        self.events += 1
+
+    def stats(self) -> RecorderStats:
+        return RecorderStats(
+            topics=dict(self.logger.counts),
+            rejections=self.rejections.as_dict(),
+            events=self.events,
+            lost_agents=sorted(self.lost_agents),
+            notes=list(self.notes),
+        )
+
+
+def _kind_label(key: str) -> str:
+    try:
+        return keys.parse_key(key).kind
+    except keys.KeyExprError:
+        return "unknown"
+
+
+def run_recorder(
+    out_path: str | Path,
+    swarm: str,
+    *,
+    mode: transport.Mode | None = None,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    config_file: str | Path | None = None,
+    stop_event: threading.Event,
+    metadata: Mapping[str, Any] | None = None,
+    attachments: Mapping[str, bytes] | None = None,
+    n_agents: int | None = None,
+    n_intruders: int | None = None,
+    ready_event: threading.Event | None = None,
+    flush_interval: float = mcaplog.DEFAULT_FLUSH_INTERVAL,
+) -> RecorderStats:
+    """Record swarm ``swarm`` to ``out_path`` until ``stop_event`` is set.
+
+    ``metadata`` is the ``flockz.run`` record (default :func:`flockz.mcaplog.run_metadata`);
+    ``attachments`` typically ``{"scenario.toml": bytes}``. ``n_agents`` / ``n_intruders``, when
+    given, make out-of-range ids invalid. ``ready_event`` is set once the subscriptions and the
+    recorder's own liveliness token are declared. The file is complete (summary, footer, the
+    ``flockz.recorder`` record) when this returns, also if it returns by an exception.
+    """
+    keys.check_swarm(swarm)
+    if mode is None and config_file is None:
+        mode = "client" if connect else "peer"
+    items: queue.SimpleQueue[_Item] = queue.SimpleQueue()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        items.put(
+            _Item(
+                False,
+                str(sample.key_expr),
+                sample.kind,
+                transport.payload_bytes(sample),
+                time.time_ns(),
+                transport.sample_time_ns(sample),
+            )
+        )
+
+    def on_presence(sample: zenoh.Sample) -> None:
+        items.put(_Item(True, str(sample.key_expr), sample.kind, b"", time.time_ns(), None))
+
+    session = transport.open_session(mode, connect, listen, config_file)
+    try:
+        logger = mcaplog.McapLogger(
+            out_path,
+            metadata if metadata is not None else mcaplog.run_metadata(swarm),
+            attachments,
+            flush_interval=flush_interval,
+        )
+        recording = _Recording(logger, swarm, n_agents, n_intruders)
+        try:
+            data_sub = transport.declare_subscriber(session, keys.all_keys(swarm), on_sample)
+            alive_sub = transport.declare_liveliness_subscriber(
+                session, keys.alive_keys(swarm), on_presence, history=True
+            )
+            # Declared after the subscriptions: once the token is visible, they are declared
+            # too (a publisher should still wait for its match before relying on it).
+            token = transport.declare_token(session, keys.alive_recorder_key(swarm))
+            if ready_event is not None:
+                ready_event.set()
+            while not stop_event.is_set():
+                try:
+                    item = items.get(timeout=0.1)
+                except queue.Empty:
+                    logger.maybe_flush()
+                    continue
+                recording.handle(item)
+                logger.maybe_flush()
+            data_sub.undeclare()
+            alive_sub.undeclare()
+            # What Zenoh handed over before the undeclare is still queued: keep it.
+            while True:
+                try:
+                    recording.handle(items.get_nowait())
+                except queue.Empty:
+                    break
+            token.undeclare()
+        except BaseException as exc:
+            recording.notes.append(f"recorder stopped by {type(exc).__name__}: {exc}"[:300])
+            raise
+        finally:
+            stats = recording.stats()
+            logger.add_metadata(RECORDER_METADATA, stats.as_metadata())
+            logger.close()
+    finally:
+        session.close()
+    return stats
+
+
+def _scenario_attachment(path: str | None) -> tuple[str | None, dict[str, bytes]]:
+    if path is None:
+        return None, {}
+    data = Path(path).read_bytes()
+    name = Path(path).stem
+    try:
+        parsed = tomllib.loads(data.decode("utf-8"))
+        if isinstance(parsed.get("name"), str):
+            name = parsed["name"]
+    except (ValueError, UnicodeDecodeError):
+        pass  # the file is attached as it is; naming it is a courtesy
+    return name, {mcaplog.SCENARIO_ATTACHMENT: data}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: record until SIGINT or SIGTERM, then write the summary and exit 0."""
+    parser = argparse.ArgumentParser(prog="python -m flockz.recorder", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", required=True, help="MCAP file to write")
+    parser.add_argument("--swarm", required=True, help="swarm name (keys flockz/<swarm>/**)")
+    parser.add_argument("--scenario", default=None, help="scenario TOML to attach")
+    parser.add_argument("--seed", type=int, default=None, help="seed, for the run metadata")
+    parser.add_argument("--n-agents", type=int, default=None, help="swarm size (checks ids)")
+    parser.add_argument("--n-intruders", type=int, default=None, help="intruder count")
+    transport.add_session_args(parser)
+    args = parser.parse_args(argv)
+
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    scenario_name, attachments = _scenario_attachment(args.scenario)
+    ready = threading.Event()
+
+    def announce() -> None:
+        # Tells a person at the terminal when recording has begun; tests watch the token.
+        if ready.wait():
+            print(
+                f"flockz.recorder: recording {keys.all_keys(args.swarm)} to {args.out}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    threading.Thread(target=announce, daemon=True).start()
+    stats = run_recorder(
+        args.out,
+        args.swarm,
+        **transport.session_kwargs(args),
+        stop_event=stop,
+        metadata=mcaplog.run_metadata(args.swarm, scenario_name, args.seed),
+        attachments=attachments,
+        n_agents=args.n_agents,
+        n_intruders=args.n_intruders,
+        ready_event=ready,
+    )
+    rejected = sum(sum(r.values()) for r in stats.rejections.values())
+    print(f"flockz.recorder: {stats.messages} messages to {args.out}, {rejected} rejected", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,269 @@
+"""Zenoh sessions for the distributed runtime (zenoh-python 1.x).
+
+Opening sessions, the embedded router of the one-command local swarm (``flockz up``), and thin
+helpers to declare publishers, subscribers and liveliness tokens, so that every process configures
+Zenoh the same way. Facts this relies on (checked against zenoh-python 1.10):
+
+- ``zenoh.Config()`` then ``insert_json5(path, json5_text)``: ``"mode"``,
+  ``"connect/endpoints"``, ``"listen/endpoints"``, ``"scouting/multicast/enabled"``,
+  ``"timestamping/enabled"``; ``zenoh.Config.from_file(path)`` loads a deploy/ config.
+- Multicast scouting is on by default in Zenoh; here it is off unless asked for, so that test
+  sessions on one machine never discover each other (or a real swarm) by accident.
+- Timestamping is on here for every mode, so each sample carries the *sender's* HLC stamp
+  (``sample.timestamp.get_time_as_ntp64().as_nanos()``, ns since the Unix epoch); without it a
+  client's samples are stamped by the first router instead.
+- Payloads arrive as ``zenoh.ZBytes``; ``.to_bytes()`` gives ``bytes``.
+- Liveliness: ``session.liveliness().declare_token(key)``; a liveliness subscriber with
+  ``history=True`` also reports the tokens already alive; a token's loss (undeclared, or its
+  session closed) arrives as a ``SampleKind.DELETE`` sample.
+- Lifetimes: dropping the last reference to a ``LivelinessToken`` undeclares it, so keep it
+  referenced; a subscriber declared with a Python callback keeps
+  running when its object is dropped, until undeclared or its session closes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal
+
+import zenoh
+
+Mode = Literal["peer", "client", "router"]
+SampleCallback = Callable[[zenoh.Sample], Any]
+
+_MODES: frozenset[str] = frozenset({"peer", "client", "router"})
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` that was free a moment ago (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+def make_config(
+    mode: Mode | None = None,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    config_file: str | Path | None = None,
+    *,
+    multicast_scouting: bool | None = None,
+    timestamping: bool = True,
+) -> zenoh.Config:
+    """Build a ``zenoh.Config``.
+
+    With ``config_file``, the file is the base and only the arguments given explicitly override
+    it (its mode and scouting are kept unless ``mode`` / ``multicast_scouting`` are passed).
+    Without it, the mode defaults to ``"peer"`` and multicast scouting to off.
+    """
+    if config_file is not None:
+        config = zenoh.Config.from_file(str(config_file))
+    else:
+        config = zenoh.Config()
+        mode = mode or "peer"
+        if multicast_scouting is None:
+            multicast_scouting = False
+    if mode is not None:
+        if mode not in _MODES:
+            raise ValueError(f"mode must be one of {sorted(_MODES)}, not {mode!r}")
+        config.insert_json5("mode", json.dumps(mode))
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if multicast_scouting is not None:
+        config.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    if timestamping:
+        config.insert_json5("timestamping/enabled", "true")
+    return config
+
+
+def open_session(
+    mode: Mode | None = None,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    config_file: str | Path | None = None,
+    *,
+    multicast_scouting: bool | None = None,
+    timestamping: bool = True,
+) -> zenoh.Session:
+    """Open a Zenoh session (see :func:`make_config`); the caller closes it (or uses ``with``).
+
+    A client with nothing to connect to and scouting off fails here, rather than waiting.
+    """
+    return zenoh.open(
+        make_config(
+            mode,
+            connect,
+            listen,
+            config_file,
+            multicast_scouting=multicast_scouting,
+            timestamping=timestamping,
+        )
+    )
+
+
+class EmbeddedRouter:
+    """A router-mode session on ``tcp/<host>:<port>``, for a swarm on one machine.
+
+    The port is chosen when the router starts (a free one unless given), so that concurrent runs
+    and tests never collide. Use as a context manager; ``endpoint`` is what clients connect to.
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int | None = None, attempts: int = 5) -> None:
+        self.host = host
+        self.port: int | None = port
+        self.session: zenoh.Session | None = None
+        self._attempts = attempts if port is None else 1
+
+    @property
+    def endpoint(self) -> str:
+        """The locator clients pass to ``connect``, e.g. ``tcp/127.0.0.1:40123``."""
+        if self.port is None:
+            raise RuntimeError("router not started")
+        return f"tcp/{self.host}:{self.port}"
+
+    def start(self) -> EmbeddedRouter:
+        """Open the router session; retried on another port if the chosen one was taken."""
+        last_error: Exception | None = None
+        for _ in range(self._attempts):
+            port = self.port if self.port is not None and self._attempts == 1 else free_port(self.host)
+            try:
+                self.session = open_session(
+                    "router", listen=[f"tcp/{self.host}:{port}"], multicast_scouting=False
+                )
+            except zenoh.ZError as exc:
+                # Another process may grab the port between free_port() and the bind.
+                last_error = exc
+                time.sleep(0.05)
+                continue
+            self.port = port
+            return self
+        raise RuntimeError(f"could not start an embedded router: {last_error}")
+
+    def close(self) -> None:
+        """Close the router session (idempotent)."""
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+    def __enter__(self) -> EmbeddedRouter:
+        return self.start()
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+def declare_publisher(
+    session: zenoh.Session, key: str, *, block: bool = True, express: bool = False
+) -> zenoh.Publisher:
+    """A reliable publisher on ``key``.
+
+    ``block=True`` (congestion control BLOCK, not Zenoh's default DROP): in this system the link
+    model decides which messages are lost, so the transport must not drop any under load.
+    """
+    return session.declare_publisher(
+        key,
+        congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+        reliability=zenoh.Reliability.RELIABLE,
+        express=express,
+    )
+
+
+def declare_subscriber(session: zenoh.Session, key: str, callback: SampleCallback) -> zenoh.Subscriber[None]:
+    """A subscriber calling ``callback(sample)`` from Zenoh's threads for each sample."""
+    return session.declare_subscriber(key, callback)
+
+
+def declare_token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
+    """Declare a liveliness token; it lives until undeclared, dropped, or its session closes.
+
+    Keep the returned object referenced: garbage-collecting it undeclares the token.
+    """
+    return session.liveliness().declare_token(key)
+
+
+def declare_liveliness_subscriber(
+    session: zenoh.Session, key: str, callback: SampleCallback, *, history: bool = True
+) -> zenoh.Subscriber[None]:
+    """Watch liveliness tokens matching ``key``: PUT when one appears, DELETE when it goes.
+
+    ``history=True`` reports the tokens already alive at declaration.
+    """
+    return session.liveliness().declare_subscriber(key, callback, history=history)
+
+
+def wait_matching(publisher: zenoh.Publisher, timeout: float) -> bool:
+    """Wait up to ``timeout`` s until some subscriber matches ``publisher``; True if one does.
+
+    A fresh session learns of remote subscribers asynchronously; publishing before that may
+    reach nobody.
+    """
+    deadline = time.monotonic() + timeout
+    while not publisher.matching_status.matching:
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def payload_bytes(sample: zenoh.Sample) -> bytes:
+    """The sample's payload as ``bytes``."""
+    return sample.payload.to_bytes()
+
+
+def sample_time_ns(sample: zenoh.Sample) -> int | None:
+    """The sample's Zenoh timestamp in ns since the Unix epoch (the sender's, see module doc)."""
+    stamp = sample.timestamp
+    if stamp is None:
+        return None
+    return int(stamp.get_time_as_ntp64().as_nanos())
+
+
+def add_session_args(parser: argparse.ArgumentParser) -> None:
+    """Add ``--mode``, ``--connect``, ``--listen``, ``--zenoh-config`` to a command line."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument(
+        "--mode",
+        choices=sorted(_MODES),
+        default=None,
+        help="session mode (default: client if --connect is given, else peer)",
+    )
+    group.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on (repeatable)"
+    )
+    group.add_argument(
+        "--zenoh-config",
+        default=None,
+        metavar="FILE",
+        help="Zenoh JSON5 config file (the options above override it)",
+    )
+
+
+def session_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """Keyword arguments for :func:`open_session` from :func:`add_session_args` options."""
+    mode = args.mode
+    if mode is None and args.zenoh_config is None:
+        mode = "client" if args.connect else "peer"
+    return {
+        "mode": mode,
+        "connect": list(args.connect),
+        "listen": list(args.listen),
+        "config_file": args.zenoh_config,
+    }

@@ -1,0 +1,459 @@
+"""Recorder and replay as real processes on loopback: nothing sent is lost, nothing invalid kept."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+import flockz.recorder
+from flockz import keys, mcaplog, replay, transport, wire
+
+SWARM = "rectest"
+N_AGENTS = 3
+TIMEOUT = 60.0  # generous: the recorder is a fresh interpreter on a small, busy machine
+
+
+def wait_for(condition: Callable[[], bool], timeout: float = TIMEOUT) -> bool:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+def subprocess_env() -> dict[str, str]:
+    # The child must import this same flockz, wherever it is on the test's path.
+    package_root = str(Path(flockz.recorder.__file__).absolute().parents[1])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
+    return env
+
+
+def _child_imports_flockz() -> str | None:
+    """None if ``python -m flockz.…`` can run here, else why not (the native core not built)."""
+    probe = subprocess.run(
+        [sys.executable, "-c", "import flockz"],
+        env=subprocess_env(),
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+        check=False,
+    )
+    if probe.returncode == 0:
+        return None
+    lines = probe.stderr.strip().splitlines()
+    return lines[-1] if lines else f"exit code {probe.returncode}"
+
+
+_CHILD_PROBLEM = _child_imports_flockz()
+if _CHILD_PROBLEM is not None and os.environ.get("CI"):
+    raise RuntimeError(f"python -m flockz.recorder cannot run: {_CHILD_PROBLEM}")
+needs_child = pytest.mark.skipif(
+    _CHILD_PROBLEM is not None, reason=f"flockz not importable in a child process: {_CHILD_PROBLEM}"
+)
+
+
+@dataclass
+class Recording:
+    path: Path
+    sent: list[tuple[str, bytes]]  # valid messages, in sending order
+    returncode: int
+    stderr: str
+
+
+def known_messages() -> list[tuple[str, bytes]]:
+    """Valid messages of every bus type, as (key, payload)."""
+    out: list[tuple[str, bytes]] = []
+    for tick in range(20):
+        t = tick * 0.5
+        out.append(
+            (keys.clock_key(SWARM), wire.encode("Clock", {**wire.example("Clock"), "tick": tick, "t": t}))
+        )
+        for ident in range(N_AGENTS):
+            tel = {
+                **wire.example("Telemetry"),
+                "id": ident,
+                "tick": tick,
+                "t": t,
+                "pos": [ident / 3, tick * 0.1, 10.0],
+            }
+            out.append((keys.telemetry_key(SWARM, ident), wire.encode("Telemetry", tel)))
+            state = {**wire.example("State"), "id": ident, "seq": tick, "tick": tick, "t": t}
+            out.append((keys.state_key(SWARM, ident), wire.encode("State", state)))
+            cmd = {**wire.example("Command"), "id": ident, "tick": tick, "t": t}
+            out.append((keys.cmd_key(SWARM, ident), wire.encode("Command", cmd)))
+        diag = {
+            **wire.example("Diag"),
+            "id": 1,
+            "tick": tick,
+            "t": t,
+            "neighbours": [0, 2],
+            "links": {"0": {"delivered": tick, "dropped": 0, "late": 0}},
+        }
+        out.append((keys.diag_key(SWARM, 1), wire.encode("Diag", diag)))
+        out.append(
+            (
+                keys.intruder_key(SWARM, 0),
+                wire.encode("Intruder", {**wire.example("Intruder"), "tick": tick, "t": t}),
+            )
+        )
+        status = {**wire.example("SimStatus"), "tick": tick, "t": t, "alive": [0, 1, 2]}
+        out.append((keys.sim_status_key(SWARM), wire.encode("SimStatus", status)))
+    out.append((keys.params_key(SWARM), wire.encode("Params", wire.example("Params"))))
+    return out
+
+
+def invalid_messages() -> list[tuple[str, bytes, str, str]]:
+    """(key, payload, kind counted under, reason) of messages the recorder must drop."""
+    state0 = {**wire.example("State"), "id": 0, "seq": 5}
+    nan_clock = json.dumps({**wire.example("Clock"), "dt_c": "x"}).replace('"x"', "NaN")
+    return [
+        (keys.state_key(SWARM, 0), b"not json", "state", "json"),
+        (keys.state_key(SWARM, 1), wire.encode("State", state0), "state", "id_mismatch"),
+        (keys.state_key(SWARM, 0), wire.encode("State", state0), "state", "replayed_seq"),
+        (
+            keys.telemetry_key(SWARM, 7),
+            wire.encode("Telemetry", {**wire.example("Telemetry"), "id": 7}),
+            "telemetry",
+            "range",
+        ),
+        (keys.clock_key(SWARM), nan_clock.encode(), "clock", "non_finite"),
+        (keys.cmd_key(SWARM, 2), b'{"v":1}', "cmd", "missing_field"),
+        (f"flockz/{SWARM}/nonsense/topic", b"{}", "unknown", "bad_key"),
+        (
+            keys.events_key(SWARM),
+            wire.encode("Event", {**wire.example("Event"), "id": 1}),
+            "events",
+            "reserved",
+        ),
+    ]
+
+
+@pytest.fixture(scope="module")
+def router() -> Iterator[transport.EmbeddedRouter]:
+    with transport.EmbeddedRouter() as r:
+        yield r
+
+
+@pytest.fixture(scope="module")
+def recording(
+    router: transport.EmbeddedRouter, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Recording]:
+    tmp = tmp_path_factory.mktemp("recorder")
+    out = tmp / "run.mcap"
+    scenario = tmp / "demo.toml"
+    scenario.write_text('name = "demo"\n[swarm]\nn = 3\n')
+    stderr_path = tmp / "recorder.stderr"
+    valid = known_messages()
+    with open(stderr_path, "wb") as stderr:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "flockz.recorder",
+                "--out",
+                str(out),
+                "--swarm",
+                SWARM,
+                "--connect",
+                router.endpoint,
+                "--n-agents",
+                str(N_AGENTS),
+                "--seed",
+                "42",
+                "--scenario",
+                str(scenario),
+            ],
+            env=subprocess_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=stderr,
+        )
+    try:
+        session = transport.open_session("client", connect=[router.endpoint])
+        try:
+            recorder_alive: list[zenoh.SampleKind] = []
+            transport.declare_liveliness_subscriber(
+                session, keys.alive_recorder_key(SWARM), lambda s: recorder_alive.append(s.kind)
+            )
+            assert wait_for(lambda: bool(recorder_alive) or proc.poll() is not None), "recorder never came up"
+            assert proc.poll() is None, stderr_path.read_text()
+
+            publishers: dict[str, zenoh.Publisher] = {}
+
+            def put(key: str, data: bytes) -> None:
+                if key not in publishers:
+                    publishers[key] = transport.declare_publisher(session, key)
+                    assert transport.wait_matching(publishers[key], TIMEOUT)
+                publishers[key].put(data)
+
+            for key, data in valid:
+                put(key, data)
+            for key, data, _, _ in invalid_messages():
+                put(key, data)
+            token = transport.declare_token(session, keys.alive_agent_key(SWARM, 2))
+            # The token must be seen alive before it goes, for the recorder to log both.
+            seen_alive: list[zenoh.SampleKind] = []
+            transport.declare_liveliness_subscriber(
+                session, keys.alive_agent_key(SWARM, 2), lambda s: seen_alive.append(s.kind)
+            )
+            assert wait_for(lambda: zenoh.SampleKind.PUT in seen_alive)
+            token.undeclare()
+            assert wait_for(lambda: zenoh.SampleKind.DELETE in seen_alive)
+
+            # Everything is on disk once the recorder's timed flush has run: watch the file.
+            expected_count = len(valid) + 3  # + events: recorder alive, agent 2 alive and lost
+
+            def all_on_disk() -> bool:
+                return out.exists() and mcaplog.summarize_log(out).message_count >= expected_count
+
+            assert wait_for(all_on_disk), mcaplog.summarize_log(out)
+            for publisher in publishers.values():
+                publisher.undeclare()
+        finally:
+            session.close()
+        proc.send_signal(signal.SIGINT)
+        returncode = proc.wait(TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    yield Recording(out, valid, returncode, stderr_path.read_text())
+
+
+@needs_child
+def test_recorder_stops_cleanly_on_sigint(recording: Recording) -> None:
+    assert recording.returncode == 0, recording.stderr
+    summary = mcaplog.summarize_log(recording.path)
+    assert not summary.truncated and summary.error is None
+
+
+@needs_child
+def test_recorded_file_holds_exactly_what_was_sent(recording: Recording) -> None:
+    with open(recording.path, "rb") as stream:
+        data_messages = [
+            (channel.topic, bytes(message.data), message.log_time, message.publish_time)
+            for _, channel, message in make_reader(stream).iter_messages(log_time_order=False)
+            if channel.topic != keys.events_key(SWARM)
+        ]
+    assert [(topic, data) for topic, data, _, _ in data_messages] == recording.sent
+    assert all(log_time > 0 and publish_time > 0 for _, _, log_time, publish_time in data_messages)
+
+
+@needs_child
+def test_invalid_messages_are_counted_not_recorded(recording: Recording) -> None:
+    meta = mcaplog.summarize_log(recording.path).metadata["flockz.recorder"]
+    expected: dict[str, dict[str, int]] = {}
+    for _, _, kind, reason in invalid_messages():
+        per_kind = expected.setdefault(kind, {})
+        per_kind[reason] = per_kind.get(reason, 0) + 1
+    assert json.loads(meta["rejections"]) == expected
+    assert int(meta["rejected"]) == len(invalid_messages())
+    topics = json.loads(meta["topics"])
+    assert sum(n for t, n in topics.items() if t != keys.events_key(SWARM)) == len(recording.sent)
+
+
+@needs_child
+def test_presence_changes_are_recorded_as_events(recording: Recording) -> None:
+    events = [m for t, _, _, m in mcaplog.read_log(recording.path) if t == keys.events_key(SWARM)]
+    seen = [(e["kind"], e["role"], e["id"]) for e in events]
+    assert ("alive", "recorder", None) in seen
+    assert seen.index(("alive", "agent", 2)) < seen.index(("lost", "agent", 2))
+    meta = mcaplog.summarize_log(recording.path).metadata["flockz.recorder"]
+    assert json.loads(meta["lost_agents"]) == [2]
+    assert any("agent 2 lost" in note for note in json.loads(meta["notes"]))
+
+
+@needs_child
+def test_run_metadata_and_scenario_attachment(recording: Recording) -> None:
+    summary = mcaplog.summarize_log(recording.path)
+    run = summary.metadata["flockz.run"]
+    assert (run["swarm"], run["scenario"], run["seed"]) == (SWARM, "demo", "42")
+    assert mcaplog.read_attachment(recording.path, "scenario.toml") == (b'name = "demo"\n[swarm]\nn = 3\n')
+
+
+@contextlib.contextmanager
+def collector(router: transport.EmbeddedRouter) -> Iterator[list[tuple[str, bytes]]]:
+    """A list that fills with the (key, payload) of every sample on the swarm's keys."""
+    received: list[tuple[str, bytes]] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with lock:
+            received.append((str(sample.key_expr), transport.payload_bytes(sample)))
+
+    session = transport.open_session("client", connect=[router.endpoint])
+    try:
+        transport.declare_subscriber(session, keys.all_keys(SWARM), on_sample)
+        yield received
+    finally:
+        session.close()
+
+
+@needs_child
+@pytest.mark.parametrize("rate", [0.0, math.inf, 50.0])
+def test_replay_republishes_every_message_in_order(
+    recording: Recording, router: transport.EmbeddedRouter, rate: float
+) -> None:
+    expected = recording.sent
+    with collector(router) as received:
+        count = replay.replay(
+            recording.path, rate, mode="client", connect=[router.endpoint], wait_matching=TIMEOUT
+        )
+        assert wait_for(lambda: len(received) >= len(expected))
+    assert count == len(expected)
+    assert received == expected
+
+
+@needs_child
+def test_replay_can_include_the_events_topic(recording: Recording, router: transport.EmbeddedRouter) -> None:
+    with collector(router) as received:
+        count = replay.replay(
+            recording.path,
+            0,
+            mode="client",
+            connect=[router.endpoint],
+            wait_matching=TIMEOUT,
+            include_events=True,
+            topics={keys.events_key(SWARM)},
+        )
+        assert wait_for(lambda: len(received) >= count)
+    assert count >= 3
+    assert {key for key, _ in received} == {keys.events_key(SWARM)}
+
+
+def test_replay_refuses_a_negative_rate(tmp_path: Path) -> None:
+    with pytest.raises(ValueError):
+        replay.replay(tmp_path / "never-opened.mcap", -1.0)
+
+
+@needs_child
+def test_replay_runs_as_a_module(recording: Recording, router: transport.EmbeddedRouter) -> None:
+    expected = recording.sent
+    with collector(router) as received:
+        result = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "flockz.replay",
+                str(recording.path),
+                "--rate",
+                "0",
+                "--connect",
+                router.endpoint,
+                "--wait-matching",
+                str(TIMEOUT),
+            ],
+            env=subprocess_env(),
+            capture_output=True,
+            text=True,
+            timeout=TIMEOUT * 2,
+            check=False,
+        )
+        assert result.returncode == 0, result.stderr
+        assert wait_for(lambda: len(received) >= len(expected))
+    assert received == expected
+
+
+@needs_child
+def test_recorder_writes_its_summary_on_sigterm_too(router: transport.EmbeddedRouter, tmp_path: Path) -> None:
+    out = tmp_path / "term.mcap"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "flockz.recorder",
+            "--out",
+            str(out),
+            "--swarm",
+            "termtest",
+            "--connect",
+            router.endpoint,
+        ],
+        env=subprocess_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        session = transport.open_session("client", connect=[router.endpoint])
+        try:
+            alive: list[zenoh.SampleKind] = []
+            transport.declare_liveliness_subscriber(
+                session, keys.alive_recorder_key("termtest"), lambda s: alive.append(s.kind)
+            )
+            assert wait_for(lambda: bool(alive) or proc.poll() is not None)
+        finally:
+            session.close()
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, stderr
+    summary = mcaplog.summarize_log(out)
+    assert not summary.truncated
+    assert "flockz.recorder" in summary.metadata
+
+
+def test_run_recorder_in_a_thread_stops_on_its_event(
+    router: transport.EmbeddedRouter, tmp_path: Path
+) -> None:
+    out = tmp_path / "thread.mcap"
+    stop = threading.Event()
+    ready = threading.Event()
+    results: list[flockz.recorder.RecorderStats] = []
+    errors: list[BaseException] = []
+
+    def target() -> None:
+        try:
+            results.append(
+                flockz.recorder.run_recorder(
+                    out,
+                    "threadtest",
+                    connect=[router.endpoint],
+                    stop_event=stop,
+                    ready_event=ready,
+                    n_agents=2,
+                )
+            )
+        except BaseException as exc:  # surfaced by the assertion below
+            errors.append(exc)
+
+    thread = threading.Thread(target=target)
+    thread.start()
+    try:
+        assert ready.wait(TIMEOUT)
+        session = transport.open_session("client", connect=[router.endpoint])
+        try:
+            pub = transport.declare_publisher(session, keys.state_key("threadtest", 1))
+            assert transport.wait_matching(pub, TIMEOUT)
+            for seq in (1, 2, 2, 3):  # the second 2 is a replay
+                msg = {**wire.example("State"), "id": 1, "seq": seq}
+                pub.put(wire.encode("State", msg))
+            assert wait_for(
+                lambda: mcaplog.summarize_log(out).topics.get(keys.state_key("threadtest", 1), 0) >= 3
+            )
+        finally:
+            session.close()
+    finally:
+        stop.set()
+        thread.join(TIMEOUT)
+    assert not errors and not thread.is_alive()
+    stats = results[0]
+    assert stats.topics[keys.state_key("threadtest", 1)] == 3
+    assert stats.rejections == {"state": {"replayed_seq": 1}}
