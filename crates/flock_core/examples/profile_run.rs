@@ -1,13 +1,52 @@
-//! A fixed workload for profilers (`perf record`, `valgrind --tool=callgrind`): the bench's
-//! N = 10, 20 Hz, no-arena run, without Python in the picture.
+//! Fixed workloads for profilers (`perf record`, `valgrind --tool=callgrind`), without Python:
+//! `profile_run bench` (N = 10, 20 Hz, no arena), `profile_run paper` (paper-sim, 2 Hz control,
+//! 20 Hz physics, arena), `profile_run range` (N = 1000 at R_comm = 5 m).
 
 use flock_core::{simulate, Params, RunOptions, Scenario};
 
 fn main() {
-    let p = Params { arena: false, dt_c: 0.05, h: 0.05, t_share: 0.05, ..Params::default() };
-    let sc = Scenario::steady(10, 2000.0, p);
+    let which = std::env::args().nth(1).unwrap_or_else(|| "bench".into());
+    let (n, duration, p) = match which.as_str() {
+        "paper" => (10, 3000.0, Params::default()),
+        "range" => (
+            1000,
+            10.0,
+            Params {
+                arena: false,
+                dt_c: 0.05,
+                h: 0.05,
+                t_share: 0.05,
+                r_comm: Some(5.0),
+                r_init: 38.0,
+                ..Params::default()
+            },
+        ),
+        _ => (
+            10,
+            2000.0,
+            Params {
+                arena: false,
+                dt_c: 0.05,
+                h: 0.05,
+                t_share: 0.05,
+                ..Params::default()
+            },
+        ),
+    };
+    let ticks = (duration / p.dt_c).round();
+    let sc = Scenario::steady(n, duration, p);
     let start = std::time::Instant::now();
-    let run = simulate(&sc, 1, RunOptions { states: false, metrics: false, full_links: false }).expect("valid scenario");
+    let opts = RunOptions {
+        states: false,
+        metrics: false,
+        full_links: false,
+    };
+    let run = simulate(&sc, 1, opts).expect("valid scenario");
     let dt = start.elapsed().as_secs_f64();
-    println!("mean P {:.3}; {:.3e} agent-steps/s", run.summary.mean_p, 10.0 * 40000.0 / dt);
+    println!(
+        "{which}: mean P {:.3}; {:.3e} agent-ticks/s; {:.1} ms per 300 s",
+        run.summary.mean_p,
+        n as f64 * ticks / dt,
+        dt * 1e3 * 300.0 / duration
+    );
 }

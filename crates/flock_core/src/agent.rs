@@ -25,13 +25,19 @@ pub struct AgentBrain {
 
 impl AgentBrain {
     pub fn new(id: u32, seed: u64) -> Self {
-        AgentBrain { id, seed, receiver: Receiver::new(id, seed), top: TopK::new(2), peers: Vec::new() }
+        AgentBrain {
+            id,
+            seed,
+            receiver: Receiver::new(id, seed),
+            top: TopK::new(2),
+            peers: Vec::new(),
+        }
     }
 
     /// The state broadcast of this tick, if this is a broadcast tick (every `T_share`).
     pub fn broadcast(&self, tel: &Telemetry, p: &Params) -> Option<StateMsg> {
         let every = p.share_every();
-        (tel.tick % every == 0).then(|| StateMsg {
+        tel.tick.is_multiple_of(every).then(|| StateMsg {
             id: self.id,
             seq: tel.tick / every,
             tick: tel.tick,
@@ -43,7 +49,13 @@ impl AgentBrain {
     }
 
     /// A peer's broadcast reaches this agent at time `now`; `my_pos` is its own telemetry position.
-    pub fn receive(&mut self, msg: &StateMsg, my_pos: &Vector3<f64>, now: f64, p: &Params) -> Option<Fate> {
+    pub fn receive(
+        &mut self,
+        msg: &StateMsg,
+        my_pos: &Vector3<f64>,
+        now: f64,
+        p: &Params,
+    ) -> Option<Fate> {
         self.receiver.offer(msg, my_pos, now, p)
     }
 
@@ -59,7 +71,13 @@ impl AgentBrain {
     /// Decide with `peers` given directly instead of through the links: what a perfect link
     /// (no loss, no latency, unlimited range, a broadcast every tick) would have delivered.
     /// The batch engine's shortcut; `peers` may include this agent itself.
-    pub fn decide_with(&mut self, tel: &Telemetry, peers: &[Kinematics], intruders: &[Vector3<f64>], p: &Params) -> Decision {
+    pub fn decide_with(
+        &mut self,
+        tel: &Telemetry,
+        peers: &[Kinematics],
+        intruders: &[Vector3<f64>],
+        p: &Params,
+    ) -> Decision {
         let own = Kinematics::new(self.id, tel.pos, tel.vel, tel.phi_r);
         let noise = decision_noise(self.seed, self.id, tel.tick, p);
         decide(&own, peers, intruders, noise, p, &mut self.top)

@@ -23,7 +23,11 @@ pub fn wall_course(i: &Kinematics, p: &Params) -> f64 {
         return 0.0;
     }
     let rho = norm2(i.pos.x, i.pos.y);
-    let (nx, ny) = if rho > 0.0 { (i.pos.x / rho, i.pos.y / rho) } else { (1.0, 0.0) };
+    let (nx, ny) = if rho > 0.0 {
+        (i.pos.x / rho, i.pos.y / rho)
+    } else {
+        (1.0, 0.0)
+    };
     let cos_t = i.cos_phi * nx + i.sin_phi * ny;
     let sin_t = i.sin_phi * nx - i.cos_phi * ny;
     let cos_2t = 2.0 * cos_t * cos_t - 1.0;
@@ -59,7 +63,12 @@ mod tests {
     use nalgebra::Vector3;
 
     fn at(x: f64, y: f64, z: f64, phi: f64) -> Kinematics {
-        Kinematics::new(0, Vector3::new(x, y, z), Vector3::new(phi.cos(), phi.sin(), 0.0), phi)
+        Kinematics::new(
+            0,
+            Vector3::new(x, y, z),
+            Vector3::new(phi.cos(), phi.sin(), 0.0),
+            phi,
+        )
     }
 
     #[test]
@@ -71,7 +80,10 @@ mod tests {
         let w = wall_course(&i, &p);
         assert!(w > 0.5, "turns further from the normal at {w} rad/s");
         let j = at(p.r_a - 1.0, 0.0, 10.0, -theta);
-        assert!(wall_course(&j, &p) < -0.5, "mirror image turns the other way");
+        assert!(
+            wall_course(&j, &p) < -0.5,
+            "mirror image turns the other way"
+        );
     }
 
     #[test]
@@ -103,7 +115,10 @@ mod tests {
 
     #[test]
     fn test_arena_off_means_no_wall_terms() {
-        let p = Params { arena: false, ..Params::default() };
+        let p = Params {
+            arena: false,
+            ..Params::default()
+        };
         let i = at(p.r_a - 1.0, 0.0, p.z_min, 0.3);
         assert_eq!(wall_course(&i, &p), 0.0);
         assert_eq!(wall_attenuation(&i, &p), 1.0);

@@ -14,12 +14,19 @@ use crate::rng::{Draws, Purpose};
 /// Nanoseconds per pair interaction for a swarm of `n` agents where every agent considers all
 /// `n - 1` others (full knowledge, k = 2), averaged over `reps` decisions of every agent.
 pub fn pair_interaction_ns(n: usize, reps: usize, seed: u64) -> f64 {
-    let p = Params { arena: false, ..Params::default() };
+    let p = Params {
+        arena: false,
+        ..Params::default()
+    };
     let spread = (n as f64).sqrt() * 2.0;
     let agents: Vec<Kinematics> = (0..n as u32)
         .map(|i| {
             let mut d = Draws::at(seed, Purpose::Init, i, 0, 0);
-            let pos = Vector3::new(spread * d.uniform(), spread * d.uniform(), 9.0 + 2.0 * d.uniform());
+            let pos = Vector3::new(
+                spread * d.uniform(),
+                spread * d.uniform(),
+                9.0 + 2.0 * d.uniform(),
+            );
             let a = std::f64::consts::TAU * d.uniform();
             Kinematics::new(i, pos, Vector3::new(a.cos(), a.sin(), 0.0), a)
         })

@@ -12,7 +12,7 @@ use crate::interaction::pair_terms;
 use crate::intruder::{intruder_climb, intruder_course};
 use crate::navigation::{altitude_hold, course_target, vertical_smoothing};
 use crate::neighbors::{influence, Chosen, TopK};
-use crate::params::Params;
+use crate::params::{Params, Scales};
 use crate::rng::{Draws, Purpose};
 
 /// The command vector of one control tick (the paper's `(v_i, v_i^z, omega_i)`), and the
@@ -50,12 +50,17 @@ pub fn decide(
     top: &mut TopK,
 ) -> Decision {
     top.reset(p.k);
+    let s = Scales::of(p);
     for j in peers {
         if j.id == own.id {
             continue;
         }
-        let terms = pair_terms(&relative_geometry(own, j, p), p);
-        top.offer(Chosen { id: j.id, influence: influence(&terms, own.speed), terms });
+        let terms = pair_terms(&relative_geometry(own, j, &s), p, &s);
+        top.offer(Chosen {
+            id: j.id,
+            influence: influence(&terms, own.speed),
+            terms,
+        });
     }
     let (mut turn, mut dv, mut dvz) = (0.0, 0.0, 0.0);
     for c in top.chosen() {
@@ -88,12 +93,22 @@ mod tests {
     use proptest::prelude::*;
 
     fn agent(id: u32, x: f64, y: f64, z: f64, phi: f64, v: f64) -> Kinematics {
-        Kinematics::new(id, Vector3::new(x, y, z), Vector3::new(v * phi.cos(), v * phi.sin(), 0.0), phi)
+        Kinematics::new(
+            id,
+            Vector3::new(x, y, z),
+            Vector3::new(v * phi.cos(), v * phi.sin(), 0.0),
+            phi,
+        )
     }
 
     #[test]
     fn test_of_five_candidates_exactly_the_k_most_influential_are_used() {
-        let p = Params { arena: false, n_phi: 0.0, ..Params::default() };
+        let p = Params {
+            arena: false,
+            n_phi: 0.0,
+            ..Params::default()
+        };
+        let s = Scales::of(&p);
         let own = agent(0, 0.0, 0.0, 10.0, 0.0, 1.0);
         let peers = vec![
             agent(1, 3.0, 1.0, 10.0, 0.4, 1.0),
@@ -104,7 +119,15 @@ mod tests {
         ];
         let mut influences: Vec<(f64, u32)> = peers
             .iter()
-            .map(|j| (influence(&pair_terms(&relative_geometry(&own, j, &p), &p), own.speed), j.id))
+            .map(|j| {
+                (
+                    influence(
+                        &pair_terms(&relative_geometry(&own, j, &s), &p, &s),
+                        own.speed,
+                    ),
+                    j.id,
+                )
+            })
             .collect();
         influences.sort_by(|a, b| b.0.partial_cmp(&a.0).unwrap());
         let expected: Vec<u32> = influences.iter().take(p.k).map(|x| x.1).collect();
@@ -118,7 +141,7 @@ mod tests {
         let sum: f64 = peers
             .iter()
             .filter(|j| expected.contains(&j.id))
-            .map(|j| pair_terms(&relative_geometry(&own, j, &p), &p).dv)
+            .map(|j| pair_terms(&relative_geometry(&own, j, &s), &p, &s).dv)
             .sum();
         assert!((d.dv - sum).abs() < 1e-15);
 
@@ -137,9 +160,19 @@ mod tests {
     fn test_intruder_is_never_among_the_influential() {
         let p = Params::default();
         let own = agent(0, 0.0, 0.0, 10.0, 0.0, 1.0);
-        let peers = vec![agent(1, 20.0, 0.0, 10.0, 0.0, 1.0), agent(2, -20.0, 0.0, 10.0, 0.0, 1.0)];
+        let peers = vec![
+            agent(1, 20.0, 0.0, 10.0, 0.0, 1.0),
+            agent(2, -20.0, 0.0, 10.0, 0.0, 1.0),
+        ];
         let mut top = TopK::new(2);
-        decide(&own, &peers, &[Vector3::new(1.0, 0.5, 10.0)], [0.0; 3], &p, &mut top);
+        decide(
+            &own,
+            &peers,
+            &[Vector3::new(1.0, 0.5, 10.0)],
+            [0.0; 3],
+            &p,
+            &mut top,
+        );
         let ids: Vec<u32> = top.chosen().iter().map(|c| c.id).collect();
         assert_eq!(ids.len(), 2);
         assert!(ids.contains(&1) && ids.contains(&2));
@@ -147,7 +180,11 @@ mod tests {
 
     #[test]
     fn test_commands_are_clamped() {
-        let p = Params { g_att: 50.0, g_acc: 50.0, ..Params::default() };
+        let p = Params {
+            g_att: 50.0,
+            g_acc: 50.0,
+            ..Params::default()
+        };
         let own = agent(0, 0.0, 0.0, 10.0, 0.0, 1.0);
         let far = agent(1, 30.0, 30.0, 14.0, 0.0, 1.0);
         let d = decide(&own, &[far], &[], [0.0; 3], &p, &mut TopK::new(2));
@@ -160,7 +197,11 @@ mod tests {
     }
 
     fn kinematics(id: u32) -> impl Strategy<Value = Kinematics> {
-        (finite_vec(1e6), prop_oneof![finite_vec(1e3), Just(Vector3::zeros())], -10.0..10.0f64)
+        (
+            finite_vec(1e6),
+            prop_oneof![finite_vec(1e3), Just(Vector3::zeros())],
+            -10.0..10.0f64,
+        )
             .prop_map(move |(pos, vel, phi_r)| Kinematics::new(id, pos, vel, phi_r))
     }
 

@@ -57,12 +57,53 @@ impl StepConstants {
     }
 }
 
+/// `(cos, sin)` of the course reference at the middle of successive physics steps of one control
+/// tick. Within a tick `phi_r` turns at the constant commanded rate, so each step's mid-course is
+/// the previous one rotated by `omega h`: one complex multiplication instead of a `sin_cos` per
+/// step (rounding differences stay near 1e-16 over a tick).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MidCourse {
+    cos: f64,
+    sin: f64,
+    cos_step: f64,
+    sin_step: f64,
+}
+
+impl MidCourse {
+    /// The mid-course of the first step of a tick starting at `phi_r`, turning at `omega`.
+    pub fn new(phi_r: f64, omega: f64, h: f64) -> Self {
+        let (sin, cos) = (phi_r + 0.5 * omega * h).sin_cos();
+        let (sin_step, cos_step) = (omega * h).sin_cos();
+        MidCourse {
+            cos,
+            sin,
+            cos_step,
+            sin_step,
+        }
+    }
+
+    /// Move on to the next step.
+    #[inline]
+    pub fn advance(&mut self) {
+        let cos = self.cos * self.cos_step - self.sin * self.sin_step;
+        self.sin = self.sin * self.cos_step + self.cos * self.sin_step;
+        self.cos = cos;
+    }
+}
+
 /// One exact step of `tau v' + v = v_cmd` over `h`, with `v_cmd` taken at the middle of the step
 /// and the course reference advanced exactly:
 /// `v(t+h) = v_cmd + (v - v_cmd) e^{-h/tau}`, `u(t+h) = u + v_cmd h + (v - v_cmd) tau (1 - e^{-h/tau})`.
 #[inline]
 pub fn integrate_step(s: &mut VehicleState, cmd: &Decision, c: &StepConstants) {
-    let (sin_m, cos_m) = (s.phi_r + 0.5 * cmd.omega * c.h).sin_cos();
+    let mid = MidCourse::new(s.phi_r, cmd.omega, c.h);
+    integrate_step_at(s, cmd, &mid, c);
+}
+
+/// [`integrate_step`] with the mid-step course given (the world's step loop rotates it).
+#[inline]
+pub fn integrate_step_at(s: &mut VehicleState, cmd: &Decision, mid: &MidCourse, c: &StepConstants) {
+    let (sin_m, cos_m) = (mid.sin, mid.cos);
     let v_cmd = Vector3::new(cmd.v_cmd * cos_m, cmd.v_cmd * sin_m, cmd.vz_cmd);
     let gap = s.vel - v_cmd;
     s.pos += v_cmd * c.h + gap * c.lag + s.wind * c.h;
@@ -112,7 +153,12 @@ mod tests {
     fn test_exact_integrator_matches_fine_euler() {
         let p = Params::default();
         let c = StepConstants::new(&p);
-        let cmd = Decision { omega: 0.3, v_cmd: 1.4, vz_cmd: -0.2, ..Decision::default() };
+        let cmd = Decision {
+            omega: 0.3,
+            v_cmd: 1.4,
+            vz_cmd: -0.2,
+            ..Decision::default()
+        };
         let start = VehicleState {
             pos: Vector3::new(1.0, 2.0, 10.0),
             vel: Vector3::new(-0.5, 0.8, 0.3),
@@ -127,7 +173,11 @@ mod tests {
         let n = 1_000_000;
         let dt = p.h / n as f64;
         let phi_mid = start.phi_r + 0.5 * cmd.omega * p.h;
-        let v_cmd = Vector3::new(cmd.v_cmd * phi_mid.cos(), cmd.v_cmd * phi_mid.sin(), cmd.vz_cmd);
+        let v_cmd = Vector3::new(
+            cmd.v_cmd * phi_mid.cos(),
+            cmd.v_cmd * phi_mid.sin(),
+            cmd.vz_cmd,
+        );
         let (mut u, mut v) = (start.pos, start.vel);
         for _ in 0..n {
             let dv = (v_cmd - v) / p.tau;
@@ -140,11 +190,32 @@ mod tests {
     }
 
     #[test]
+    fn rotated_mid_course_stays_on_the_exact_course() {
+        let (phi, omega, h) = (2.9, 1.7, 0.05);
+        let mut mid = MidCourse::new(phi, omega, h);
+        for step in 0..100 {
+            let exact = phi + omega * h * (step as f64 + 0.5);
+            assert!((mid.cos - exact.cos()).abs() < 1e-13 && (mid.sin - exact.sin()).abs() < 1e-13);
+            mid.advance();
+        }
+    }
+
+    #[test]
     fn test_velocity_relaxes_to_command_with_time_constant_tau() {
         let p = Params::default();
         let c = StepConstants::new(&p);
-        let cmd = Decision { omega: 0.0, v_cmd: 2.0, vz_cmd: 0.0, ..Decision::default() };
-        let mut s = VehicleState { pos: Vector3::zeros(), vel: Vector3::zeros(), phi_r: 0.0, wind: Vector3::zeros() };
+        let cmd = Decision {
+            omega: 0.0,
+            v_cmd: 2.0,
+            vz_cmd: 0.0,
+            ..Decision::default()
+        };
+        let mut s = VehicleState {
+            pos: Vector3::zeros(),
+            vel: Vector3::zeros(),
+            phi_r: 0.0,
+            wind: Vector3::zeros(),
+        };
         let steps = (p.tau / p.h).round() as usize;
         for _ in 0..steps {
             integrate_step(&mut s, &cmd, &c);
@@ -155,9 +226,17 @@ mod tests {
 
     #[test]
     fn test_gusts_have_the_requested_spread() {
-        let p = Params { sigma_wind: 0.3, ..Params::default() };
+        let p = Params {
+            sigma_wind: 0.3,
+            ..Params::default()
+        };
         let c = StepConstants::new(&p);
-        let mut s = VehicleState { pos: Vector3::zeros(), vel: Vector3::zeros(), phi_r: 0.0, wind: initial_gust(1, 0, &p) };
+        let mut s = VehicleState {
+            pos: Vector3::zeros(),
+            vel: Vector3::zeros(),
+            phi_r: 0.0,
+            wind: initial_gust(1, 0, &p),
+        };
         let (mut sum2, n) = (0.0, 200_000u64);
         for step in 0..n {
             gust_step(&mut s, 1, 0, step, &c);

@@ -33,7 +33,11 @@ pub struct RunOptions {
 
 impl Default for RunOptions {
     fn default() -> Self {
-        RunOptions { states: true, metrics: true, full_links: false }
+        RunOptions {
+            states: true,
+            metrics: true,
+            full_links: false,
+        }
     }
 }
 
@@ -98,7 +102,14 @@ struct Broadcaster {
 }
 
 impl Broadcaster {
-    fn offer_all(&mut self, brains: &mut [AgentBrain], msgs: &[StateMsg], tel: &[Telemetry], now: f64, world: &World) {
+    fn offer_all(
+        &mut self,
+        brains: &mut [AgentBrain],
+        msgs: &[StateMsg],
+        tel: &[Telemetry],
+        now: f64,
+        world: &World,
+    ) {
         let p = &world.params;
         match p.r_comm {
             None => {
@@ -111,7 +122,8 @@ impl Broadcaster {
             Some(r) => {
                 let key = |u: &Vector3<f64>| ((u.x / r).floor() as i64, (u.y / r).floor() as i64);
                 self.cells.clear();
-                self.cells.extend(msgs.iter().enumerate().map(|(n, m)| (key(&m.pos), n)));
+                self.cells
+                    .extend(msgs.iter().enumerate().map(|(n, m)| (key(&m.pos), n)));
                 self.cells.sort_unstable();
                 for (brain, own) in brains.iter_mut().zip(tel) {
                     let (cx, cy) = key(&own.pos);
@@ -135,14 +147,19 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
     let k = scenario.params.k;
     let ticks = scenario.ticks();
     let mut brains: Vec<AgentBrain> = (0..n as u32).map(|i| AgentBrain::new(i, seed)).collect();
-    let mut rec = Recording { agents: n, k, ..Recording::default() };
+    let mut rec = Recording {
+        agents: n,
+        k,
+        ..Recording::default()
+    };
     let mut broadcaster = Broadcaster { cells: Vec::new() };
     let mut tel: Vec<Telemetry> = Vec::with_capacity(n);
     let mut msgs: Vec<StateMsg> = Vec::with_capacity(n);
     let mut known: Vec<Kinematics> = Vec::with_capacity(n);
     let mut cmds: Vec<Decision> = vec![Decision::default(); n];
     let mut series_p: Vec<f64> = Vec::new();
-    let (mut sum_d, mut sum_dmin, mut min_dmin, mut sum_mill, mut collisions) = (0.0, 0.0, f64::INFINITY, 0.0, 0usize);
+    let (mut sum_d, mut sum_dmin, mut min_dmin, mut sum_mill, mut collisions) =
+        (0.0, 0.0, f64::INFINITY, 0.0, 0usize);
 
     for tick in 0..=ticks {
         world.apply_schedule();
@@ -166,7 +183,7 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
             sum_mill += mill;
             collisions += (dmin < world.params.d_col) as usize;
         }
-        let recorded = tick % scenario.record_every as u64 == 0;
+        let recorded = tick.is_multiple_of(scenario.record_every as u64);
         if recorded {
             rec.t.push(now);
             if opts.metrics {
@@ -205,13 +222,21 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
         let intruders = world.intruder_positions();
         if !opts.full_links && link::is_perfect(&world.params) {
             known.clear();
-            known.extend(tel.iter().map(|t| Kinematics::new(t.id, t.pos, t.vel, t.phi_r)));
+            known.extend(
+                tel.iter()
+                    .map(|t| Kinematics::new(t.id, t.pos, t.vel, t.phi_r)),
+            );
             for ((brain, t), cmd) in brains.iter_mut().zip(&tel).zip(cmds.iter_mut()) {
                 *cmd = brain.decide_with(t, &known, &intruders, &world.params);
             }
         } else {
             msgs.clear();
-            msgs.extend(brains.iter().zip(&tel).filter_map(|(b, t)| b.broadcast(t, &world.params)));
+            msgs.extend(
+                brains
+                    .iter()
+                    .zip(&tel)
+                    .filter_map(|(b, t)| b.broadcast(t, &world.params)),
+            );
             if !msgs.is_empty() {
                 broadcaster.offer_all(&mut brains, &msgs, &tel, now, &world);
             }
@@ -222,7 +247,8 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
         if recorded && opts.states {
             for brain in &brains {
                 let chosen = brain.chosen();
-                rec.neighbours.extend((0..k).map(|c| chosen.get(c).map_or(-1, |x| x.id as i64)));
+                rec.neighbours
+                    .extend((0..k).map(|c| chosen.get(c).map_or(-1, |x| x.id as i64)));
             }
         }
         world.step(&cmds);
@@ -237,7 +263,12 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
         seed,
         samples,
         mean_p,
-        std_p: (series_p.iter().map(|x| (x - mean_p) * (x - mean_p)).sum::<f64>() / s).sqrt(),
+        std_p: (series_p
+            .iter()
+            .map(|x| (x - mean_p) * (x - mean_p))
+            .sum::<f64>()
+            / s)
+            .sqrt(),
         mean_d: sum_d / s,
         mean_dmin: sum_dmin / s,
         min_dmin,
@@ -247,7 +278,10 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
         final_g_ali: world.params.g_ali,
         final_g_att: world.params.g_att,
     };
-    Ok(Run { summary, recording: rec })
+    Ok(Run {
+        summary,
+        recording: rec,
+    })
 }
 
 /// Run many (scenario, seed) jobs in parallel on `threads` threads (all cores when `None`).
@@ -262,7 +296,9 @@ pub fn simulate_many(
     if let Some(t) = threads {
         builder = builder.num_threads(t.max(1));
     }
-    let pool = builder.build().map_err(|e| ParamError(format!("thread pool: {e}")))?;
+    let pool = builder
+        .build()
+        .map_err(|e| ParamError(format!("thread pool: {e}")))?;
     Ok(pool.install(|| {
         jobs.par_iter()
             .map(|(sc, seed)| {
@@ -305,25 +341,36 @@ mod tests {
         let again = simulate(&jobs[2].0, 2, RunOptions::default()).unwrap();
         same(&again, one[2].as_ref().unwrap());
         let other = simulate(&jobs[2].0, 3, RunOptions::default()).unwrap();
-        assert_ne!(other.recording.pos, again.recording.pos, "another seed, another run");
+        assert_ne!(
+            other.recording.pos, again.recording.pos,
+            "another seed, another run"
+        );
     }
 
     #[test]
     fn recording_has_the_documented_shapes() {
-        let sc = Scenario { record_every: 2, ..short(5, 10.0, Params::default()) };
+        let sc = Scenario {
+            record_every: 2,
+            ..short(5, 10.0, Params::default())
+        };
         let r = simulate(&sc, 1, RunOptions::default()).unwrap().recording;
         let rows = 11; // ticks 0, 2, ..., 20
         assert_eq!(r.t.len(), rows);
         assert_eq!(r.pos.len(), rows * 5 * 3);
         assert_eq!(r.neighbours.len(), rows * 5 * 2);
         assert_eq!(r.p.len(), rows);
-        assert!(r.neighbours[..(rows - 1) * 10].iter().all(|&x| (0..5).contains(&x)));
+        assert!(r.neighbours[..(rows - 1) * 10]
+            .iter()
+            .all(|&x| (0..5).contains(&x)));
     }
 
     #[test]
     fn finite_range_grid_gives_the_same_trajectories_as_all_to_all() {
         // A range larger than the swarm: the grid path and the plain path must agree exactly.
-        let mut p = Params { r_comm: Some(1e6), ..Params::default() };
+        let mut p = Params {
+            r_comm: Some(1e6),
+            ..Params::default()
+        };
         let a = simulate(&short(12, 30.0, p.clone()), 4, RunOptions::default()).unwrap();
         p.r_comm = None;
         let b = simulate(&short(12, 30.0, p), 4, RunOptions::default()).unwrap();
@@ -332,16 +379,34 @@ mod tests {
 
     #[test]
     fn perfect_link_shortcut_is_exact() {
-        let sc = Scenario { params: Params { t_skip: 0.0, ..Params::default() }, ..short(9, 40.0, Params::default()) };
+        let sc = Scenario {
+            params: Params {
+                t_skip: 0.0,
+                ..Params::default()
+            },
+            ..short(9, 40.0, Params::default())
+        };
         let fast = simulate(&sc, 5, RunOptions::default()).unwrap();
-        let full = simulate(&sc, 5, RunOptions { full_links: true, ..RunOptions::default() }).unwrap();
+        let full = simulate(
+            &sc,
+            5,
+            RunOptions {
+                full_links: true,
+                ..RunOptions::default()
+            },
+        )
+        .unwrap();
         assert_eq!(format!("{fast:?}"), format!("{full:?}"));
     }
 
     #[test]
     fn schedule_changes_gains_at_the_right_tick() {
         let mut sc = short(4, 10.0, Params::default());
-        sc.schedule.push(crate::scenario::Event { t: 5.0, param: "g_ali".into(), value: 0.05 });
+        sc.schedule.push(crate::scenario::Event {
+            t: 5.0,
+            param: "g_ali".into(),
+            value: 0.05,
+        });
         let r = simulate(&sc, 0, RunOptions::default()).unwrap().recording;
         assert_eq!(r.g_ali[9], 0.2);
         assert_eq!(r.g_ali[10], 0.05);

@@ -6,7 +6,7 @@
 
 use nalgebra::Vector3;
 
-use crate::params::Params;
+use crate::params::Scales;
 
 /// Below this horizontal speed the course is undefined and the course reference is used instead.
 pub const V_COURSE_MIN: f64 = 0.05;
@@ -58,7 +58,15 @@ impl Kinematics {
             let (s, c) = phi_r.sin_cos();
             (c, s)
         };
-        Kinematics { id, pos, vel, phi_r, speed, cos_phi, sin_phi }
+        Kinematics {
+            id,
+            pos,
+            vel,
+            phi_r,
+            speed,
+            cos_phi,
+            sin_phi,
+        }
     }
 
     /// The course angle itself.
@@ -80,25 +88,29 @@ pub struct PairGeometry {
     pub dz: f64,
 }
 
-/// The unit vector of the horizontal bearing from `from` to `to`, and the horizontal distance.
+/// The unit vector of the horizontal bearing from `from` to `to`.
 /// Coincident points get the bearing (1, 0), which is `atan2(0, 0) = 0`.
 #[inline]
-pub fn horizontal_bearing(from: &Vector3<f64>, to: &Vector3<f64>) -> (f64, f64, f64) {
+pub fn horizontal_bearing(from: &Vector3<f64>, to: &Vector3<f64>) -> (f64, f64) {
     let dx = to.x - from.x;
     let dy = to.y - from.y;
     let rho = norm2(dx, dy);
     if rho > 0.0 {
-        (dx / rho, dy / rho, rho)
+        let inv = 1.0 / rho;
+        (dx * inv, dy * inv)
     } else {
-        (1.0, 0.0, 0.0)
+        (1.0, 0.0)
     }
 }
 
 /// `cos` and `sin` of the viewing angle `psi = wrap(atan2(dy, dx) - phi_i)` of point `to` from `i`.
 #[inline]
 pub fn viewing_angle(i: &Kinematics, to: &Vector3<f64>) -> (f64, f64) {
-    let (bx, by, _) = horizontal_bearing(&i.pos, to);
-    (bx * i.cos_phi + by * i.sin_phi, by * i.cos_phi - bx * i.sin_phi)
+    let (bx, by) = horizontal_bearing(&i.pos, to);
+    (
+        bx * i.cos_phi + by * i.sin_phi,
+        by * i.cos_phi - bx * i.sin_phi,
+    )
 }
 
 /// `d_ij^c = sqrt(dx^2 + dy^2 + (dz / sigma_z)^2)` (paper eq. 17).
@@ -112,10 +124,15 @@ pub fn weighted_distance(from: &Vector3<f64>, to: &Vector3<f64>, sigma_z: f64) -
 
 /// The geometry of j relative to i.
 #[inline]
-pub fn relative_geometry(i: &Kinematics, j: &Kinematics, p: &Params) -> PairGeometry {
+pub fn relative_geometry(i: &Kinematics, j: &Kinematics, s: &Scales) -> PairGeometry {
     let (cos_psi, sin_psi) = viewing_angle(i, &j.pos);
+    let (dx, dy, dzw) = (
+        j.pos.x - i.pos.x,
+        j.pos.y - i.pos.y,
+        (j.pos.z - i.pos.z) * s.inv_sigma_z,
+    );
     PairGeometry {
-        d: weighted_distance(&i.pos, &j.pos, p.sigma_z),
+        d: (dx * dx + dy * dy + dzw * dzw).sqrt(),
         cos_psi,
         sin_psi,
         sin_dphi: j.sin_phi * i.cos_phi - j.cos_phi * i.sin_phi,
@@ -128,12 +145,17 @@ mod tests {
     use super::*;
 
     fn agent(x: f64, y: f64, z: f64, phi: f64) -> Kinematics {
-        Kinematics::new(0, Vector3::new(x, y, z), Vector3::new(phi.cos(), phi.sin(), 0.0), phi)
+        Kinematics::new(
+            0,
+            Vector3::new(x, y, z),
+            Vector3::new(phi.cos(), phi.sin(), 0.0),
+            phi,
+        )
     }
 
     #[test]
     fn angles_equal_their_atan2_definitions() {
-        let p = Params::default();
+        let p = Scales::of(&crate::params::Params::default());
         for (xi, yi, phii, xj, yj, phij) in [
             (0.0, 0.0, 0.3, 2.0, 1.0, -2.9),
             (1.0, -4.0, 3.1, -2.0, 7.0, 0.5),

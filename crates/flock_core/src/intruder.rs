@@ -53,7 +53,11 @@ pub struct IntruderPath {
 
 impl IntruderPath {
     pub fn new(start: f64, attack_angles: Vec<f64>, approaches: u64) -> Self {
-        let angles = if attack_angles.is_empty() { vec![0.0] } else { attack_angles };
+        let angles = if attack_angles.is_empty() {
+            vec![0.0]
+        } else {
+            attack_angles
+        };
         IntruderPath {
             pos: Vector3::new(f64::NAN, f64::NAN, f64::NAN),
             heading: 0.0,
@@ -77,7 +81,14 @@ impl IntruderPath {
 
     /// Advance by one physics step of length `h` ending at time `t_end`, given the swarm
     /// barycentre and mean course at the start of the step.
-    pub fn step(&mut self, t: f64, h: f64, barycentre: &Vector3<f64>, mean_course: f64, p: &Params) {
+    pub fn step(
+        &mut self,
+        t: f64,
+        h: f64,
+        barycentre: &Vector3<f64>,
+        mean_course: f64,
+        p: &Params,
+    ) {
         match self.phase {
             Phase::Done => {}
             Phase::Waiting { until } => {
@@ -113,7 +124,9 @@ impl IntruderPath {
                 let oy = self.pos.y - barycentre.y;
                 let away = ox * self.heading.cos() + oy * self.heading.sin() > 0.0;
                 if away && ox.hypot(oy) >= p.r_i {
-                    self.phase = Phase::Waiting { until: t + h + p.t_pause };
+                    self.phase = Phase::Waiting {
+                        until: t + h + p.t_pause,
+                    };
                     self.pos = Vector3::new(f64::NAN, f64::NAN, f64::NAN);
                 }
             }
@@ -141,7 +154,12 @@ mod tests {
     use super::*;
 
     fn me() -> Kinematics {
-        Kinematics::new(0, Vector3::new(0.0, 0.0, 10.0), Vector3::new(1.0, 0.0, 0.0), 0.0)
+        Kinematics::new(
+            0,
+            Vector3::new(0.0, 0.0, 10.0),
+            Vector3::new(1.0, 0.0, 0.0),
+            0.0,
+        )
     }
 
     #[test]
@@ -165,7 +183,10 @@ mod tests {
         let b = Vector3::new(0.0, 0.0, 10.0);
         path.step(0.0, 0.05, &b, 0.0, &p);
         assert!(path.active());
-        assert!((path.pos.x - p.r_i).abs() < 1e-12 && path.pos.y.abs() < 1e-12, "starts straight ahead");
+        assert!(
+            (path.pos.x - p.r_i).abs() < 1e-12 && path.pos.y.abs() < 1e-12,
+            "starts straight ahead"
+        );
         let mut t = 0.05;
         let mut closest = f64::INFINITY;
         while path.active() && t < 100.0 {

@@ -84,7 +84,14 @@ impl GilbertElliott {
 }
 
 /// The fate of `msg` on the link `msg.id -> to`, given the receiver's position at send time.
-pub fn link_fate(seed: u64, to: u32, msg: &StateMsg, receiver_pos: &Vector3<f64>, ge: &mut GilbertElliott, p: &Params) -> Fate {
+pub fn link_fate(
+    seed: u64,
+    to: u32,
+    msg: &StateMsg,
+    receiver_pos: &Vector3<f64>,
+    ge: &mut GilbertElliott,
+    p: &Params,
+) -> Fate {
     let from = msg.id;
     if let Some(r) = p.r_comm {
         if norm2(msg.pos.x - receiver_pos.x, msg.pos.y - receiver_pos.y) > r {
@@ -93,14 +100,22 @@ pub fn link_fate(seed: u64, to: u32, msg: &StateMsg, receiver_pos: &Vector3<f64>
     }
     let lost = match p.loss_model {
         LossModel::None => false,
-        LossModel::Bernoulli => p.p_loss > 0.0 && Draws::at(seed, Purpose::Loss, from, to, msg.seq).uniform() < p.p_loss,
+        LossModel::Bernoulli => {
+            p.p_loss > 0.0 && Draws::at(seed, Purpose::Loss, from, to, msg.seq).uniform() < p.p_loss
+        }
         LossModel::GilbertElliott => ge.lost(seed, from, to, msg.seq, p),
     };
     if lost {
         return Fate::Lost;
     }
-    let jitter = if p.jitter > 0.0 { p.jitter * Draws::at(seed, Purpose::Jitter, from, to, msg.seq).uniform() } else { 0.0 };
-    Fate::Delivered { at: msg.t + p.l0 + jitter }
+    let jitter = if p.jitter > 0.0 {
+        p.jitter * Draws::at(seed, Purpose::Jitter, from, to, msg.seq).uniform()
+    } else {
+        0.0
+    };
+    Fate::Delivered {
+        at: msg.t + p.l0 + jitter,
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -117,7 +132,15 @@ struct PeerSlot {
 
 impl PeerSlot {
     fn new(id: u32) -> Self {
-        PeerSlot { id, known: None, newest_seq: None, last_offered: None, pending: Vec::new(), ge: GilbertElliott::default(), counters: LinkCounters::default() }
+        PeerSlot {
+            id,
+            known: None,
+            newest_seq: None,
+            last_offered: None,
+            pending: Vec::new(),
+            ge: GilbertElliott::default(),
+            counters: LinkCounters::default(),
+        }
     }
 
     fn deliver(&mut self, at: f64, msg: StateMsg) {
@@ -131,23 +154,45 @@ impl PeerSlot {
     }
 }
 
-/// The receiving side of agent `me`: one slot per peer ever heard, sorted by id.
+/// The receiving side of agent `me`: one slot per peer currently heard of, sorted by id.
+///
+/// A slot exists from the first message that reached the radio within range until the peer is
+/// forgotten with nothing in flight; then its counters go to `retired` and the slot is dropped, so
+/// that memory stays proportional to the peers in range, not to every peer ever met. (Slots of a
+/// Gilbert-Elliott link are kept: its channel state depends on the whole sequence history.)
 #[derive(Clone, Debug)]
 pub struct Receiver {
     pub me: u32,
     pub seed: u64,
+    /// Peer ids of `slots`, in the same order: searched on their own because a slot is large and
+    /// a binary search over slots would touch a cache line per probe.
+    ids: Vec<u32>,
     slots: Vec<PeerSlot>,
+    /// Counters of links whose slots were dropped, plus out-of-range messages of peers never heard.
+    retired: LinkCounters,
 }
 
 impl Receiver {
     pub fn new(me: u32, seed: u64) -> Self {
-        Receiver { me, seed, slots: Vec::new() }
+        Receiver {
+            me,
+            seed,
+            ids: Vec::new(),
+            slots: Vec::new(),
+            retired: LinkCounters::default(),
+        }
+    }
+
+    /// Counters of links no longer tracked one by one (see the type's documentation).
+    pub fn retired_counters(&self) -> LinkCounters {
+        self.retired
     }
 
     fn slot(&mut self, id: u32) -> &mut PeerSlot {
-        let at = match self.slots.binary_search_by_key(&id, |s| s.id) {
+        let at = match self.ids.binary_search(&id) {
             Ok(at) => at,
             Err(at) => {
+                self.ids.insert(at, id);
                 self.slots.insert(at, PeerSlot::new(id));
                 at
             }
@@ -158,9 +203,23 @@ impl Receiver {
     /// A broadcast of a peer reaches this agent's radio at time `now`; the link model decides
     /// whether and when it is delivered. `my_pos` is this agent's own position at send time.
     /// Returns the fate, or `None` for a message that was ignored (own or already seen).
-    pub fn offer(&mut self, msg: &StateMsg, my_pos: &Vector3<f64>, now: f64, p: &Params) -> Option<Fate> {
+    pub fn offer(
+        &mut self,
+        msg: &StateMsg,
+        my_pos: &Vector3<f64>,
+        now: f64,
+        p: &Params,
+    ) -> Option<Fate> {
         if msg.id == self.me {
             return None;
+        }
+        if let Some(r) = p.r_comm {
+            // Out of range and never heard: nothing to remember, no slot to make.
+            let far = norm2(msg.pos.x - my_pos.x, msg.pos.y - my_pos.y) > r;
+            if far && self.ids.binary_search(&msg.id).is_err() {
+                self.retired.dropped += 1;
+                return Some(Fate::OutOfRange);
+            }
         }
         let (seed, me) = (self.seed, self.me);
         let slot = self.slot(msg.id);
@@ -171,7 +230,9 @@ impl Receiver {
         slot.last_offered = Some(msg.seq);
         let fate = link_fate(seed, me, msg, my_pos, &mut slot.ge, p);
         match fate {
-            Fate::Delivered { at } if at <= now + TIME_EPS && slot.pending.is_empty() => slot.deliver(at, *msg),
+            Fate::Delivered { at } if at <= now + TIME_EPS && slot.pending.is_empty() => {
+                slot.deliver(at, *msg)
+            }
             Fate::Delivered { at } => slot.pending.push((at, *msg)),
             Fate::Lost | Fate::OutOfRange => slot.counters.dropped += 1,
         }
@@ -181,10 +242,16 @@ impl Receiver {
     /// Deliver what is due by `now` (in order of delivery time, then sequence) and forget peers
     /// unheard for more than `t_forget`.
     pub fn advance(&mut self, now: f64, p: &Params) {
+        let mut idle = false;
         for slot in &mut self.slots {
             if !slot.pending.is_empty() {
-                slot.pending.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.seq.cmp(&b.1.seq)));
-                let due = slot.pending.iter().take_while(|(at, _)| *at <= now + TIME_EPS).count();
+                slot.pending
+                    .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.seq.cmp(&b.1.seq)));
+                let due = slot
+                    .pending
+                    .iter()
+                    .take_while(|(at, _)| *at <= now + TIME_EPS)
+                    .count();
                 let delivered: Vec<(f64, StateMsg)> = slot.pending.drain(..due).collect();
                 for (at, msg) in delivered {
                     slot.deliver(at, msg);
@@ -195,6 +262,22 @@ impl Receiver {
                     slot.known = None;
                 }
             }
+            idle |= slot.known.is_none() && slot.pending.is_empty();
+        }
+        if idle && p.loss_model != LossModel::GilbertElliott {
+            let retired = &mut self.retired;
+            self.slots.retain(|s| {
+                let keep = s.known.is_some() || !s.pending.is_empty();
+                if !keep {
+                    retired.delivered += s.counters.delivered;
+                    retired.dropped += s.counters.dropped;
+                    retired.late += s.counters.late;
+                    retired.stale += s.counters.stale;
+                }
+                keep
+            });
+            self.ids.clear();
+            self.ids.extend(self.slots.iter().map(|s| s.id));
         }
     }
 
@@ -203,7 +286,11 @@ impl Receiver {
         out.clear();
         for slot in &self.slots {
             if let Some((m, _)) = slot.known {
-                let pos = if p.dead_reckoning { m.pos + m.vel * (now - m.t) } else { m.pos };
+                let pos = if p.dead_reckoning {
+                    m.pos + m.vel * (now - m.t)
+                } else {
+                    m.pos
+                };
                 out.push(Kinematics::new(m.id, pos, m.vel, m.phi_r));
             }
         }
@@ -216,7 +303,11 @@ impl Receiver {
 
     /// Ids of the peers currently known.
     pub fn known_ids(&self) -> Vec<u32> {
-        self.slots.iter().filter(|s| s.known.is_some()).map(|s| s.id).collect()
+        self.slots
+            .iter()
+            .filter(|s| s.known.is_some())
+            .map(|s| s.id)
+            .collect()
     }
 }
 
@@ -225,12 +316,23 @@ mod tests {
     use super::*;
 
     fn msg(id: u32, seq: u64, t: f64, x: f64) -> StateMsg {
-        StateMsg { id, seq, tick: seq, t, pos: Vector3::new(x, 0.0, 10.0), vel: Vector3::new(1.0, 0.0, 0.0), phi_r: 0.0 }
+        StateMsg {
+            id,
+            seq,
+            tick: seq,
+            t,
+            pos: Vector3::new(x, 0.0, 10.0),
+            vel: Vector3::new(1.0, 0.0, 0.0),
+            phi_r: 0.0,
+        }
     }
 
     #[test]
     fn test_latency_delays_delivery_to_the_first_tick_after_it() {
-        let p = Params { l0: 0.3, ..Params::default() };
+        let p = Params {
+            l0: 0.3,
+            ..Params::default()
+        };
         let mut r = Receiver::new(0, 1);
         let mut out = Vec::new();
         r.offer(&msg(1, 0, 0.0, 5.0), &Vector3::zeros(), 0.0, &p);
@@ -244,7 +346,11 @@ mod tests {
 
     #[test]
     fn test_bernoulli_loss_rate_matches_p_loss() {
-        let p = Params { loss_model: LossModel::Bernoulli, p_loss: 0.2, ..Params::default() };
+        let p = Params {
+            loss_model: LossModel::Bernoulli,
+            p_loss: 0.2,
+            ..Params::default()
+        };
         let mut r = Receiver::new(0, 9);
         let n = 20_000;
         for s in 0..n {
@@ -257,7 +363,13 @@ mod tests {
 
     #[test]
     fn test_gilbert_elliott_losses_come_in_bursts_at_the_stationary_rate() {
-        let p = Params { loss_model: LossModel::GilbertElliott, p_gb: 0.05, p_bg: 0.25, p_bad: 1.0, ..Params::default() };
+        let p = Params {
+            loss_model: LossModel::GilbertElliott,
+            p_gb: 0.05,
+            p_bg: 0.25,
+            p_bad: 1.0,
+            ..Params::default()
+        };
         let mut ge = GilbertElliott::default();
         let n = 100_000u64;
         let (mut lost, mut runs, mut prev) = (0u64, 0u64, false);
@@ -269,14 +381,23 @@ mod tests {
         }
         let rate = lost as f64 / n as f64;
         let stationary = p.p_gb / (p.p_gb + p.p_bg);
-        assert!((rate - stationary).abs() < 0.02, "rate {rate} vs {stationary}");
+        assert!(
+            (rate - stationary).abs() < 0.02,
+            "rate {rate} vs {stationary}"
+        );
         let mean_burst = lost as f64 / runs as f64;
-        assert!((mean_burst - 1.0 / p.p_bg).abs() < 0.4, "bursts of {mean_burst}");
+        assert!(
+            (mean_burst - 1.0 / p.p_bg).abs() < 0.4,
+            "bursts of {mean_burst}"
+        );
     }
 
     #[test]
     fn test_gilbert_elliott_state_does_not_depend_on_which_messages_arrived() {
-        let p = Params { loss_model: LossModel::GilbertElliott, ..Params::default() };
+        let p = Params {
+            loss_model: LossModel::GilbertElliott,
+            ..Params::default()
+        };
         let (mut all, mut some) = (GilbertElliott::default(), GilbertElliott::default());
         let full: Vec<bool> = (0..50).map(|s| all.lost(5, 2, 1, s, &p)).collect();
         for s in (0..50).step_by(7) {
@@ -286,10 +407,19 @@ mod tests {
 
     #[test]
     fn test_out_of_range_messages_are_dropped() {
-        let p = Params { r_comm: Some(10.0), ..Params::default() };
+        let p = Params {
+            r_comm: Some(10.0),
+            ..Params::default()
+        };
         let mut r = Receiver::new(0, 1);
-        assert_eq!(r.offer(&msg(1, 0, 0.0, 20.0), &Vector3::zeros(), 0.0, &p), Some(Fate::OutOfRange));
-        assert!(matches!(r.offer(&msg(1, 1, 0.5, 5.0), &Vector3::zeros(), 0.5, &p), Some(Fate::Delivered { .. })));
+        assert_eq!(
+            r.offer(&msg(1, 0, 0.0, 20.0), &Vector3::zeros(), 0.0, &p),
+            Some(Fate::OutOfRange)
+        );
+        assert!(matches!(
+            r.offer(&msg(1, 1, 0.5, 5.0), &Vector3::zeros(), 0.5, &p),
+            Some(Fate::Delivered { .. })
+        ));
     }
 
     #[test]
@@ -308,25 +438,44 @@ mod tests {
 
     #[test]
     fn test_replayed_and_late_messages_never_replace_newer_knowledge() {
-        let p = Params { l0: 0.0, jitter: 2.0, ..Params::default() };
+        let p = Params {
+            l0: 0.0,
+            jitter: 2.0,
+            ..Params::default()
+        };
         let mut r = Receiver::new(0, 4);
         for s in 0..40 {
-            r.offer(&msg(1, s, s as f64 * 0.5, s as f64), &Vector3::zeros(), s as f64 * 0.5, &p);
+            r.offer(
+                &msg(1, s, s as f64 * 0.5, s as f64),
+                &Vector3::zeros(),
+                s as f64 * 0.5,
+                &p,
+            );
         }
-        assert_eq!(r.offer(&msg(1, 3, 1.5, 3.0), &Vector3::zeros(), 20.0, &p), None, "replay ignored");
+        assert_eq!(
+            r.offer(&msg(1, 3, 1.5, 3.0), &Vector3::zeros(), 20.0, &p),
+            None,
+            "replay ignored"
+        );
         r.advance(22.0, &p);
         let mut out = Vec::new();
         r.known(22.0, &p, &mut out);
         let c = r.counters()[0].1;
         assert_eq!(c.stale, 1);
-        assert!(c.late > 0, "jitter of 2 s on 0.5 s broadcasts reorders some");
+        assert!(
+            c.late > 0,
+            "jitter of 2 s on 0.5 s broadcasts reorders some"
+        );
         assert_eq!(c.delivered + c.late, 40);
         assert_eq!(out[0].pos.x, 39.0, "the newest is kept");
     }
 
     #[test]
     fn test_dead_reckoning_extrapolates_to_now() {
-        let p = Params { dead_reckoning: true, ..Params::default() };
+        let p = Params {
+            dead_reckoning: true,
+            ..Params::default()
+        };
         let mut r = Receiver::new(0, 1);
         r.offer(&msg(1, 0, 0.0, 1.0), &Vector3::zeros(), 0.0, &p);
         let mut out = Vec::new();

@@ -70,7 +70,8 @@ pub fn min_distance(pos: &[Vector3<f64>]) -> f64 {
     }
     let cell = 4.0;
     let key = |u: &Vector3<f64>| ((u.x / cell).floor() as i64, (u.y / cell).floor() as i64);
-    let mut sorted: Vec<((i64, i64), usize)> = pos.iter().enumerate().map(|(i, u)| (key(u), i)).collect();
+    let mut sorted: Vec<((i64, i64), usize)> =
+        pos.iter().enumerate().map(|(i, u)| (key(u), i)).collect();
     sorted.sort_unstable();
     let mut best2 = f64::INFINITY;
     for (a, &((cx, cy), i)) in sorted.iter().enumerate() {
@@ -81,7 +82,12 @@ pub fn min_distance(pos: &[Vector3<f64>]) -> f64 {
             best2 = best2.min((pos[i] - pos[j]).norm_squared());
         }
         // Half of the eight neighbouring cells: the other half sees this pair from its side.
-        for target in [(cx, cy + 1), (cx + 1, cy - 1), (cx + 1, cy), (cx + 1, cy + 1)] {
+        for target in [
+            (cx, cy + 1),
+            (cx + 1, cy - 1),
+            (cx + 1, cy),
+            (cx + 1, cy + 1),
+        ] {
             let start = sorted.partition_point(|e| e.0 < target);
             for &(c, j) in &sorted[start..] {
                 if c != target {
@@ -150,7 +156,11 @@ mod tests {
             let pos: Vec<Vector3<f64>> = (0..500)
                 .map(|i| {
                     let mut d = Draws::at(trial, Purpose::Init, i, 0, 0);
-                    Vector3::new(spread * d.uniform(), spread * d.uniform(), 10.0 * d.uniform())
+                    Vector3::new(
+                        spread * d.uniform(),
+                        spread * d.uniform(),
+                        10.0 * d.uniform(),
+                    )
                 })
                 .collect();
             assert_eq!(min_distance(&pos), min_distance_scan(&pos));
@@ -163,7 +173,10 @@ mod tests {
         let (pos, vel): (Vec<_>, Vec<_>) = (0..n)
             .map(|i| {
                 let a = i as f64 * std::f64::consts::TAU / n as f64;
-                (Vector3::new(5.0 * a.cos(), 5.0 * a.sin(), 10.0), Vector3::new(-a.sin(), a.cos(), 0.0))
+                (
+                    Vector3::new(5.0 * a.cos(), 5.0 * a.sin(), 10.0),
+                    Vector3::new(-a.sin(), a.cos(), 0.0),
+                )
             })
             .unzip();
         assert!((milling(&pos, &vel) - 1.0).abs() < 1e-12);

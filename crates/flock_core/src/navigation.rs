@@ -32,8 +32,18 @@ mod tests {
     #[test]
     fn test_altitude_hold_restores_towards_z_alt() {
         let p = Params::default();
-        let high = Kinematics::new(0, Vector3::new(0.0, 0.0, 12.0), Vector3::new(1.0, 0.0, 0.0), 0.0);
-        let low = Kinematics::new(0, Vector3::new(0.0, 0.0, 8.0), Vector3::new(1.0, 0.0, 0.0), 0.0);
+        let high = Kinematics::new(
+            0,
+            Vector3::new(0.0, 0.0, 12.0),
+            Vector3::new(1.0, 0.0, 0.0),
+            0.0,
+        );
+        let low = Kinematics::new(
+            0,
+            Vector3::new(0.0, 0.0, 8.0),
+            Vector3::new(1.0, 0.0, 0.0),
+            0.0,
+        );
         assert!(altitude_hold(&high, &p) < 0.0);
         assert!(altitude_hold(&low, &p) > 0.0);
     }
@@ -41,13 +51,22 @@ mod tests {
     #[test]
     fn test_vertical_smoothing_damps_climb() {
         let p = Params::default();
-        let climbing = Kinematics::new(0, Vector3::new(0.0, 0.0, 10.0), Vector3::new(1.0, 0.0, 0.5), 0.0);
+        let climbing = Kinematics::new(
+            0,
+            Vector3::new(0.0, 0.0, 10.0),
+            Vector3::new(1.0, 0.0, 0.5),
+            0.0,
+        );
         assert!(vertical_smoothing(&climbing, &p) < 0.0);
     }
 
     #[test]
     fn test_course_target_turns_towards_target() {
-        let p = Params { g_nav: 0.3, phi_target: 1.0, ..Params::default() };
+        let p = Params {
+            g_nav: 0.3,
+            phi_target: 1.0,
+            ..Params::default()
+        };
         let i = Kinematics::new(0, Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0), 0.0);
         assert!(course_target(&i, &p) > 0.0);
     }

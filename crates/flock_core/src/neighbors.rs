@@ -30,7 +30,10 @@ pub struct TopK {
 
 impl TopK {
     pub fn new(k: usize) -> Self {
-        TopK { k, kept: Vec::with_capacity(k + 1) }
+        TopK {
+            k,
+            kept: Vec::with_capacity(k + 1),
+        }
     }
 
     /// Start a new selection of `k` candidates.
@@ -57,7 +60,11 @@ impl TopK {
             }
             self.kept.pop();
         }
-        let at = self.kept.iter().position(|x| Self::before(&c, x)).unwrap_or(self.kept.len());
+        let at = self
+            .kept
+            .iter()
+            .position(|x| Self::before(&c, x))
+            .unwrap_or(self.kept.len());
         self.kept.insert(at, c);
     }
 
@@ -72,7 +79,11 @@ mod tests {
     use super::*;
 
     fn c(id: u32, influence: f64) -> Chosen {
-        Chosen { id, influence, terms: PairTerms::default() }
+        Chosen {
+            id,
+            influence,
+            terms: PairTerms::default(),
+        }
     }
 
     #[test]

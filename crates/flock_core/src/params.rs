@@ -185,6 +185,38 @@ impl Default for Params {
     }
 }
 
+/// Reciprocals of the length scales of the pair terms, computed once per decision so that the
+/// pair loop multiplies instead of dividing (a division costs several multiplications, and there
+/// were a dozen per pair).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Scales {
+    pub inv_d0_ali: f64,
+    pub inv_l_ali: f64,
+    pub inv_d0_att: f64,
+    pub inv_l_att: f64,
+    pub inv_d0_v: f64,
+    pub inv_l_acc: f64,
+    pub inv_a_z: f64,
+    pub inv_l_z: f64,
+    pub inv_sigma_z: f64,
+}
+
+impl Scales {
+    pub fn of(p: &Params) -> Self {
+        Scales {
+            inv_d0_ali: 1.0 / p.d0_ali,
+            inv_l_ali: 1.0 / p.l_ali,
+            inv_d0_att: 1.0 / p.d0_att,
+            inv_l_att: 1.0 / p.l_att,
+            inv_d0_v: 1.0 / p.d0_v,
+            inv_l_acc: 1.0 / p.l_acc,
+            inv_a_z: 1.0 / p.a_z,
+            inv_l_z: 1.0 / p.l_z,
+            inv_sigma_z: 1.0 / p.sigma_z,
+        }
+    }
+}
+
 /// A parameter that the engine refuses, with the reason.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ParamError(pub String);
@@ -200,7 +232,8 @@ impl std::error::Error for ParamError {}
 impl Params {
     /// Parse a JSON object; missing fields take their defaults, unknown fields are refused.
     pub fn from_json(text: &str) -> Result<Self, ParamError> {
-        let p: Params = serde_json::from_str(text).map_err(|e| ParamError(format!("params: {e}")))?;
+        let p: Params =
+            serde_json::from_str(text).map_err(|e| ParamError(format!("params: {e}")))?;
         p.check()?;
         Ok(p)
     }
@@ -344,7 +377,12 @@ impl Params {
                 return Err(ParamError(format!("{name} = {v} must be >= 0")));
             }
         }
-        for (name, v) in [("p_loss", self.p_loss), ("p_gb", self.p_gb), ("p_bg", self.p_bg), ("p_bad", self.p_bad)] {
+        for (name, v) in [
+            ("p_loss", self.p_loss),
+            ("p_gb", self.p_gb),
+            ("p_bg", self.p_bg),
+            ("p_bad", self.p_bad),
+        ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(ParamError(format!("{name} = {v} must be in [0, 1]")));
             }
@@ -356,7 +394,10 @@ impl Params {
             )));
         }
         if self.z_min >= self.z_max {
-            return Err(ParamError(format!("z_min = {} must be < z_max = {}", self.z_min, self.z_max)));
+            return Err(ParamError(format!(
+                "z_min = {} must be < z_max = {}",
+                self.z_min, self.z_max
+            )));
         }
         let ratio = self.dt_c / self.h;
         if (ratio - ratio.round()).abs() > 1e-9 * ratio || ratio.round() < 1.0 {
@@ -420,9 +461,35 @@ impl Params {
 
     /// The names that [`Params::set`] accepts.
     pub const SCHEDULABLE: [&'static str; 29] = [
-        "g_ali", "a_ali", "d0_ali", "l_ali", "g_att", "a_att", "d0_att", "l_att", "g_acc", "d0_v",
-        "l_acc", "v0", "g_z", "d0_z", "g_w", "g_zw", "z_alt", "g_perp", "g_par", "g_nav",
-        "phi_target", "g_rep", "g_zi", "n_phi", "n_v", "n_z", "p_loss", "l0", "jitter",
+        "g_ali",
+        "a_ali",
+        "d0_ali",
+        "l_ali",
+        "g_att",
+        "a_att",
+        "d0_att",
+        "l_att",
+        "g_acc",
+        "d0_v",
+        "l_acc",
+        "v0",
+        "g_z",
+        "d0_z",
+        "g_w",
+        "g_zw",
+        "z_alt",
+        "g_perp",
+        "g_par",
+        "g_nav",
+        "phi_target",
+        "g_rep",
+        "g_zi",
+        "n_phi",
+        "n_v",
+        "n_z",
+        "p_loss",
+        "l0",
+        "jitter",
     ];
 }
 
@@ -442,8 +509,14 @@ mod tests {
     #[test]
     fn unknown_and_bad_fields_are_refused() {
         assert!(Params::from_json(r#"{"g_alli": 0.1}"#).is_err());
-        assert!(Params::from_json(r#"{"tau": -1.0}"#).unwrap_err().0.contains("tau"));
-        assert!(Params::from_json(r#"{"h": 0.03}"#).unwrap_err().0.contains("multiple"));
+        assert!(Params::from_json(r#"{"tau": -1.0}"#)
+            .unwrap_err()
+            .0
+            .contains("tau"));
+        assert!(Params::from_json(r#"{"h": 0.03}"#)
+            .unwrap_err()
+            .0
+            .contains("multiple"));
         assert!(Params::from_json(r#"{"p_loss": 1.5}"#).is_err());
     }
 
@@ -458,6 +531,9 @@ mod tests {
         assert!(p.set("tau", 1.0).is_err());
         let mut q = Params::default();
         assert!(q.set("p_loss", 2.0).is_err());
-        assert_eq!(q.p_loss, 0.0, "a refused value leaves the parameter unchanged");
+        assert_eq!(
+            q.p_loss, 0.0,
+            "a refused value leaves the parameter unchanged"
+        );
     }
 }

@@ -19,7 +19,7 @@ use crate::interaction::pair_terms;
 use crate::link::{Fate, StateMsg};
 use crate::metrics;
 use crate::neighbors::{influence, TopK};
-use crate::params::{ParamError, Params};
+use crate::params::{ParamError, Params, Scales};
 use crate::scenario::Scenario;
 use crate::world::{Telemetry, World};
 
@@ -29,7 +29,10 @@ fn value_error(e: ParamError) -> PyErr {
 
 fn vec3(s: &[f64], what: &str) -> PyResult<Vector3<f64>> {
     if s.len() != 3 {
-        return Err(PyValueError::new_err(format!("{what} must have 3 components, got {}", s.len())));
+        return Err(PyValueError::new_err(format!(
+            "{what} must have 3 components, got {}",
+            s.len()
+        )));
     }
     Ok(Vector3::new(s[0], s[1], s[2]))
 }
@@ -45,20 +48,34 @@ fn finite(s: &[f64], what: &str) -> PyResult<()> {
 /// `[x, y, z, vx, vy, vz, phi_r]` -> kinematics.
 fn own_row(id: u32, row: &[f64]) -> PyResult<Kinematics> {
     if row.len() != 7 {
-        return Err(PyValueError::new_err(format!("own state must be [x,y,z,vx,vy,vz,phi_r], got {} values", row.len())));
+        return Err(PyValueError::new_err(format!(
+            "own state must be [x,y,z,vx,vy,vz,phi_r], got {} values",
+            row.len()
+        )));
     }
     finite(row, "own state")?;
-    Ok(Kinematics::new(id, Vector3::new(row[0], row[1], row[2]), Vector3::new(row[3], row[4], row[5]), row[6]))
+    Ok(Kinematics::new(
+        id,
+        Vector3::new(row[0], row[1], row[2]),
+        Vector3::new(row[3], row[4], row[5]),
+        row[6],
+    ))
 }
 
 /// `[id, x, y, z, vx, vy, vz, phi_r]` -> kinematics.
 fn peer_row(row: &[f64]) -> PyResult<Kinematics> {
     if row.len() != 8 {
-        return Err(PyValueError::new_err(format!("peer state must be [id,x,y,z,vx,vy,vz,phi_r], got {} values", row.len())));
+        return Err(PyValueError::new_err(format!(
+            "peer state must be [id,x,y,z,vx,vy,vz,phi_r], got {} values",
+            row.len()
+        )));
     }
     finite(row, "peer state")?;
     if row[0] < 0.0 || row[0] > u32::MAX as f64 || row[0].fract() != 0.0 {
-        return Err(PyValueError::new_err(format!("peer id {} must be a non-negative integer", row[0])));
+        return Err(PyValueError::new_err(format!(
+            "peer id {} must be a non-negative integer",
+            row[0]
+        )));
     }
     own_row(row[0] as u32, &row[1..])
 }
@@ -71,8 +88,17 @@ fn decision_dict<'py>(py: Python<'py>, d: &Decision, top: &TopK) -> PyResult<Bou
     out.set_item("dphi", d.dphi)?;
     out.set_item("dv", d.dv)?;
     out.set_item("dvz", d.dvz)?;
-    out.set_item("neighbours", top.chosen().iter().map(|c| c.id).collect::<Vec<u32>>())?;
-    out.set_item("influences", top.chosen().iter().map(|c| c.influence).collect::<Vec<f64>>())?;
+    out.set_item(
+        "neighbours",
+        top.chosen().iter().map(|c| c.id).collect::<Vec<u32>>(),
+    )?;
+    out.set_item(
+        "influences",
+        top.chosen()
+            .iter()
+            .map(|c| c.influence)
+            .collect::<Vec<f64>>(),
+    )?;
     Ok(out)
 }
 
@@ -95,7 +121,9 @@ fn default_params_json() -> String {
 /// Check a scenario as the engine reads it; returns its normalised JSON.
 #[pyfunction]
 fn check_scenario_json(scenario_json: &str) -> PyResult<String> {
-    Ok(Scenario::from_json(scenario_json).map_err(value_error)?.to_json())
+    Ok(Scenario::from_json(scenario_json)
+        .map_err(value_error)?
+        .to_json())
 }
 
 /// The decision function with a fixed parameter set: what an agent process calls every tick.
@@ -110,7 +138,10 @@ impl Model {
     #[new]
     fn new(params_json: &str) -> PyResult<Self> {
         let params = Params::from_json(params_json).map_err(value_error)?;
-        Ok(Model { top: TopK::new(params.k), params })
+        Ok(Model {
+            top: TopK::new(params.k),
+            params,
+        })
     }
 
     fn params_json(&self) -> String {
@@ -145,7 +176,14 @@ impl Model {
             return Err(PyValueError::new_err("noise must be [n_phi, n_v, n_z]"));
         }
         finite(noise, "noise")?;
-        let d = decide(&own, &ks, &intr, [noise[0], noise[1], noise[2]], &self.params, &mut self.top);
+        let d = decide(
+            &own,
+            &ks,
+            &intr,
+            [noise[0], noise[1], noise[2]],
+            &self.params,
+            &mut self.top,
+        );
         decision_dict(py, &d, &self.top)
     }
 
@@ -158,7 +196,8 @@ impl Model {
     ) -> PyResult<Bound<'py, PyDict>> {
         let i = own_row(u32::MAX, own.as_slice()?)?;
         let j = peer_row(peer.as_slice()?)?;
-        let t = pair_terms(&relative_geometry(&i, &j, &self.params), &self.params);
+        let s = Scales::of(&self.params);
+        let t = pair_terms(&relative_geometry(&i, &j, &s), &self.params, &s);
         let out = PyDict::new(py);
         out.set_item("dphi_ali", t.dphi_ali)?;
         out.set_item("dphi_att", t.dphi_att)?;
@@ -169,12 +208,24 @@ impl Model {
     }
 }
 
-fn array<'py, const D: usize>(py: Python<'py>, v: Vec<f64>, shape: [usize; D]) -> PyResult<Bound<'py, PyAny>> {
-    Ok(PyArray1::from_vec(py, v).reshape(shape.to_vec())?.into_any())
+fn array<'py, const D: usize>(
+    py: Python<'py>,
+    v: Vec<f64>,
+    shape: [usize; D],
+) -> PyResult<Bound<'py, PyAny>> {
+    Ok(PyArray1::from_vec(py, v)
+        .reshape(shape.to_vec())?
+        .into_any())
 }
 
-fn array_i64<'py, const D: usize>(py: Python<'py>, v: Vec<i64>, shape: [usize; D]) -> PyResult<Bound<'py, PyAny>> {
-    Ok(PyArray1::from_vec(py, v).reshape(shape.to_vec())?.into_any())
+fn array_i64<'py, const D: usize>(
+    py: Python<'py>,
+    v: Vec<i64>,
+    shape: [usize; D],
+) -> PyResult<Bound<'py, PyAny>> {
+    Ok(PyArray1::from_vec(py, v)
+        .reshape(shape.to_vec())?
+        .into_any())
 }
 
 fn summary_dict<'py>(py: Python<'py>, run: &Run) -> PyResult<Bound<'py, PyDict>> {
@@ -215,7 +266,10 @@ fn run_dict<'py>(py: Python<'py>, run: Run, opts: RunOptions) -> PyResult<Bound<
         out.set_item("dmin", array(py, r.dmin, [rows])?)?;
         out.set_item("milling", array(py, r.milling, [rows])?)?;
         out.set_item("intruder_pos", array(py, r.intruder_pos, [rows, 3])?)?;
-        out.set_item("intruder_approach", array_i64(py, r.intruder_approach, [rows])?)?;
+        out.set_item(
+            "intruder_approach",
+            array_i64(py, r.intruder_approach, [rows])?,
+        )?;
         out.set_item("g_ali", array(py, r.g_ali, [rows])?)?;
         out.set_item("g_att", array(py, r.g_att, [rows])?)?;
     }
@@ -225,10 +279,22 @@ fn run_dict<'py>(py: Python<'py>, run: Run, opts: RunOptions) -> PyResult<Bound<
 /// Run one scenario (JSON) with one seed, the GIL released.
 #[pyfunction]
 #[pyo3(signature = (scenario_json, seed, states=true, metrics=true))]
-fn simulate<'py>(py: Python<'py>, scenario_json: &str, seed: u64, states: bool, metrics: bool) -> PyResult<Bound<'py, PyDict>> {
+fn simulate<'py>(
+    py: Python<'py>,
+    scenario_json: &str,
+    seed: u64,
+    states: bool,
+    metrics: bool,
+) -> PyResult<Bound<'py, PyDict>> {
     let sc = Scenario::from_json(scenario_json).map_err(value_error)?;
-    let opts = RunOptions { states, metrics, full_links: false };
-    let run = py.allow_threads(|| run_one(&sc, seed, opts)).map_err(value_error)?;
+    let opts = RunOptions {
+        states,
+        metrics,
+        full_links: false,
+    };
+    let run = py
+        .allow_threads(|| run_one(&sc, seed, opts))
+        .map_err(value_error)?;
     run_dict(py, run, opts)
 }
 
@@ -255,10 +321,15 @@ fn sweep<'py>(
     }
     let mut jobs = Vec::with_capacity(seeds.len());
     for (n, (text, seed)) in scenario_jsons.iter().zip(&seeds).enumerate() {
-        let sc = Scenario::from_json(text).map_err(|e| PyValueError::new_err(format!("job {n}: {}", e.0)))?;
+        let sc = Scenario::from_json(text)
+            .map_err(|e| PyValueError::new_err(format!("job {n}: {}", e.0)))?;
         jobs.push((sc, *seed));
     }
-    let opts = RunOptions { states, metrics, full_links: false };
+    let opts = RunOptions {
+        states,
+        metrics,
+        full_links: false,
+    };
     let progress: Option<Py<PyAny>> = progress.map(|b| b.unbind());
     let done = AtomicUsize::new(0);
     let cancelled = std::sync::atomic::AtomicBool::new(false);
@@ -290,7 +361,9 @@ fn sweep<'py>(
     });
     py.check_signals()?;
     if cancelled.load(Ordering::Relaxed) {
-        return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err("sweep interrupted"));
+        return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(
+            "sweep interrupted",
+        ));
     }
     if let Some(cb) = &progress {
         cb.bind(py).call1((done.load(Ordering::Relaxed),))?;
@@ -303,12 +376,21 @@ fn sweep<'py>(
 }
 
 fn telemetry_row(t: &Telemetry) -> [f64; 7] {
-    [t.pos.x, t.pos.y, t.pos.z, t.vel.x, t.vel.y, t.vel.z, t.phi_r]
+    [
+        t.pos.x, t.pos.y, t.pos.z, t.vel.x, t.vel.y, t.vel.z, t.phi_r,
+    ]
 }
 
 fn telemetry_from(id: u32, tick: u64, t: f64, row: &[f64]) -> PyResult<Telemetry> {
     let k = own_row(id, row)?;
-    Ok(Telemetry { id, tick, t, pos: k.pos, vel: k.vel, phi_r: k.phi_r })
+    Ok(Telemetry {
+        id,
+        tick,
+        t,
+        pos: k.pos,
+        vel: k.vel,
+        phi_r: k.phi_r,
+    })
 }
 
 /// The simulator's side of a run (the `sim-node` process): truth, dynamics, intruders, schedule.
@@ -323,7 +405,10 @@ impl Sim {
     #[new]
     fn new(scenario_json: &str, seed: u64) -> PyResult<Self> {
         let sc = Scenario::from_json(scenario_json).map_err(value_error)?;
-        Ok(Sim { ticks: sc.ticks(), world: World::new(&sc, seed).map_err(value_error)? })
+        Ok(Sim {
+            ticks: sc.ticks(),
+            world: World::new(&sc, seed).map_err(value_error)?,
+        })
     }
 
     #[getter]
@@ -359,7 +444,9 @@ impl Sim {
     /// Telemetry of every vehicle at this tick, (N, 7) = [x, y, z, vx, vy, vz, phi_r].
     fn telemetry<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let n = self.world.n();
-        let flat: Vec<f64> = (0..n).flat_map(|i| telemetry_row(&self.world.telemetry(i))).collect();
+        let flat: Vec<f64> = (0..n)
+            .flat_map(|i| telemetry_row(&self.world.telemetry(i)))
+            .collect();
         array(py, flat, [n, 7])
     }
 
@@ -382,36 +469,71 @@ impl Sim {
     fn intruder_positions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let pos = self.world.intruder_positions();
         let rows = pos.len();
-        array(py, pos.iter().flat_map(|p| [p.x, p.y, p.z]).collect(), [rows, 3])
+        array(
+            py,
+            pos.iter().flat_map(|p| [p.x, p.y, p.z]).collect(),
+            [rows, 3],
+        )
     }
 
     /// True state: (pos (N,3), ground velocity (N,3), phi_r (N,)).
-    fn truth<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    fn truth<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
         let n = self.world.n();
-        let pos = self.world.positions().iter().flat_map(|p| [p.x, p.y, p.z]).collect();
-        let vel = self.world.ground_velocities().iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+        let pos = self
+            .world
+            .positions()
+            .iter()
+            .flat_map(|p| [p.x, p.y, p.z])
+            .collect();
+        let vel = self
+            .world
+            .ground_velocities()
+            .iter()
+            .flat_map(|p| [p.x, p.y, p.z])
+            .collect();
         let phi = self.world.vehicles.iter().map(|v| v.phi_r).collect();
-        Ok((array(py, pos, [n, 3])?, array(py, vel, [n, 3])?, array(py, phi, [n])?))
+        Ok((
+            array(py, pos, [n, 3])?,
+            array(py, vel, [n, 3])?,
+            array(py, phi, [n])?,
+        ))
     }
 
     /// Polarization, dispersion, minimum distance and milling of the true state.
     fn metrics(&self) -> (f64, f64, f64, f64) {
         let pos = self.world.positions();
         let vel = self.world.ground_velocities();
-        (metrics::polarization(&vel), metrics::dispersion(&pos), metrics::min_distance(&pos), metrics::milling(&pos, &vel))
+        (
+            metrics::polarization(&vel),
+            metrics::dispersion(&pos),
+            metrics::min_distance(&pos),
+            metrics::milling(&pos, &vel),
+        )
     }
 
     /// Integrate to the next tick with commands (N, 3) = [omega, v_cmd, vz_cmd].
     fn step(&mut self, commands: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
         let c = commands.as_array();
         if c.nrows() != self.world.n() || c.ncols() != 3 {
-            return Err(PyValueError::new_err(format!("commands must be ({}, 3), got {:?}", self.world.n(), c.shape())));
+            return Err(PyValueError::new_err(format!(
+                "commands must be ({}, 3), got {:?}",
+                self.world.n(),
+                c.shape()
+            )));
         }
         let mut cmds = Vec::with_capacity(c.nrows());
         for row in c.rows() {
             let row = row.to_vec();
             finite(&row, "command")?;
-            cmds.push(Decision { omega: row[0], v_cmd: row[1], vz_cmd: row[2], ..Decision::default() });
+            cmds.push(Decision {
+                omega: row[0],
+                v_cmd: row[1],
+                vz_cmd: row[2],
+                ..Decision::default()
+            });
         }
         self.world.step(&cmds);
         Ok(())
@@ -429,7 +551,10 @@ struct Agent {
 impl Agent {
     #[new]
     fn new(id: u32, seed: u64, params_json: &str) -> PyResult<Self> {
-        Ok(Agent { brain: AgentBrain::new(id, seed), params: Params::from_json(params_json).map_err(value_error)? })
+        Ok(Agent {
+            brain: AgentBrain::new(id, seed),
+            params: Params::from_json(params_json).map_err(value_error)?,
+        })
     }
 
     #[getter]
@@ -447,7 +572,12 @@ impl Agent {
     }
 
     /// The state broadcast for telemetry (7,) at `tick`, `t`: (seq, row) or None off-period.
-    fn broadcast(&self, tick: u64, t: f64, telemetry: PyReadonlyArray1<'_, f64>) -> PyResult<Option<u64>> {
+    fn broadcast(
+        &self,
+        tick: u64,
+        t: f64,
+        telemetry: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<Option<u64>> {
         let tel = telemetry_from(self.brain.id, tick, t, telemetry.as_slice()?)?;
         Ok(self.brain.broadcast(&tel, &self.params).map(|m| m.seq))
     }
@@ -471,7 +601,15 @@ impl Agent {
         if !t.is_finite() || !now.is_finite() {
             return Err(PyValueError::new_err("times must be finite"));
         }
-        let msg = StateMsg { id, seq, tick, t, pos: k.pos, vel: k.vel, phi_r: k.phi_r };
+        let msg = StateMsg {
+            id,
+            seq,
+            tick,
+            t,
+            pos: k.pos,
+            vel: k.vel,
+            phi_r: k.phi_r,
+        };
         Ok(match self.brain.receive(&msg, &me, now, &self.params) {
             None => "ignored",
             Some(Fate::Delivered { at }) if at <= now + crate::link::TIME_EPS => "delivered",
@@ -482,7 +620,13 @@ impl Agent {
     }
 
     /// Decide for telemetry (7,) at `tick`, `t` with intruders (K, 3): (omega, v_cmd, vz_cmd).
-    fn decide(&mut self, tick: u64, t: f64, telemetry: PyReadonlyArray1<'_, f64>, intruders: PyReadonlyArray2<'_, f64>) -> PyResult<(f64, f64, f64)> {
+    fn decide(
+        &mut self,
+        tick: u64,
+        t: f64,
+        telemetry: PyReadonlyArray1<'_, f64>,
+        intruders: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<(f64, f64, f64)> {
         let tel = telemetry_from(self.brain.id, tick, t, telemetry.as_slice()?)?;
         let view = intruders.as_array();
         let mut intr = Vec::with_capacity(view.nrows());
@@ -497,7 +641,11 @@ impl Agent {
 
     /// Neighbours chosen at the last decision and their influences.
     fn chosen(&self) -> (Vec<u32>, Vec<f64>) {
-        self.brain.chosen().iter().map(|c| (c.id, c.influence)).unzip()
+        self.brain
+            .chosen()
+            .iter()
+            .map(|c| (c.id, c.influence))
+            .unzip()
     }
 
     /// Ids of the peers currently known.
@@ -507,7 +655,11 @@ impl Agent {
 
     /// {peer: (delivered, dropped, late, stale)} for every link into this agent.
     fn link_counters(&self) -> Vec<(u32, u64, u64, u64, u64)> {
-        self.brain.link_counters().into_iter().map(|(id, c)| (id, c.delivered, c.dropped, c.late, c.stale)).collect()
+        self.brain
+            .link_counters()
+            .into_iter()
+            .map(|(id, c)| (id, c.delivered, c.dropped, c.late, c.stale))
+            .collect()
     }
 }
 

@@ -50,8 +50,13 @@ pub struct Draws {
 impl Draws {
     #[inline]
     pub fn at(seed: u64, purpose: Purpose, a: u32, b: u32, counter: u64) -> Self {
-        let key = fold(fold(fold(seed, purpose as u64), ((a as u64) << 32) | b as u64), counter);
-        Draws { rng: SplitMix64::seed_from_u64(key) }
+        let key = fold(
+            fold(fold(seed, purpose as u64), ((a as u64) << 32) | b as u64),
+            counter,
+        );
+        Draws {
+            rng: SplitMix64::seed_from_u64(key),
+        }
     }
 
     /// Uniform in [0, 1) with 53 random bits.

@@ -72,7 +72,8 @@ impl Scenario {
     }
 
     pub fn from_json(text: &str) -> Result<Self, ParamError> {
-        let s: Scenario = serde_json::from_str(text).map_err(|e| ParamError(format!("scenario: {e}")))?;
+        let s: Scenario =
+            serde_json::from_str(text).map_err(|e| ParamError(format!("scenario: {e}")))?;
         s.check()?;
         Ok(s)
     }
@@ -95,7 +96,10 @@ impl Scenario {
             return Err(ParamError(format!("agents = {} is too many", self.agents)));
         }
         if !(self.duration.is_finite() && self.duration > 0.0) {
-            return Err(ParamError(format!("duration = {} must be > 0", self.duration)));
+            return Err(ParamError(format!(
+                "duration = {} must be > 0",
+                self.duration
+            )));
         }
         if self.record_every == 0 {
             return Err(ParamError("record_every = 0 must be >= 1".into()));
@@ -103,13 +107,21 @@ impl Scenario {
         let mut probe = self.params.clone();
         for (n, e) in self.schedule.iter().enumerate() {
             if !e.t.is_finite() || e.t < 0.0 {
-                return Err(ParamError(format!("schedule[{n}].t = {} must be >= 0", e.t)));
+                return Err(ParamError(format!(
+                    "schedule[{n}].t = {} must be >= 0",
+                    e.t
+                )));
             }
-            probe.set(&e.param, e.value).map_err(|err| ParamError(format!("schedule[{n}]: {err}")))?;
+            probe
+                .set(&e.param, e.value)
+                .map_err(|err| ParamError(format!("schedule[{n}]: {err}")))?;
         }
         if let Some(i) = &self.intruder {
             if !i.start.is_finite() || i.start < 0.0 {
-                return Err(ParamError(format!("intruder.start = {} must be >= 0", i.start)));
+                return Err(ParamError(format!(
+                    "intruder.start = {} must be >= 0",
+                    i.start
+                )));
             }
             if i.attack_angles.iter().any(|a| !a.is_finite()) {
                 return Err(ParamError("intruder.attack_angles must be finite".into()));
@@ -132,9 +144,17 @@ mod tests {
 
     #[test]
     fn bad_scenarios_are_refused_with_the_field() {
-        assert!(Scenario::from_json(r#"{"agents": 1, "duration": 30}"#).unwrap_err().0.contains("agents"));
-        assert!(Scenario::from_json(r#"{"agents": 3, "duration": -1}"#).unwrap_err().0.contains("duration"));
-        let e = Scenario::from_json(r#"{"agents": 3, "duration": 1, "schedule": [{"t": 0, "param": "tau", "value": 1}]}"#);
+        assert!(Scenario::from_json(r#"{"agents": 1, "duration": 30}"#)
+            .unwrap_err()
+            .0
+            .contains("agents"));
+        assert!(Scenario::from_json(r#"{"agents": 3, "duration": -1}"#)
+            .unwrap_err()
+            .0
+            .contains("duration"));
+        let e = Scenario::from_json(
+            r#"{"agents": 3, "duration": 1, "schedule": [{"t": 0, "param": "tau", "value": 1}]}"#,
+        );
         assert!(e.unwrap_err().0.contains("schedule[0]"));
         assert!(Scenario::from_json(r#"{"agents": 3, "duration": 1, "bogus": 1}"#).is_err());
     }

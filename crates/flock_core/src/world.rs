@@ -5,9 +5,11 @@
 use nalgebra::Vector3;
 
 use crate::decision::Decision;
-use crate::dynamics::{gps_position, gust_step, initial_gust, integrate_step, StepConstants, VehicleState};
+use crate::dynamics::{
+    gps_position, gust_step, initial_gust, integrate_step_at, MidCourse, StepConstants,
+    VehicleState,
+};
 use crate::intruder::IntruderPath;
-use crate::metrics;
 use crate::params::{ParamError, Params};
 use crate::rng::{Draws, Purpose};
 use crate::scenario::{Event, Scenario};
@@ -56,7 +58,7 @@ pub fn initial_states(n: usize, seed: u64, p: &Params) -> Vec<VehicleState> {
                 break;
             }
             attempt += 1;
-            if attempt % ATTEMPTS_BEFORE_WIDENING == 0 {
+            if attempt.is_multiple_of(ATTEMPTS_BEFORE_WIDENING) {
                 radius *= 1.1;
             }
         }
@@ -77,6 +79,8 @@ pub struct World {
     next_event: usize,
     consts: StepConstants,
     physics_step: u64,
+    /// Scratch: each vehicle's mid-step course during a tick.
+    mid: Vec<MidCourse>,
 }
 
 impl World {
@@ -87,10 +91,9 @@ impl World {
         schedule.sort_by(|a, b| a.t.total_cmp(&b.t));
         Ok(World {
             vehicles: initial_states(scenario.agents, seed, &p),
-            intruder: scenario
-                .intruder
-                .as_ref()
-                .map(|plan| IntruderPath::new(plan.start, plan.attack_angles.clone(), plan.approaches)),
+            intruder: scenario.intruder.as_ref().map(|plan| {
+                IntruderPath::new(plan.start, plan.attack_angles.clone(), plan.approaches)
+            }),
             consts: StepConstants::new(&p),
             params: p,
             seed,
@@ -98,6 +101,7 @@ impl World {
             schedule,
             next_event: 0,
             physics_step: 0,
+            mid: Vec::with_capacity(scenario.agents),
         })
     }
 
@@ -115,10 +119,14 @@ impl World {
     pub fn apply_schedule(&mut self) -> Vec<(String, f64)> {
         let now = self.time();
         let mut changed = Vec::new();
-        while self.next_event < self.schedule.len() && self.schedule[self.next_event].t <= now + 1e-9 {
+        while self.next_event < self.schedule.len()
+            && self.schedule[self.next_event].t <= now + 1e-9
+        {
             let e = &self.schedule[self.next_event];
             // Checked when the scenario was accepted, so this cannot fail.
-            self.params.set(&e.param, e.value).expect("scheduled value was checked");
+            self.params
+                .set(&e.param, e.value)
+                .expect("scheduled value was checked");
             changed.push((e.param.clone(), e.value));
             self.next_event += 1;
         }
@@ -140,23 +148,46 @@ impl World {
 
     /// Positions of the intruders in flight.
     pub fn intruder_positions(&self) -> Vec<Vector3<f64>> {
-        self.intruder.iter().filter(|k| k.active()).map(|k| k.pos).collect()
+        self.intruder
+            .iter()
+            .filter(|k| k.active())
+            .map(|k| k.pos)
+            .collect()
     }
 
     /// Integrate from the current tick to the next with one command per vehicle.
     pub fn step(&mut self, commands: &[Decision]) {
-        assert_eq!(commands.len(), self.vehicles.len(), "one command per vehicle");
+        assert_eq!(
+            commands.len(),
+            self.vehicles.len(),
+            "one command per vehicle"
+        );
         let substeps = self.params.substeps();
         let t0 = self.time();
+        let h = self.consts.h;
+        self.mid.clear();
+        self.mid.extend(
+            self.vehicles
+                .iter()
+                .zip(commands)
+                .map(|(v, c)| MidCourse::new(v.phi_r, c.omega, h)),
+        );
+        let n = self.vehicles.len() as f64;
         for s in 0..substeps {
             if let Some(intruder) = self.intruder.as_mut() {
-                let pos: Vec<Vector3<f64>> = self.vehicles.iter().map(|v| v.pos).collect();
+                let b = self.vehicles.iter().map(|v| v.pos).sum::<Vector3<f64>>() / n;
                 let vel: Vector3<f64> = self.vehicles.iter().map(|v| v.ground_velocity()).sum();
-                let b = metrics::barycentre(&pos);
-                intruder.step(t0 + s as f64 * self.consts.h, self.consts.h, &b, vel.y.atan2(vel.x), &self.params);
+                intruder.step(t0 + s as f64 * h, h, &b, vel.y.atan2(vel.x), &self.params);
             }
-            for (i, (v, c)) in self.vehicles.iter_mut().zip(commands).enumerate() {
-                integrate_step(v, c, &self.consts);
+            for (i, ((v, c), mid)) in self
+                .vehicles
+                .iter_mut()
+                .zip(commands)
+                .zip(self.mid.iter_mut())
+                .enumerate()
+            {
+                integrate_step_at(v, c, mid, &self.consts);
+                mid.advance();
                 gust_step(v, self.seed, i as u32, self.physics_step, &self.consts);
             }
             self.physics_step += 1;
