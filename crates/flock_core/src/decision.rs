@@ -11,7 +11,9 @@ use crate::geometry::{relative_geometry, Kinematics};
 use crate::interaction::pair_terms;
 use crate::intruder::{intruder_climb, intruder_course};
 use crate::navigation::{altitude_hold, course_target, vertical_smoothing};
-use crate::neighbors::{influence, Chosen, TopK};
+use crate::neighbors::{influence_squared, Chosen, TopK};
+#[cfg(test)]
+use crate::neighbors::influence;
 use crate::params::{Params, Scales};
 use crate::rng::{Draws, Purpose};
 
@@ -58,7 +60,7 @@ pub fn decide(
         let terms = pair_terms(&relative_geometry(own, j, &s), p, &s);
         top.offer(Chosen {
             id: j.id,
-            influence: influence(&terms, own.speed),
+            influence_sq: influence_squared(&terms, own.speed),
             terms,
         });
     }

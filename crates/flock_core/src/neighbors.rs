@@ -8,16 +8,29 @@ use crate::interaction::PairTerms;
 /// Influence of one neighbour (paper eq. 18), `speed` being i's horizontal speed `V_i`.
 #[inline]
 pub fn influence(t: &PairTerms, speed: f64) -> f64 {
-    let turn = speed * (t.dphi_ali + t.dphi_att);
-    (t.dv * t.dv + t.dvz * t.dvz + turn * turn).sqrt()
+    influence_squared(t, speed).sqrt()
 }
 
-/// A candidate kept by [`TopK`].
+/// `I_ij^2`: ranks candidates exactly as `I_ij` does, without a square root per candidate.
+#[inline]
+pub fn influence_squared(t: &PairTerms, speed: f64) -> f64 {
+    let turn = speed * (t.dphi_ali + t.dphi_att);
+    t.dv * t.dv + t.dvz * t.dvz + turn * turn
+}
+
+/// A candidate kept by [`TopK`], ranked by `influence_sq`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Chosen {
     pub id: u32,
-    pub influence: f64,
+    pub influence_sq: f64,
     pub terms: PairTerms,
+}
+
+impl Chosen {
+    /// `I_ij`.
+    pub fn influence(&self) -> f64 {
+        self.influence_sq.sqrt()
+    }
 }
 
 /// The k most influential candidates, sorted by decreasing influence then increasing id.
@@ -45,13 +58,13 @@ impl TopK {
     /// `a` ranks before `b`: larger influence, or equal influence and lower id.
     #[inline]
     fn before(a: &Chosen, b: &Chosen) -> bool {
-        a.influence > b.influence || (a.influence == b.influence && a.id < b.id)
+        a.influence_sq > b.influence_sq || (a.influence_sq == b.influence_sq && a.id < b.id)
     }
 
     /// Offer a candidate. Non-finite influences are never chosen.
     #[inline]
     pub fn offer(&mut self, c: Chosen) {
-        if !c.influence.is_finite() || self.k == 0 {
+        if !c.influence_sq.is_finite() || self.k == 0 {
             return;
         }
         if self.kept.len() == self.k {
@@ -78,10 +91,10 @@ impl TopK {
 mod tests {
     use super::*;
 
-    fn c(id: u32, influence: f64) -> Chosen {
+    fn c(id: u32, influence_sq: f64) -> Chosen {
         Chosen {
             id,
-            influence,
+            influence_sq,
             terms: PairTerms::default(),
         }
     }
