@@ -1,0 +1,96 @@
+"""Type stubs for the native module ``flockz._core`` (crates/flock_core/src/python.rs).
+
+Arrays are numpy float64 unless stated. Parameters and scenarios cross as JSON text (see
+``flockz.scenario.Scenario.to_json``).
+"""
+
+from collections.abc import Callable
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+__version__: str
+
+Float = NDArray[np.float64]
+Verdict = Literal["delivered", "pending", "lost", "out_of_range", "ignored"]
+
+def default_params_json() -> str:
+    """The default parameters (preset ``paper-sim``) as a JSON object."""
+
+def check_scenario_json(scenario_json: str) -> str:
+    """Check a scenario as the engine reads it; returns its normalised JSON. Raises ValueError."""
+
+def pair_interaction_ns(n: int, reps: int, seed: int = 1) -> float:
+    """Nanoseconds per pair interaction with ``n`` agents all considering each other."""
+
+def simulate(scenario_json: str, seed: int, states: bool = True, metrics: bool = True) -> dict[str, Any]:
+    """Run one scenario; returns ``summary`` (dict) and the time series arrays."""
+
+def sweep(
+    scenario_jsons: list[str],
+    seeds: list[int],
+    threads: int | None = None,
+    states: bool = False,
+    metrics: bool = False,
+    progress: Callable[[int], object] | None = None,
+) -> list[dict[str, Any]]:
+    """Run many (scenario, seed) jobs in parallel with the GIL released."""
+
+class Model:
+    """The decision function with a fixed parameter set."""
+
+    def __init__(self, params_json: str) -> None: ...
+    def params_json(self) -> str: ...
+    def decide(self, own: Float, peers: Float, intruders: Float, noise: Float) -> dict[str, Any]:
+        """own (7,) [x,y,z,vx,vy,vz,phi_r]; peers (M,8) [id, ...]; intruders (K,3); noise (3,).
+
+        Returns omega, v_cmd, vz_cmd (clamped), dphi, dv, dvz (totals), neighbours, influences."""
+    def pair_terms(self, own: Float, peer: Float) -> dict[str, float]:
+        """dphi_ali, dphi_att, dv, dvz and influence of ``peer`` (8,) on ``own`` (7,)."""
+
+class Sim:
+    """The simulator's side of a run: truth, dynamics, intruders, schedule, clock."""
+
+    def __init__(self, scenario_json: str, seed: int) -> None: ...
+    @property
+    def tick(self) -> int: ...
+    @property
+    def time(self) -> float: ...
+    @property
+    def ticks(self) -> int: ...
+    @property
+    def agents(self) -> int: ...
+    def params_json(self) -> str: ...
+    def apply_schedule(self) -> list[tuple[str, float]]: ...
+    def telemetry(self) -> Float:
+        """(N, 7) [x, y, z, vx, vy, vz, phi_r], GPS noise applied."""
+    def intruders(self) -> tuple[Float, list[int]]:
+        """((K, 7) [x, y, z, vx, vy, vz, active], approach indices)."""
+    def intruder_positions(self) -> Float:
+        """(K, 3) positions of the intruders in flight."""
+    def truth(self) -> tuple[Float, Float, Float]:
+        """(positions (N, 3), ground velocities (N, 3), course references (N,))."""
+    def metrics(self) -> tuple[float, float, float, float]:
+        """(polarization, dispersion, minimum distance, milling) of the true state."""
+    def step(self, commands: Float) -> None:
+        """Integrate to the next tick with (N, 3) [omega, v_cmd, vz_cmd]."""
+
+class Agent:
+    """One agent's brain: link-model receiver and decision."""
+
+    def __init__(self, id: int, seed: int, params_json: str) -> None: ...
+    @property
+    def id(self) -> int: ...
+    def params_json(self) -> str: ...
+    def set_param(self, name: str, value: float) -> None: ...
+    def broadcast(self, tick: int, t: float, telemetry: Float) -> int | None:
+        """The sequence number of this tick's state broadcast, or None off-period."""
+    def receive(self, id: int, seq: int, tick: int, t: float, state: Float, my_pos: Float,
+                now: float) -> Verdict: ...
+    def decide(self, tick: int, t: float, telemetry: Float, intruders: Float) -> tuple[float, float, float]:
+        """(omega, v_cmd, vz_cmd) for this tick."""
+    def chosen(self) -> tuple[list[int], list[float]]: ...
+    def known_ids(self) -> list[int]: ...
+    def link_counters(self) -> list[tuple[int, int, int, int, int]]:
+        """[(peer, delivered, dropped, late, stale)]."""
