@@ -87,3 +87,18 @@ def test_engine_refuses_bad_scenarios_clearly() -> None:
         _core.simulate('{"agents": 3, "duration": 10, "params": {"g_alli": 1}}', 0)
     with pytest.raises(ValueError, match="one seed per scenario"):
         _core.sweep(['{"agents": 3, "duration": 10}'], [1, 2])
+
+
+def test_array_metrics_match_the_engine() -> None:
+    from flockz import metrics
+
+    r = flockz.simulate(Scenario.builtin("demo").replace(duration=90.0), 5)
+    np.testing.assert_allclose(metrics.polarization(r.vel), r.P, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(metrics.dispersion(r.pos), r.D, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(metrics.min_distance(r.pos), r.dmin, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(metrics.milling(r.pos, r.vel), r.milling, rtol=0, atol=1e-12)
+    s = metrics.summarize(r.t, r.pos, r.vel, t_skip=r.scenario.params["t_skip"])
+    for key in ("mean_p", "std_p", "mean_d", "mean_dmin", "min_dmin", "chi_p", "mean_milling"):
+        assert s[key] == pytest.approx(r.summary[key], abs=1e-12), key
+    assert s["collisions"] == r.summary["collisions"] and s["samples"] == r.summary["samples"]
+    assert metrics.random_heading_polarization(10) == pytest.approx(0.2802, abs=1e-4)
