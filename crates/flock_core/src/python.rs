@@ -96,7 +96,7 @@ fn decision_dict<'py>(py: Python<'py>, d: &Decision, top: &TopK) -> PyResult<Bou
         "influences",
         top.chosen()
             .iter()
-            .map(|c| c.influence)
+            .map(|c| c.influence())
             .collect::<Vec<f64>>(),
     )?;
     Ok(out)
@@ -644,7 +644,7 @@ impl Agent {
         self.brain
             .chosen()
             .iter()
-            .map(|c| (c.id, c.influence))
+            .map(|c| (c.id, c.influence()))
             .unzip()
     }
 
