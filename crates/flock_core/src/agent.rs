@@ -68,21 +68,6 @@ impl AgentBrain {
         decide(&own, &self.peers, intruders, noise, p, &mut self.top)
     }
 
-    /// Decide with `peers` given directly instead of through the links: what a perfect link
-    /// (no loss, no latency, unlimited range, a broadcast every tick) would have delivered.
-    /// The batch engine's shortcut; `peers` may include this agent itself.
-    pub fn decide_with(
-        &mut self,
-        tel: &Telemetry,
-        peers: &[Kinematics],
-        intruders: &[Vector3<f64>],
-        p: &Params,
-    ) -> Decision {
-        let own = Kinematics::new(self.id, tel.pos, tel.vel, tel.phi_r);
-        let noise = decision_noise(self.seed, self.id, tel.tick, p);
-        decide(&own, peers, intruders, noise, p, &mut self.top)
-    }
-
     /// The neighbours chosen at the last decision, most influential first.
     pub fn chosen(&self) -> &[Chosen] {
         self.top.chosen()

@@ -7,13 +7,17 @@
 use nalgebra::Vector3;
 
 use crate::arena::{floor_ceiling, wall_attenuation, wall_course};
-use crate::geometry::{relative_geometry, Kinematics};
+#[cfg(test)]
+use crate::geometry::relative_geometry;
+use crate::geometry::{Kinematics, Separation};
+#[cfg(test)]
 use crate::interaction::pair_terms;
+use crate::interaction::{terms_with, Profiles};
 use crate::intruder::{intruder_climb, intruder_course};
 use crate::navigation::{altitude_hold, course_target, vertical_smoothing};
-use crate::neighbors::{influence_squared, Chosen, TopK};
 #[cfg(test)]
 use crate::neighbors::influence;
+use crate::neighbors::{influence_squared, Chosen, TopK};
 use crate::params::{Params, Scales};
 use crate::rng::{Draws, Purpose};
 
@@ -57,13 +61,77 @@ pub fn decide(
         if j.id == own.id {
             continue;
         }
-        let terms = pair_terms(&relative_geometry(own, j, &s), p, &s);
+        let sep = Separation::between(&own.pos, &j.pos, &s);
+        let terms = terms_with(&sep.seen_by(own, j), &Profiles::of(sep.d, sep.dz, p, &s), p);
         top.offer(Chosen {
             id: j.id,
             influence_sq: influence_squared(&terms, own.speed),
             terms,
         });
     }
+    finish(own, top, intruders, noise, p)
+}
+
+/// Every agent's decision when each knows all the others exactly as they are (a perfect link):
+/// what [`decide`] gives for each agent with all the others as peers, bit for bit, but with the
+/// separation and the distance profiles (all the square roots, divisions and exponentials) of
+/// each pair computed once for both directions.
+pub fn decide_all(
+    agents: &[Kinematics],
+    intruders: &[Vector3<f64>],
+    noises: &[[f64; 3]],
+    p: &Params,
+    tops: &mut [TopK],
+    out: &mut [Decision],
+) {
+    assert!(
+        noises.len() == agents.len() && tops.len() == agents.len() && out.len() == agents.len()
+    );
+    let s = Scales::of(p);
+    for top in tops.iter_mut() {
+        top.reset(p.k);
+    }
+    for (a, i) in agents.iter().enumerate() {
+        for (b, j) in agents.iter().enumerate().skip(a + 1) {
+            if i.id == j.id {
+                continue;
+            }
+            let sep = Separation::between(&i.pos, &j.pos, &s);
+            let f = Profiles::of(sep.d, sep.dz, p, &s);
+            let t_ij = terms_with(&sep.seen_by(i, j), &f, p);
+            tops[a].offer(Chosen {
+                id: j.id,
+                influence_sq: influence_squared(&t_ij, i.speed),
+                terms: t_ij,
+            });
+            let back = sep.reversed();
+            let t_ji = terms_with(&back.seen_by(j, i), &f.reversed(sep.dz), p);
+            tops[b].offer(Chosen {
+                id: i.id,
+                influence_sq: influence_squared(&t_ji, j.speed),
+                terms: t_ji,
+            });
+        }
+    }
+    for (((own, top), noise), d) in agents
+        .iter()
+        .zip(tops.iter())
+        .zip(noises)
+        .zip(out.iter_mut())
+    {
+        *d = finish(own, top, intruders, *noise, p);
+    }
+}
+
+/// The rest of a decision once the neighbours are chosen: social sums with wall attenuation,
+/// arena, navigation, intruders, noise, and the clamped commands (MODEL.md section 6).
+fn finish(
+    own: &Kinematics,
+    top: &TopK,
+    intruders: &[Vector3<f64>],
+    noise: [f64; 3],
+    p: &Params,
+) -> Decision {
     let (mut turn, mut dv, mut dvz) = (0.0, 0.0, 0.0);
     for c in top.chosen() {
         turn += c.terms.dphi_ali + c.terms.dphi_att;
@@ -234,6 +302,46 @@ mod tests {
                 prop_assert!(v.is_finite(), "{:?}", d);
             }
             prop_assert_eq!(top.chosen().len(), k.min(peers.len()));
+        }
+
+        #[test]
+        fn test_swarm_decision_equals_each_agents_decision_bit_for_bit(
+            agents in prop::collection::vec(kinematics(0), 2..9),
+            twins in any::<bool>(),
+            level in any::<bool>(),
+            arena in any::<bool>(),
+            k in 1usize..4,
+        ) {
+            let p = Params { arena, k, ..Params::default() };
+            let mut agents: Vec<Kinematics> = agents.into_iter().enumerate()
+                .map(|(n, mut j)| { j.id = n as u32 * 3 + 1; j }).collect();
+            if twins {
+                // A horizontally coincident pair and an exactly level pair: the special cases of
+                // the reversed separation and profiles.
+                let mut twin = agents[0];
+                twin.id = 1000;
+                agents.push(twin);
+                let mut same_z = agents[1];
+                same_z.id = 1001;
+                same_z.pos.x += 3.0;
+                agents.push(same_z);
+            }
+            if level {
+                for a in agents.iter_mut() {
+                    a.pos.z = 10.0;
+                }
+            }
+            let n = agents.len();
+            let noises: Vec<[f64; 3]> = (0..n).map(|i| [i as f64 * 1e-3, -1e-3, 2e-3]).collect();
+            let mut tops = vec![TopK::new(k); n];
+            let mut all = vec![Decision::default(); n];
+            decide_all(&agents, &[Vector3::new(1.0, 2.0, 9.0)], &noises, &p, &mut tops, &mut all);
+            for (i, own) in agents.iter().enumerate() {
+                let mut top = TopK::new(k);
+                let one = decide(own, &agents, &[Vector3::new(1.0, 2.0, 9.0)], noises[i], &p, &mut top);
+                prop_assert_eq!(format!("{:?}", one), format!("{:?}", all[i]));
+                prop_assert_eq!(top.chosen(), tops[i].chosen());
+            }
         }
 
         #[test]

@@ -11,10 +11,11 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::agent::AgentBrain;
-use crate::decision::Decision;
+use crate::decision::{decide_all, decision_noise, Decision};
 use crate::geometry::Kinematics;
 use crate::link::{self, StateMsg};
 use crate::metrics;
+use crate::neighbors::TopK;
 use crate::params::ParamError;
 use crate::scenario::Scenario;
 use crate::world::{Telemetry, World};
@@ -156,6 +157,8 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
     let mut tel: Vec<Telemetry> = Vec::with_capacity(n);
     let mut msgs: Vec<StateMsg> = Vec::with_capacity(n);
     let mut known: Vec<Kinematics> = Vec::with_capacity(n);
+    let mut noises: Vec<[f64; 3]> = Vec::with_capacity(n);
+    let mut tops: Vec<TopK> = vec![TopK::new(k); n];
     let mut cmds: Vec<Decision> = vec![Decision::default(); n];
     let mut series_p: Vec<f64> = Vec::new();
     let (mut sum_d, mut sum_dmin, mut min_dmin, mut sum_mill, mut collisions) =
@@ -220,15 +223,26 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
         }
 
         let intruders = world.intruder_positions();
-        if !opts.full_links && link::is_perfect(&world.params) {
+        let perfect = !opts.full_links && link::is_perfect(&world.params);
+        if perfect {
             known.clear();
             known.extend(
                 tel.iter()
                     .map(|t| Kinematics::new(t.id, t.pos, t.vel, t.phi_r)),
             );
-            for ((brain, t), cmd) in brains.iter_mut().zip(&tel).zip(cmds.iter_mut()) {
-                *cmd = brain.decide_with(t, &known, &intruders, &world.params);
-            }
+            noises.clear();
+            noises.extend(
+                tel.iter()
+                    .map(|t| decision_noise(seed, t.id, t.tick, &world.params)),
+            );
+            decide_all(
+                &known,
+                &intruders,
+                &noises,
+                &world.params,
+                &mut tops,
+                &mut cmds,
+            );
         } else {
             msgs.clear();
             msgs.extend(
@@ -245,8 +259,12 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
             }
         }
         if recorded && opts.states {
-            for brain in &brains {
-                let chosen = brain.chosen();
+            for (brain, top) in brains.iter().zip(&tops) {
+                let chosen = if perfect {
+                    top.chosen()
+                } else {
+                    brain.chosen()
+                };
                 rec.neighbours
                     .extend((0..k).map(|c| chosen.get(c).map_or(-1, |x| x.id as i64)));
             }

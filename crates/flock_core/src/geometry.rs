@@ -103,14 +103,20 @@ pub fn horizontal_bearing(from: &Vector3<f64>, to: &Vector3<f64>) -> (f64, f64) 
     }
 }
 
-/// `cos` and `sin` of the viewing angle `psi = wrap(atan2(dy, dx) - phi_i)` of point `to` from `i`.
+/// `cos` and `sin` of the viewing angle `psi` for a horizontal bearing `(bx, by)` from `i`.
 #[inline]
-pub fn viewing_angle(i: &Kinematics, to: &Vector3<f64>) -> (f64, f64) {
-    let (bx, by) = horizontal_bearing(&i.pos, to);
+pub fn viewing_angle_of_bearing(i: &Kinematics, bx: f64, by: f64) -> (f64, f64) {
     (
         bx * i.cos_phi + by * i.sin_phi,
         by * i.cos_phi - bx * i.sin_phi,
     )
+}
+
+/// `cos` and `sin` of the viewing angle `psi = wrap(atan2(dy, dx) - phi_i)` of point `to` from `i`.
+#[inline]
+pub fn viewing_angle(i: &Kinematics, to: &Vector3<f64>) -> (f64, f64) {
+    let (bx, by) = horizontal_bearing(&i.pos, to);
+    viewing_angle_of_bearing(i, bx, by)
 }
 
 /// `d_ij^c = sqrt(dx^2 + dy^2 + (dz / sigma_z)^2)` (paper eq. 17).
@@ -122,22 +128,78 @@ pub fn weighted_distance(from: &Vector3<f64>, to: &Vector3<f64>, sigma_z: f64) -
     (dx * dx + dy * dy + dzw * dzw).sqrt()
 }
 
+/// What a pair shares whichever of the two looks: the distance, and the bearing and height
+/// difference up to their sign. Computing it once serves both (i, j) and (j, i), bit for bit:
+/// negating a difference is exact in floating point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Separation {
+    /// Unit horizontal bearing from i to j; (1, 0) when they are horizontally coincident.
+    pub bx: f64,
+    pub by: f64,
+    pub coincident: bool,
+    /// `d_ij^c`.
+    pub d: f64,
+    /// `z_j - z_i`.
+    pub dz: f64,
+}
+
+impl Separation {
+    /// The separation of j from i.
+    #[inline]
+    pub fn between(i: &Vector3<f64>, j: &Vector3<f64>, s: &Scales) -> Self {
+        let (dx, dy, dz) = (j.x - i.x, j.y - i.y, j.z - i.z);
+        let dzw = dz * s.inv_sigma_z;
+        let rho = norm2(dx, dy);
+        let (bx, by, coincident) = if rho > 0.0 {
+            let inv = 1.0 / rho;
+            (dx * inv, dy * inv, false)
+        } else {
+            (1.0, 0.0, true)
+        };
+        Separation {
+            bx,
+            by,
+            coincident,
+            d: (dx * dx + dy * dy + dzw * dzw).sqrt(),
+            dz,
+        }
+    }
+
+    /// The separation of i from j: equal, bit for bit, to `between(j, i)`.
+    #[inline]
+    pub fn reversed(&self) -> Self {
+        let (bx, by) = if self.coincident {
+            (1.0, 0.0)
+        } else {
+            (-self.bx, -self.by)
+        };
+        Separation {
+            bx,
+            by,
+            coincident: self.coincident,
+            d: self.d,
+            dz: -self.dz,
+        }
+    }
+
+    /// The geometry of j as seen by i, given their separation.
+    #[inline]
+    pub fn seen_by(&self, i: &Kinematics, j: &Kinematics) -> PairGeometry {
+        let (cos_psi, sin_psi) = viewing_angle_of_bearing(i, self.bx, self.by);
+        PairGeometry {
+            d: self.d,
+            cos_psi,
+            sin_psi,
+            sin_dphi: j.sin_phi * i.cos_phi - j.cos_phi * i.sin_phi,
+            dz: self.dz,
+        }
+    }
+}
+
 /// The geometry of j relative to i.
 #[inline]
 pub fn relative_geometry(i: &Kinematics, j: &Kinematics, s: &Scales) -> PairGeometry {
-    let (cos_psi, sin_psi) = viewing_angle(i, &j.pos);
-    let (dx, dy, dzw) = (
-        j.pos.x - i.pos.x,
-        j.pos.y - i.pos.y,
-        (j.pos.z - i.pos.z) * s.inv_sigma_z,
-    );
-    PairGeometry {
-        d: (dx * dx + dy * dy + dzw * dzw).sqrt(),
-        cos_psi,
-        sin_psi,
-        sin_dphi: j.sin_phi * i.cos_phi - j.cos_phi * i.sin_phi,
-        dz: j.pos.z - i.pos.z,
-    }
+    Separation::between(&i.pos, &j.pos, s).seen_by(i, j)
 }
 
 #[cfg(test)]
@@ -169,6 +231,21 @@ mod tests {
             assert!((g.cos_psi - psi.cos()).abs() < 1e-12);
             assert!((g.sin_psi - psi.sin()).abs() < 1e-12);
             assert!((g.sin_dphi - dphi.sin()).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn reversed_separation_is_the_other_way_round_bit_for_bit() {
+        let s = Scales::of(&crate::params::Params::default());
+        for (a, b) in [
+            (Vector3::new(0.3, -1.7, 10.1), Vector3::new(2.9, 4.4, 8.7)),
+            (Vector3::new(1.0, 1.0, 10.0), Vector3::new(1.0, 1.0, 12.0)),
+            (Vector3::new(1.0, 1.0, 10.0), Vector3::new(1.0, 1.0, 10.0)),
+        ] {
+            assert_eq!(
+                Separation::between(&a, &b, &s).reversed(),
+                Separation::between(&b, &a, &s)
+            );
         }
     }
 

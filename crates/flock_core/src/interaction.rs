@@ -13,47 +13,112 @@ pub struct PairTerms {
     pub dvz: f64,
 }
 
-/// Alignment (paper eq. 15), with the [fix] `d / d0_ali + 1` that makes `g_ali` dimensionless:
-/// `g_ali (d/d0_ali + 1) exp(-(d/l_ali)^2) sin(dphi) (1 + a_ali cos(psi))`.
-#[inline]
-pub fn alignment(g: &PairGeometry, p: &Params, s: &Scales) -> f64 {
-    let r = g.d * s.inv_l_ali;
-    p.g_ali * (g.d * s.inv_d0_ali + 1.0) * (-r * r).exp() * g.sin_dphi * (1.0 + p.a_ali * g.cos_psi)
+/// The distance profiles of the four terms: every factor that depends on the pair only through
+/// `d` and `dz`. They hold all of the terms' exponentials and divisions, and they are the same for
+/// (i, j) and (j, i) up to the sign of the vertical one, so a swarm computes them once per pair.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Profiles {
+    pub alignment: f64,
+    pub attraction: f64,
+    pub speed: f64,
+    pub vertical: f64,
 }
 
-/// Attraction (paper eq. 16), repulsive below `d0_att`, with the [fix] `d / d0_att - 1`:
-/// `g_att (d/d0_att - 1) / (1 + (d/l_att)^2) sin(psi) (1 - a_att cos(psi))`.
+/// `(d/d0_ali + 1) exp(-(d/l_ali)^2)`, with the [fix] `d / d0_ali + 1` that makes `g_ali`
+/// dimensionless.
 #[inline]
-pub fn attraction(g: &PairGeometry, p: &Params, s: &Scales) -> f64 {
-    let r = g.d * s.inv_l_att;
-    p.g_att * (g.d * s.inv_d0_att - 1.0) / (1.0 + r * r) * g.sin_psi * (1.0 - p.a_att * g.cos_psi)
+pub fn alignment_profile(d: f64, s: &Scales) -> f64 {
+    let r = d * s.inv_l_ali;
+    (d * s.inv_d0_ali + 1.0) * (-r * r).exp()
 }
 
-/// Speed (paper eq. 13) with the [fix] sign that speeds i up towards a far neighbour ahead:
-/// `g_acc cos(psi) (d/d0_v - 1) / (1 + d/l_acc)`.
+/// `(d/d0_att - 1) / (1 + (d/l_att)^2)`, with the [fix] `d / d0_att - 1`: repulsive below `d0_att`.
 #[inline]
-pub fn speed_term(g: &PairGeometry, p: &Params, s: &Scales) -> f64 {
-    p.g_acc * g.cos_psi * (g.d * s.inv_d0_v - 1.0) / (1.0 + g.d * s.inv_l_acc)
+pub fn attraction_profile(d: f64, s: &Scales) -> f64 {
+    let r = d * s.inv_l_att;
+    (d * s.inv_d0_att - 1.0) / (1.0 + r * r)
 }
 
-/// Vertical (paper eq. 14) with the [fix] signed offset that keeps about `d0_z` of separation:
-/// `g_z tanh((dz - s d0_z) / a_z) exp(-(d/l_z)^2)`, `s = +1` if `dz >= 0` else `-1`.
+/// `(d/d0_v - 1) / (1 + d/l_acc)`, with the [fix] sign that speeds i up towards a far neighbour.
 #[inline]
-pub fn vertical_term(g: &PairGeometry, p: &Params, s: &Scales) -> f64 {
-    let sign = if g.dz >= 0.0 { 1.0 } else { -1.0 };
-    let r = g.d * s.inv_l_z;
-    p.g_z * tanh((g.dz - sign * p.d0_z) * s.inv_a_z) * (-r * r).exp()
+pub fn speed_profile(d: f64, s: &Scales) -> f64 {
+    (d * s.inv_d0_v - 1.0) / (1.0 + d * s.inv_l_acc)
+}
+
+/// `tanh((dz - s d0_z) / a_z) exp(-(d/l_z)^2)`, `s = +1` if `dz >= 0` else `-1`: the [fix] signed
+/// offset that keeps about `d0_z` of vertical separation.
+#[inline]
+pub fn vertical_profile(d: f64, dz: f64, p: &Params, s: &Scales) -> f64 {
+    let sign = if dz >= 0.0 { 1.0 } else { -1.0 };
+    let r = d * s.inv_l_z;
+    tanh((dz - sign * p.d0_z) * s.inv_a_z) * (-r * r).exp()
+}
+
+impl Profiles {
+    #[inline]
+    pub fn of(d: f64, dz: f64, p: &Params, s: &Scales) -> Self {
+        Profiles {
+            alignment: alignment_profile(d, s),
+            attraction: attraction_profile(d, s),
+            speed: speed_profile(d, s),
+            vertical: vertical_profile(d, dz, p, s),
+        }
+    }
+
+    /// The profiles of the reversed pair: `Profiles::of(d, -dz)`, bit for bit. The vertical one
+    /// is odd in dz (tanh is computed odd exactly), except that dz = 0 counts as above both ways.
+    #[inline]
+    pub fn reversed(&self, dz: f64) -> Self {
+        Profiles {
+            vertical: if dz == 0.0 {
+                self.vertical
+            } else {
+                -self.vertical
+            },
+            ..*self
+        }
+    }
+}
+
+/// Alignment (paper eq. 15): `g_ali (d/d0_ali + 1) exp(-(d/l_ali)^2) sin(dphi) (1 + a_ali cos(psi))`.
+#[inline]
+pub fn alignment(g: &PairGeometry, f: &Profiles, p: &Params) -> f64 {
+    p.g_ali * f.alignment * g.sin_dphi * (1.0 + p.a_ali * g.cos_psi)
+}
+
+/// Attraction (paper eq. 16): `g_att (d/d0_att - 1) / (1 + (d/l_att)^2) sin(psi) (1 - a_att cos(psi))`.
+#[inline]
+pub fn attraction(g: &PairGeometry, f: &Profiles, p: &Params) -> f64 {
+    p.g_att * f.attraction * g.sin_psi * (1.0 - p.a_att * g.cos_psi)
+}
+
+/// Speed (paper eq. 13): `g_acc cos(psi) (d/d0_v - 1) / (1 + d/l_acc)`.
+#[inline]
+pub fn speed_term(g: &PairGeometry, f: &Profiles, p: &Params) -> f64 {
+    p.g_acc * g.cos_psi * f.speed
+}
+
+/// Vertical (paper eq. 14): `g_z tanh((dz - s d0_z) / a_z) exp(-(d/l_z)^2)`.
+#[inline]
+pub fn vertical_term(f: &Profiles, p: &Params) -> f64 {
+    p.g_z * f.vertical
+}
+
+/// All four terms of one pair, given its profiles.
+#[inline]
+pub fn terms_with(g: &PairGeometry, f: &Profiles, p: &Params) -> PairTerms {
+    PairTerms {
+        dphi_ali: alignment(g, f, p),
+        dphi_att: attraction(g, f, p),
+        dv: speed_term(g, f, p),
+        dvz: vertical_term(f, p),
+    }
 }
 
 /// All four terms of one pair.
 #[inline]
 pub fn pair_terms(g: &PairGeometry, p: &Params, s: &Scales) -> PairTerms {
-    PairTerms {
-        dphi_ali: alignment(g, p, s),
-        dphi_att: attraction(g, p, s),
-        dv: speed_term(g, p, s),
-        dvz: vertical_term(g, p, s),
-    }
+    terms_with(g, &Profiles::of(g.d, g.dz, p, s), p)
 }
 
 #[cfg(test)]
@@ -96,7 +161,10 @@ mod tests {
     fn test_neighbour_closer_than_d0_att_on_the_left_repels() {
         let p = Params::default();
         let g = relative_geometry_p(&me(), &at(0.3, 1.5, 10.0, 0.0), &p);
-        assert!(attraction(&g, &p, &Scales::of(&p)) < 0.0, "turns right");
+        assert!(
+            pair_terms(&g, &p, &Scales::of(&p)).dphi_att < 0.0,
+            "turns right"
+        );
     }
 
     #[test]
@@ -104,8 +172,8 @@ mod tests {
         let p = Params::default();
         let above1 = relative_geometry_p(&me(), &at(0.0, 0.0, 11.0, 0.0), &p);
         let above4 = relative_geometry_p(&me(), &at(0.0, 0.0, 14.0, 0.0), &p);
-        assert!(vertical_term(&above1, &p, &Scales::of(&p)) < 0.0);
-        assert!(vertical_term(&above4, &p, &Scales::of(&p)) > 0.0);
+        assert!(pair_terms(&above1, &p, &Scales::of(&p)).dvz < 0.0);
+        assert!(pair_terms(&above4, &p, &Scales::of(&p)).dvz > 0.0);
     }
 
     #[test]
@@ -114,8 +182,8 @@ mod tests {
         let ahead = relative_geometry_p(&me(), &at(2.0, 0.0, 10.0, 0.5), &p);
         let behind = relative_geometry_p(&me(), &at(-2.0, 0.0, 10.0, 0.5), &p);
         let (a, b) = (
-            alignment(&ahead, &p, &Scales::of(&p)),
-            alignment(&behind, &p, &Scales::of(&p)),
+            pair_terms(&ahead, &p, &Scales::of(&p)).dphi_ali,
+            pair_terms(&behind, &p, &Scales::of(&p)).dphi_ali,
         );
         assert!(a > 0.0 && b > 0.0, "turns left: {a} {b}");
         assert!(a > b, "more when ahead: {a} vs {b}");
@@ -129,13 +197,13 @@ mod tests {
         let below = relative_geometry_p(&me(), &at(1.0, 0.0, 9.0, 0.0), &p);
         let above = relative_geometry_p(&me(), &at(1.0, 0.0, 11.0, 0.0), &p);
         assert!(
-            (vertical_term(&below, &p, &Scales::of(&p))
-                + vertical_term(&above, &p, &Scales::of(&p)))
-            .abs()
+            (pair_terms(&below, &p, &Scales::of(&p)).dvz
+                + pair_terms(&above, &p, &Scales::of(&p)).dvz)
+                .abs()
                 < 1e-15
         );
         assert!(
-            vertical_term(&level, &p, &Scales::of(&p)) < 0.0,
+            pair_terms(&level, &p, &Scales::of(&p)).dvz < 0.0,
             "dz = 0 counts as above: s = +1"
         );
     }
