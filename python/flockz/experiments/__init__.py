@@ -1,0 +1,162 @@
+"""The paper's campaigns (issue 4, "Reproduce the paper"), one module per experiment.
+
+``run_experiment(name, out_dir, quick, **options)`` runs one and returns the files it wrote; the
+CLI's ``flockz experiment <name> [--quick] [--out DIR] [--agents N] [--seeds S]
+[--arena/--no-arena]`` calls it, after ``add_arguments(name, parser)`` has added the experiment's
+own options. ``out_dir`` is the root of all experiments (default ``out/experiments``); each one
+writes into ``<out_dir>/<name>/``, where ``report`` finds them.
+
+=================  =======================================================================
+name               paper figure
+=================  =======================================================================
+phase-diagram      figure 2 (N = 10) and supplementary figure 1 (N = 20)
+transect           figure 3, simulation panels B, D, F (baseline and intruder)
+tau                MODEL.md section 2: how far tau = 1.119 s moves the transition
+ramp               figure 4 (gain ramp, X-Y snapshots)
+switching          figure 5 (T50, T90, asymmetry)
+intruder           figures 6, 7 and 8 (intruder campaign)
+sim-to-real        figure 3 A/C/E versus B/D/F: the field preset against paper-sim
+report             REPRODUCTION.md from the others' data
+all                every campaign above, then the report
+=================  =======================================================================
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from flockz.experiments import (
+    intruder,
+    phase_diagram,
+    ramp,
+    report,
+    sim_to_real,
+    switching,
+    tau,
+    transect,
+)
+from flockz.experiments._common import DEFAULT_ROOT, Context
+
+#: Experiment name -> module with ``DESCRIPTION``, ``run(ctx, **options)`` and optionally
+#: ``add_arguments(parser)``. In the order "all" runs them (the report last).
+EXPERIMENTS: dict[str, ModuleType] = {
+    "phase-diagram": phase_diagram,
+    "transect": transect,
+    "tau": tau,
+    "ramp": ramp,
+    "switching": switching,
+    "intruder": intruder,
+    "sim-to-real": sim_to_real,
+    "report": report,
+}
+
+__all__ = ["DEFAULT_ROOT", "EXPERIMENTS", "add_arguments", "main", "names", "run_experiment"]
+
+
+def names() -> list[str]:
+    """Every name ``run_experiment`` accepts (the experiments, then ``all``)."""
+    return [*EXPERIMENTS, "all"]
+
+
+def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
+    """Add the options of experiment ``name`` (beyond the common ones) to ``parser``.
+
+    The common options are added by :func:`add_common_arguments`; the CLI may add them itself.
+    """
+    mods = list(EXPERIMENTS.values()) if name == "all" else [_module(name)]
+    seen: set[str] = set()
+    for mod in mods:
+        hook = getattr(mod, "add_arguments", None)
+        if hook is None:
+            continue
+        # "all" merges the options of every experiment; a name used by two is added once.
+        sub = argparse.ArgumentParser(add_help=False)
+        hook(sub)
+        for action in sub._actions:
+            if action.dest in seen:
+                continue
+            seen.add(action.dest)
+            parser._add_action(action)
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--quick``, ``--out``, ``--agents``, ``--seeds``, ``--arena/--no-arena``."""
+    parser.add_argument("--quick", action="store_true",
+                        help="fewer runs, shorter: a smoke test (what the test suite runs)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_ROOT,
+                        help="root directory of the experiments' outputs (default %(default)s)")
+    parser.add_argument("--agents", type=int, default=None, help="swarm size N")
+    parser.add_argument("--seeds", type=int, default=None,
+                        help="runs per condition: seeds 0..S-1 (default: the paper's count)")
+    parser.add_argument("--arena", action=argparse.BooleanOptionalAction, default=None,
+                        help="fly inside the 50-m arena (default: as the paper did for this "
+                             "experiment)")
+
+
+def _module(name: str) -> ModuleType:
+    try:
+        return EXPERIMENTS[name]
+    except KeyError:
+        raise ValueError(f"unknown experiment {name!r}; known: {', '.join(names())}") from None
+
+
+def run_experiment(name: str, out_dir: str | Path = DEFAULT_ROOT, quick: bool = False, *,
+                   agents: int | None = None, seeds: int | None = None,
+                   arena: bool | None = None, progress: bool = True,
+                   argv: Sequence[str] | None = None, **options: Any) -> list[Path]:
+    """Run experiment ``name`` into ``<out_dir>/<name>/`` and return the files it wrote.
+
+    ``agents``, ``seeds`` (a count: seeds 0..S-1) and ``arena`` override the experiment's
+    defaults (None: as the paper did); ``options`` are the experiment's own (see
+    :func:`add_arguments`; dashes in option names become underscores). ``argv`` is the command
+    line recorded in meta.json (default ``sys.argv``). ``all`` runs every experiment in order and
+    then the report, forwarding to each only the options it accepts.
+    """
+    root = Path(out_dir)
+    if name == "all":
+        files: list[Path] = []
+        for sub in EXPERIMENTS:
+            files += run_experiment(sub, root, quick, agents=agents, seeds=seeds, arena=arena,
+                                    progress=progress, argv=argv, **_accepted(sub, options))
+        return files
+    mod = _module(name)
+    ctx = Context(name=name, out=root / name, quick=quick, progress=progress,
+                  argv=list(sys.argv if argv is None else argv))
+    mod.run(ctx, agents=agents, seeds=seeds, arena=arena, **options)
+    return ctx.files
+
+
+def _accepted(name: str, options: dict[str, Any]) -> dict[str, Any]:
+    hook = getattr(EXPERIMENTS[name], "add_arguments", None)
+    if hook is None:
+        return {}
+    sub = argparse.ArgumentParser(add_help=False)
+    hook(sub)
+    dests = {a.dest for a in sub._actions}
+    return {k: v for k, v in options.items() if k in dests}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m flockz.experiments <name> [options]``: the same as ``flockz experiment``."""
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="python -m flockz.experiments",
+                                     description="Run one of the paper's campaigns.")
+    parser.add_argument("name", choices=names())
+    pre, _ = parser.parse_known_args(args_list[:1] or ["--help"])
+    add_common_arguments(parser)
+    add_arguments(pre.name, parser)
+    args = vars(parser.parse_args(args_list))
+    name = args.pop("name")
+    out = args.pop("out")
+    quick = args.pop("quick")
+    files = run_experiment(name, out, quick, argv=["flockz", "experiment", *args_list],
+                           **{k: v for k, v in args.items() if v is not None or k in
+                              ("agents", "seeds", "arena")})
+    for f in files:
+        print(f)
+    return 0

@@ -1,0 +1,231 @@
+"""What every experiment shares: its run context, CSV/JSON output, figure captions, grids.
+
+Each experiment writes into ``<root>/<name>/`` (root default ``out/experiments``): CSV data, PNG
+figures, and ``meta.json`` (seeds, runs, N, preset, arena, flockz version, wall time, command
+line) that the report reads to state where every number came from.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import math
+import platform
+import sys
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+import flockz  # noqa: E402
+from flockz.figures import caption  # noqa: E402
+
+DEFAULT_ROOT = Path("out/experiments")
+
+#: The paper's transect (figure 3): g_att = 0.5, g_ali 0.025..0.4 step 0.025. Rounded so that each
+#: value is the float the literal (0.075, ...) is, as in the scenarios' decimal ramps.
+TRANSECT_G_ALI: tuple[float, ...] = tuple(round(0.025 * i, 4) for i in range(1, 17))
+#: The phase diagram's axes (figure 2, MODEL.md section 8).
+PHASE_G_ALI: tuple[float, ...] = tuple(round(0.025 * i, 4) for i in range(0, 17))
+PHASE_G_ATT: tuple[float, ...] = tuple(round(0.2 + 0.05 * i, 4) for i in range(0, 13))
+
+
+@dataclass
+class Context:
+    """One experiment's run: where it writes, how big it is, and its bookkeeping."""
+
+    name: str
+    out: Path
+    quick: bool
+    progress: bool = True
+    argv: Sequence[str] = field(default_factory=lambda: list(sys.argv))
+    started: float = field(default_factory=time.perf_counter)
+    files: list[Path] = field(default_factory=list)
+    software: dict[str, str] = field(default_factory=dict, init=False)
+
+    def __post_init__(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.software = dict(software())
+
+    def path(self, filename: str) -> Path:
+        return self.out / filename
+
+    def csv(self, filename: str, rows: Sequence[Mapping[str, Any]]) -> Path:
+        p = write_csv(self.path(filename), rows)
+        self.files.append(p)
+        return p
+
+    def json(self, filename: str, data: Any) -> Path:
+        p = self.path(filename)
+        p.write_text(json.dumps(_jsonable(data), indent=2, allow_nan=True) + "\n", encoding="utf-8")
+        self.files.append(p)
+        return p
+
+    def figure(self, fig: plt.Figure, filename: str, text: str) -> Path:
+        p = save_figure(fig, self.path(filename), text)
+        self.files.append(p)
+        return p
+
+    def meta(self, *, seeds: Sequence[int], runs: int, agents: int | Sequence[int], preset: str,
+             arena: bool | str, **extra: Any) -> Path:
+        """Write ``meta.json``; call last, so that the wall time covers the whole experiment."""
+        wall = time.perf_counter() - self.started
+        data = {
+            "experiment": self.name,
+            "quick": self.quick,
+            "seeds": seed_text(seeds),
+            "seed_list": list(seeds),
+            "runs": runs,
+            "agents": agents,
+            "preset": preset,
+            "arena": arena,
+            **self.software,
+            "python": platform.python_version(),
+            "machine": f"{platform.machine()} {platform.system()}",
+            "wall_time_s": round(wall, 2),
+            "command": " ".join(self.argv),
+            "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+            **extra,
+        }
+        return self.json("meta.json", data)
+
+
+@functools.cache
+def software() -> dict[str, str]:
+    """What ran the campaign: flockz version, git commit of the work tree (with "+dirty" when it
+    had uncommitted changes) and a hash of the compiled engine, which identifies the Rust code
+    even when the work tree is not a git checkout."""
+    import hashlib
+    import subprocess
+
+    from flockz import _core
+
+    out = {"flockz_version": flockz.__version__}
+    try:
+        engine = Path(_core.__file__).read_bytes()
+        out["engine_sha256"] = hashlib.sha256(engine).hexdigest()[:16]
+    except (OSError, AttributeError, TypeError):
+        out["engine_sha256"] = "unknown"
+    try:
+        here = Path(flockz.__file__).resolve().parent
+        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=here,
+                                capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        out["git_commit"] = commit + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        out["git_commit"] = "unknown"
+    return out
+
+
+# Hash the engine as this process loaded it (flockz imported flockz._core just before), so that a
+# rebuild on disk during a long campaign is not credited with results the loaded engine computed.
+software()
+
+
+def seed_text(seeds: Sequence[int]) -> str:
+    """``0..99`` for a contiguous range, else the list."""
+    s = list(seeds)
+    if s and s == list(range(s[0], s[0] + len(s))):
+        return f"{s[0]}..{s[-1]}" if len(s) > 1 else str(s[0])
+    return ",".join(map(str, s))
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return [_jsonable(v) for v in x.tolist()]
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
+    """Rows of dicts as CSV; columns in first-seen order; floats written with repr precision."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cols: list[str] = []
+    for r in rows:
+        cols.extend(k for k in r if k not in cols)
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: _cell(v) for k, v in r.items()})
+    return path
+
+
+def _cell(v: Any) -> Any:
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+def read_csv(path: Path) -> list[dict[str, Any]]:
+    """A CSV written by :func:`write_csv`; numbers become floats, the rest stays text."""
+    with Path(path).open(newline="", encoding="utf-8") as fh:
+        return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def _parse(v: str) -> Any:
+    try:
+        return float(v)
+    except ValueError:
+        return v
+
+
+def save_figure(fig: plt.Figure, path: Path, text: str) -> Path:
+    """Save with the caption line (N, runs, preset, ...) under the axes, inside the image."""
+    fig.text(0.5, 0.005, text, ha="center", va="bottom", fontsize=9, color="0.25", wrap=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def fig_caption(n_agents: int | str, runs: int, preset: str, arena: bool, extra: str = "") -> str:
+    """flockz.figures.caption plus the arena choice, which every campaign states."""
+    where = "50-m arena" if arena else "unbounded space (no arena)"
+    more = f"{where}; {extra}" if extra else where
+    return caption(n_agents, runs, preset, more)  # type: ignore[arg-type]
+
+
+def seeds_for(quick: bool, full: int, quick_n: int, given: int | None) -> list[int]:
+    """Seeds 0..S-1: ``given`` if set, else the full or quick default."""
+    n = given if given is not None else (quick_n if quick else full)
+    if n < 1:
+        raise ValueError("need at least one seed")
+    return list(range(n))
+
+
+def mean_sem(values: Iterable[float]) -> tuple[float, float, int]:
+    """Mean, standard error and count, NaNs skipped."""
+    a = np.array([float(v) for v in values], dtype=float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return math.nan, math.nan, 0
+    sem = float(a.std(ddof=1) / math.sqrt(a.size)) if a.size > 1 else math.nan
+    return float(a.mean()), sem, int(a.size)
+
+
+def progress_iter(items: Sequence[Any], desc: str, enabled: bool) -> Iterable[Any]:
+    """A tqdm bar (with its time-left estimate) over the chunks of a long campaign."""
+    if not enabled:
+        return items
+    from tqdm import tqdm
+
+    return tqdm(items, desc=desc, unit="chunk")
