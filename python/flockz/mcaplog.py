@@ -275,9 +275,18 @@ class _ScanState:
     attachments: dict[str, bytes] = field(default_factory=dict)
 
 
-# What a cut file can raise while its last record is parsed: short reads, bad lengths, a chunk
-# whose compressed bytes are incomplete.
-_READ_ERRORS = (McapError, struct.error, EOFError, ValueError, OSError, MemoryError)
+# What a cut or corrupted file can raise while a record is parsed: short reads, bad lengths (one
+# beyond what a read can take overflows), a chunk whose compressed bytes are incomplete or hit
+# (zstandard raises its own error type, found by the fuzz test).
+_READ_ERRORS: tuple[type[BaseException], ...] = (
+    McapError, struct.error, EOFError, ValueError, OSError, MemoryError, OverflowError,
+)
+try:
+    from zstandard import ZstdError
+
+    _READ_ERRORS = (*_READ_ERRORS, ZstdError)
+except ImportError:  # without zstandard the mcap reader cannot open zstd chunks at all
+    pass
 
 
 def _scan(path: str | Path, state: _ScanState) -> Iterator[RawMessage]:
