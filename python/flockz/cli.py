@@ -15,6 +15,9 @@ from collections.abc import Sequence
 #: Modules that contribute subcommands, in the order ``flockz --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "flockz.commands",
+    "flockz.commands_experiments",
+    "flockz.commands_distributed",
+    "flockz.commands_fleet",
 )
 
 

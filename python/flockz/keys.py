@@ -142,6 +142,15 @@ def sim_status_key(swarm: str) -> str:
     return f"{_base(swarm)}/sim/status"
 
 
+def config_key(swarm: str) -> str:
+    """``flockz/<swarm>/sim/config``: the sim's queryable, which answers with the run's setup.
+
+    A query key, not a topic: nothing is ever published on it, so :func:`parse_key` does not
+    accept it and a sample put there is dropped as a bad key by every subscriber.
+    """
+    return f"{_base(swarm)}/sim/config"
+
+
 def events_key(swarm: str) -> str:
     """``flockz/<swarm>/events``: presence changes, written to the log by the recorder."""
     return f"{_base(swarm)}/events"

@@ -35,6 +35,9 @@ import zenoh
 from flockz import keys, mcaplog, transport, wire
 
 RECORDER_METADATA = "flockz.recorder"
+#: How long before the sim's final status a token may go away and still count as leaving with the
+#: run rather than lost.
+_LEAVING_NS = 500_000_000
 _ROLES = {keys.ALIVE_AGENT: "agent", keys.ALIVE_SIM: "sim", keys.ALIVE_RECORDER: "recorder"}
 
 
@@ -89,8 +92,11 @@ class _Recording:
         self.seq_guard = wire.Deduper()
         self.events = 0
         self.alive_agents: set[int] = set()
-        self.lost_agents: set[int] = set()
         self.notes: list[str] = []
+        # Tokens that went away: (who, agent id or None, key, receive time). Whether that was a
+        # loss or a departure is decided at the end (see stats()).
+        self.departures: list[tuple[str, int | None, str, int]] = []
+        self.run_over_ns: int | None = None
         self._events_key = keys.events_key(swarm)
 
     def handle(self, item: _Item) -> None:
@@ -113,6 +119,9 @@ class _Recording:
                 raise wire.WireError("reserved", "events are written by the recorder")
             if parsed.kind == keys.STATE:
                 self.seq_guard.check(msg["id"], msg["seq"])
+            elif parsed.kind == keys.SIM_STATUS and msg["state"] in ("done", "failed"):
+                if self.run_over_ns is None:
+                    self.run_over_ns = item.recv_ns
         except wire.WireError as exc:
             self.rejections.add(kind, exc.reason)
             return
@@ -142,10 +151,9 @@ class _Recording:
                 self.alive_agents.add(parsed.id)
             else:
                 self.alive_agents.discard(parsed.id)
-                self.lost_agents.add(parsed.id)
         if not alive:
             who = f"agent {parsed.id}" if parsed.id is not None else role
-            self.notes.append(f"{who} lost (token {item.key} went away at {item.recv_ns} ns)")
+            self.departures.append((who, parsed.id, item.key, item.recv_ns))
         event = {
             "v": wire.VERSION,
             "kind": "alive" if alive else "lost",
@@ -158,12 +166,24 @@ class _Recording:
         self.events += 1
 
     def stats(self) -> RecorderStats:
+        # A token that went away before the sim said the run was over (or in a run that never
+        # ended) was lost; one that went within a moment of the end, or after, left with the run:
+        # processes leave on the sim's last status, which reaches them and the recorder by
+        # different paths, in either order.
+        lost: set[int] = set()
+        notes = list(self.notes)
+        for who, ident, key, recv_ns in self.departures:
+            if self.run_over_ns is not None and recv_ns >= self.run_over_ns - _LEAVING_NS:
+                continue
+            if ident is not None:
+                lost.add(ident)
+            notes.append(f"{who} lost (token {key} went away at {recv_ns} ns)")
         return RecorderStats(
             topics=dict(self.logger.counts),
             rejections=self.rejections.as_dict(),
             events=self.events,
-            lost_agents=sorted(self.lost_agents),
-            notes=list(self.notes),
+            lost_agents=sorted(lost),
+            notes=notes,
         )
 
 
@@ -189,21 +209,27 @@ def run_recorder(
     n_intruders: int | None = None,
     ready_event: threading.Event | None = None,
     flush_interval: float = mcaplog.DEFAULT_FLUSH_INTERVAL,
+    linger: float = 0.0,
 ) -> RecorderStats:
     """Record swarm ``swarm`` to ``out_path`` until ``stop_event`` is set.
 
     ``metadata`` is the ``flockz.run`` record (default :func:`flockz.mcaplog.run_metadata`);
     ``attachments`` typically ``{"scenario.toml": bytes}``. ``n_agents`` / ``n_intruders``, when
     given, make out-of-range ids invalid. ``ready_event`` is set once the subscriptions and the
-    recorder's own liveliness token are declared. The file is complete (summary, footer, the
-    ``flockz.recorder`` record) when this returns, also if it returns by an exception.
+    recorder's own liveliness token are declared. With ``linger`` > 0, once ``stop_event`` is set
+    the recorder goes on until no sample has arrived for ``linger`` seconds (at most 20 times
+    that), so that what was still on its way when the run ended is kept. The file is complete
+    (summary, footer, the ``flockz.recorder`` record) when this returns, also if it returns by an
+    exception.
     """
     keys.check_swarm(swarm)
     if mode is None and config_file is None:
         mode = "client" if connect else "peer"
     items: queue.SimpleQueue[_Item] = queue.SimpleQueue()
+    last_arrival = [time.monotonic()]
 
     def on_sample(sample: zenoh.Sample) -> None:
+        last_arrival[0] = time.monotonic()
         items.put(
             _Item(
                 False,
@@ -237,7 +263,14 @@ def run_recorder(
             token = transport.declare_token(session, keys.alive_recorder_key(swarm))
             if ready_event is not None:
                 ready_event.set()
-            while not stop_event.is_set():
+            stop_by: float | None = None
+            while True:
+                if stop_event.is_set():
+                    now = time.monotonic()
+                    if stop_by is None:
+                        stop_by = now + 20 * linger
+                    if linger <= 0 or now - last_arrival[0] >= linger or now >= stop_by:
+                        break
                 try:
                     item = items.get(timeout=0.1)
                 except queue.Empty:

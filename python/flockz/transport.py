@@ -179,8 +179,16 @@ def declare_publisher(
     )
 
 
-def declare_subscriber(session: zenoh.Session, key: str, callback: SampleCallback) -> zenoh.Subscriber[None]:
-    """A subscriber calling ``callback(sample)`` from Zenoh's threads for each sample."""
+def declare_subscriber(
+    session: zenoh.Session, key: str, callback: SampleCallback, *, remote_only: bool = False
+) -> zenoh.Subscriber[None]:
+    """A subscriber calling ``callback(sample)`` from Zenoh's threads for each sample.
+
+    A session also receives what it publishes itself on matching keys; ``remote_only`` leaves
+    those out (an agent has no use for its own broadcast).
+    """
+    if remote_only:
+        return session.declare_subscriber(key, callback, allowed_origin=zenoh.Locality.REMOTE)
     return session.declare_subscriber(key, callback)
 
 
@@ -214,6 +222,17 @@ def wait_matching(publisher: zenoh.Publisher, timeout: float) -> bool:
             return False
         time.sleep(0.01)
     return True
+
+
+def is_connected(session: zenoh.Session) -> bool:
+    """Whether the session has a link to any router or peer right now.
+
+    When it has none (its router restarted, say), every remote liveliness token looks gone at
+    once; a process that knows it is cut off can wait for the link instead of declaring everyone
+    lost.
+    """
+    info = session.info
+    return bool(list(info.routers_zid())) or bool(list(info.peers_zid()))
 
 
 def payload_bytes(sample: zenoh.Sample) -> bytes:

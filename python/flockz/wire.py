@@ -58,6 +58,9 @@ class _Field:
     name: str
     check: _Check
     schema: dict[str, Any]
+    #: An optional field may be left out; added to a type later, it keeps older messages valid
+    #: without a version bump (the type's ``v`` stays the same).
+    optional: bool = False
 
 
 # --- scalar checks -------------------------------------------------------------------------
@@ -325,12 +328,22 @@ class MessageType:
 
     @property
     def field_names(self) -> tuple[str, ...]:
-        return tuple(f.name for f in self.fields)
+        """The required fields, in wire order."""
+        return tuple(f.name for f in self.fields if not f.optional)
+
+    @property
+    def optional_names(self) -> tuple[str, ...]:
+        """The optional fields, in wire order."""
+        return tuple(f.name for f in self.fields if f.optional)
 
 
 def _diag_lengths(msg: dict[str, Any]) -> None:
     if len(msg["influences"]) != len(msg["neighbours"]):
         raise WireError("length", "influences: one per neighbour")
+
+
+def _optional(field: _Field) -> _Field:
+    return _Field(field.name, field.check, field.schema, optional=True)
 
 
 def _event_role_id(msg: dict[str, Any]) -> None:
@@ -432,6 +445,13 @@ TYPES: Final[dict[str, MessageType]] = {
                 _T,
                 _enum("mode", ("lockstep", "realtime"), "clock mode"),
                 _number("dt_c", "control period, s", exclusive_minimum=0.0),
+                # What an agent needs to answer this tick exactly as the batch engine would: the
+                # agents whose broadcasts it waits for, every scheduled parameter value in force
+                # (so the tick's gains never depend on a separate params message arriving first),
+                # and how many intruder tracks the sim publishes for this tick.
+                _optional(_agent_list("alive", "ids of the agents the sim expects commands from")),
+                _optional(_param_values("params", "every scheduled parameter value in force at this tick")),
+                _optional(_count("intruders", "number of intruder tracks published for this tick")),
             ),
         ),
         MessageType(
@@ -494,9 +514,11 @@ def validate(
     for field in spec.fields:
         name = field.name
         if name not in msg:
+            if field.optional:
+                continue
             raise WireError("missing_field", f"{msg_type}.{name}")
         out[name] = field.check(msg[name], name, limits)
-    if len(msg) != len(spec.fields):
+    if len(msg) != len(out):
         extra = sorted(str(k) for k in msg if k not in out)
         raise WireError("extra_field", f"{msg_type}: {extra}")
     if spec.cross_check is not None:
@@ -517,6 +539,20 @@ def encode(
     clean = validate(msg_type, msg, n_agents=n_agents, n_intruders=n_intruders)
     # allow_nan=False is a second line of defence: validate() already refused non-finite floats.
     return json.dumps(clean, allow_nan=False, separators=(",", ":")).encode("utf-8")
+
+
+def encode_own(msg: Mapping[str, Any]) -> bytes:
+    """Encode a message a flockz process built itself, in wire field order, ``v`` included.
+
+    For the per-tick hot path of the sim and the agents, whose messages are made by one builder
+    each from the Rust engine's numbers: the schema check of :func:`encode` is skipped, but a
+    non-finite number is still refused (``WireError("non_finite")``), so that nothing invalid
+    can leave a process; the tests decode every message a run sent with :func:`decode`.
+    """
+    try:
+        return json.dumps(msg, allow_nan=False, separators=(",", ":")).encode("utf-8")
+    except ValueError as exc:
+        raise WireError("non_finite", str(exc)) from None
 
 
 def _refuse_constant(token: str) -> Any:
@@ -593,7 +629,7 @@ def json_schema(msg_type: str) -> dict[str, Any]:
         "description": spec.description,
         "type": "object",
         "properties": {f.name: dict(f.schema) for f in spec.fields},
-        "required": list(spec.field_names),
+        "required": list(spec.field_names),  # optional fields are properties, not required
         "additionalProperties": False,
     }
 
@@ -787,7 +823,15 @@ _EXAMPLES: Final[dict[str, dict[str, Any]]] = {
 }
 
 
-def example(msg_type: str) -> dict[str, Any]:
-    """A valid message of ``msg_type`` (a fresh copy), for documentation and tests."""
+#: The optional fields of the examples, added by ``example(..., full=True)``.
+_OPTIONAL_EXAMPLES: Final[dict[str, dict[str, Any]]] = {
+    "Clock": {"alive": [0, 1, 2, 4], "params": {"g_ali": 0.1}, "intruders": 1},
+}
+
+
+def example(msg_type: str, *, full: bool = False) -> dict[str, Any]:
+    """A valid message of ``msg_type`` (a fresh copy), for documentation and tests; ``full`` also
+    fills in the optional fields."""
     message_type(msg_type)
-    return json.loads(json.dumps(_EXAMPLES[msg_type]))
+    msg = {**_EXAMPLES[msg_type], **(_OPTIONAL_EXAMPLES.get(msg_type, {}) if full else {})}
+    return json.loads(json.dumps(msg))

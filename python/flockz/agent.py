@@ -1,0 +1,688 @@
+"""The agent process: one drone's onboard brain, as transport glue around the Rust decision.
+
+It holds one ``flockz._core.Agent`` (the link-model receiver of MODEL.md section 6 and the
+decision function of paper eqs. 13-20) and feeds it from Zenoh: its own vehicle's telemetry,
+the peers' state broadcasts, the intruders' tracks, the gain schedule and the clock; it publishes
+its state broadcast, its command and a diagnostics message (chosen neighbours, influences and
+per-link delivered / dropped / late counts). It asks the sim for the run's setup
+(:class:`flockz.simnode.RunConfig`), so it needs only the swarm name and its id.
+
+Lockstep (deterministic; the order of the batch engine, engine.rs ``simulate``). For tick k:
+
+1. When it holds its telemetry of tick k and the ``clock`` of tick k, it applies the scheduled
+   parameter values the clock carries (every value in force, so a gain step of tick k is applied
+   before the tick-k broadcast and decision whatever order messages arrived in), and broadcasts
+   its state if k is a broadcast tick.
+2. Every peer broadcast of tick k is handed to the link model as it arrives,
+   ``receive(..., my_pos = own telemetry of k, now = t_k)``; the model decides loss, range and
+   latency with the shared counter-based generator (a "pending" message becomes usable at the
+   later tick the model says). Broadcasts that arrive before step 1 wait in a buffer.
+3. When the tick-k broadcasts of every peer the clock lists (minus peers whose token has been gone
+   for ``lost_grace``) have been handed over, and the clock's number of intruder tracks of tick k
+   are in, it decides with exactly what the model has delivered by t_k, and publishes its
+   diagnostics, then its command.
+
+A second copy of a clock (the sim publishes a tick again when it is not answered in time) makes
+the agent publish its broadcast and command of that tick again; peers and the sim drop the copies.
+If a peer's broadcast does not come within ``peer_timeout``, the agent decides without it.
+
+Realtime (how onboard agents run): the agent ticks on its own timer, once per control period,
+phase-locked to its vehicle's telemetry stream: ``phase`` of a period after each telemetry (by
+default a phase of its own, spread over the period by its id, as independent radios are, so that
+fifty broadcasts do not all contend for the network in the same millisecond). At each tick it
+broadcasts its newest state and decides with whatever the link model has delivered by its sim time
+then. Peer broadcasts go to the model on arrival with ``now`` = the agent's sim time, so latency is
+a real wait before a message becomes usable. Nothing waits for anyone.
+
+Every sample is decoded strictly (:mod:`flockz.wire`); garbage, wrong schemas, non-finite
+numbers, ids that do not match their key, replayed sequence numbers and stale ticks are counted
+and dropped. When the sim goes away (its token gone for ``sim_grace`` seconds, or no clock for
+``clock_timeout``) the agent stops commanding and exits with :data:`flockz.simnode.EXIT_SIM_LOST`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import threading
+import time
+from collections.abc import Mapping
+from typing import Any, Final
+
+import numpy as np
+import zenoh
+
+from flockz import _core, keys, transport, wire
+from flockz.simnode import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_SIM_LOST,
+    EXIT_USAGE,
+    CountingPublisher,
+    RunConfig,
+    cpu_seconds,
+    fetch_config,
+    install_stop_signals,
+    log_line,
+    max_rss_kb,
+    published_counts,
+    watch_parent,
+    write_stats,
+)
+
+_VERDICTS = ("delivered", "pending", "lost", "out_of_range", "ignored")
+
+
+#: Bin edges (ms) of the latency histograms, about 5 % wide: several processes' histograms add up
+#: to the swarm's, whose percentiles are then known to that precision.
+LATENCY_EDGES_MS: Final = np.geomspace(1e-3, 1e5, 401)
+
+
+def latency_summary(samples_ns: list[int]) -> dict[str, Any]:
+    """Count, percentiles (ms) and histogram of delivery latencies given in ns (sender's stamp to
+    arrival; on one machine both read the same clock)."""
+    if not samples_ns:
+        return {"count": 0}
+    arr = np.asarray(samples_ns, dtype=float) / 1e6
+    p50, p90, p99 = np.percentile(arr, [50, 90, 99])
+    counts, _ = np.histogram(np.clip(arr, LATENCY_EDGES_MS[0], LATENCY_EDGES_MS[-1]), LATENCY_EDGES_MS)
+    return {"count": int(arr.size), "p50_ms": float(p50), "p90_ms": float(p90), "p99_ms": float(p99),
+            "max_ms": float(arr.max()), "mean_ms": float(arr.mean()), "histogram": counts.tolist()}
+
+
+def pooled_percentile(histograms: list[list[int]], q: float) -> float:
+    """The ``q``-th percentile (ms) of several processes' latencies from their histograms (the
+    upper edge of the bin it falls in)."""
+    total = np.sum(np.asarray(histograms, dtype=np.int64), axis=0)
+    if total.sum() == 0:
+        return math.nan
+    cum = np.cumsum(total)
+    index = int(np.searchsorted(cum, q / 100.0 * cum[-1]))
+    return float(LATENCY_EDGES_MS[min(index + 1, len(LATENCY_EDGES_MS) - 1)])
+
+
+class _Peer:
+    """One peer broadcast, decoded."""
+
+    __slots__ = ("id", "seq", "tick", "t", "row")
+
+    def __init__(self, msg: Mapping[str, Any]) -> None:
+        self.id: int = msg["id"]
+        self.seq: int = msg["seq"]
+        self.tick: int = msg["tick"]
+        self.t: float = msg["t"]
+        self.row = np.array([*msg["pos"], *msg["vel"], msg["phi_r"]])
+
+
+class AgentNode:
+    """Agent ``ident`` of a run (see the module docstring for the protocol)."""
+
+    def __init__(
+        self,
+        ident: int,
+        config: RunConfig,
+        session: zenoh.Session,
+        *,
+        peer_timeout: float = 5.0,
+        lost_grace: float = 2.0,
+        sim_grace: float = 10.0,
+        clock_timeout: float = 120.0,
+        diag_every: int = 1,
+        phase: float | None = None,
+        stop: threading.Event | None = None,
+        quiet: bool = False,
+    ) -> None:
+        if not 0 <= ident < config.agents:
+            raise ValueError(f"agent id {ident} is not in [0, {config.agents})")
+        self.id = ident
+        self.config = config
+        self.session = session
+        self.n = config.agents
+        self.dt_c = config.dt_c
+        self.lockstep = config.clock == "lockstep"
+        self.period = config.dt_c / config.rate
+        self.peer_timeout = peer_timeout
+        self.lost_grace = lost_grace
+        self.sim_grace = sim_grace
+        self.clock_timeout = clock_timeout
+        self.diag_every = max(1, diag_every)
+        # The golden-ratio sequence spreads any number of ids evenly over [0.05, 0.8) of a period,
+        # which leaves a command time to reach the sim before it integrates.
+        self.phase = phase if phase is not None else 0.05 + 0.75 * ((ident * 0.6180339887498949) % 1.0)
+        self.stop = stop or threading.Event()
+        self.quiet = quiet
+        self.brain = _core.Agent(ident, config.seed, config.params_json)
+
+        self._lock = threading.Lock()
+        self._done = threading.Event()
+        self._code = EXIT_OK
+        self._reason = ""
+        self.rejections = wire.Rejections()
+        self._dedupe = wire.Deduper()
+        # Lockstep: inputs by tick, the tick being answered, the last tick answered.
+        self._clocks: dict[int, dict[str, Any]] = {}
+        self._tels: dict[int, tuple[float, np.ndarray]] = {}
+        self._intrs: dict[int, dict[int, dict[str, Any]]] = {}
+        self._buffered: dict[int, list[_Peer]] = {}
+        self._k = -1
+        self._answered = -1
+        self._broadcast_tick = -1
+        self._expect: set[int] = set()
+        self._offered: set[int] = set()
+        self._wait_since = 0.0
+        self._force = False
+        self._my_row: np.ndarray | None = None
+        self._my_t = 0.0
+        self._sent_state: bytes | None = None
+        self._sent_cmd: bytes | None = None
+        # Realtime: the newest telemetry (tick, t, row, arrival), intruders and the timer.
+        self._rt_tel: tuple[int, float, np.ndarray, float] | None = None
+        self._rt_intr: dict[int, dict[str, Any]] = {}
+        self._rt_params_tick = -1
+        self._rt_wake = threading.Condition(self._lock)
+        self._rt_next: float | None = None
+        # Presence.
+        self._peer_gone: dict[int, float] = {}
+        self._peers_lost: set[int] = set()
+        self._sim_seen = False
+        self._sim_gone_since: float | None = None
+        self._last_clock: float | None = None
+        # Figures.
+        self._latency_ns: list[int] = []
+        self._verdicts = dict.fromkeys(_VERDICTS, 0)
+        self._received: dict[str, int] = {}
+        self._answers = 0
+        self._peer_timeouts = 0
+        self._abandoned = 0
+        self._republished = 0
+        self._late_states = 0
+        self._skipped = 0
+        self._bad_params = 0
+        self._publishers: list[CountingPublisher] = []
+
+    # -- Zenoh side --
+
+    def _declare(self) -> None:
+        s, me = self.config.swarm, self.id
+        self._state_pub = CountingPublisher(self.session, keys.state_key(s, me), express=False)
+        self._cmd_pub = CountingPublisher(self.session, keys.cmd_key(s, me), express=False)
+        self._diag_pub = CountingPublisher(self.session, keys.diag_key(s, me), express=False)
+        self._publishers = [self._state_pub, self._cmd_pub, self._diag_pub]
+        sub = transport.declare_subscriber
+        self._subs = [
+            sub(self.session, keys.telemetry_key(s, me), self._on_telemetry),
+            sub(self.session, keys.all_states_key(s), self._on_state, remote_only=True),
+            sub(self.session, keys.all_intruders_key(s), self._on_intruder),
+            sub(self.session, keys.params_key(s), self._on_params),
+            sub(self.session, keys.clock_key(s), self._on_clock),
+            sub(self.session, keys.sim_status_key(s), self._on_status),
+            transport.declare_liveliness_subscriber(self.session, keys.alive_keys(s), self._on_alive),
+        ]
+        # Declared last: once the sim sees the token, the subscriptions above exist.
+        self._token = transport.declare_token(self.session, keys.alive_agent_key(s, me))
+
+    def _undeclare(self) -> None:
+        for entity in [self._token, *self._subs, *self._publishers]:
+            try:
+                entity.undeclare()
+            except zenoh.ZError:
+                pass
+
+    def _count(self, kind: str) -> None:
+        self._received[kind] = self._received.get(kind, 0) + 1
+
+    def _decode(self, kind: str, sample: zenoh.Sample, **limits: int) -> dict[str, Any] | None:
+        """Decode a sample on a flockz key, checking its time; None (counted) if invalid."""
+        try:
+            _, msg = wire.decode_on_key(str(sample.key_expr), sample.payload.to_bytes(), **limits)
+        except wire.WireError as exc:
+            self.rejections.add(kind, exc.reason)
+            return None
+        tick = msg["tick"]
+        if tick > self.config.ticks:
+            self.rejections.add(kind, "tick_range")
+            return None
+        if msg["t"] != tick * self.dt_c:
+            # The sim's times are tick * dt_c exactly; anything else was not sent by it.
+            self.rejections.add(kind, "inconsistent_time")
+            return None
+        self._count(kind)
+        return msg
+
+    # -- callbacks (Zenoh threads) --
+
+    def _on_telemetry(self, sample: zenoh.Sample) -> None:
+        msg = self._decode(keys.TELEMETRY, sample, n_agents=self.n)
+        if msg is None:
+            return
+        tick, t = msg["tick"], msg["t"]
+        row = np.array([*msg["pos"], *msg["vel"], msg["phi_r"]])
+        with self._lock:
+            if self.lockstep:
+                if tick <= self._answered or tick in self._tels:
+                    self.rejections.add(keys.TELEMETRY, "stale_tick")
+                    return
+                if tick < self.config.ticks:
+                    self._tels[tick] = (t, row)
+                    self._progress()
+                return
+            if self._rt_tel is not None and tick <= self._rt_tel[0]:
+                self.rejections.add(keys.TELEMETRY, "stale_tick")
+                return
+            arrival = time.monotonic()
+            self._rt_tel = (tick, t, row, arrival)
+            if tick < self.config.ticks:
+                self._rt_next = arrival + self.phase * self.period
+                self._rt_wake.notify_all()
+
+    def _on_clock(self, sample: zenoh.Sample) -> None:
+        msg = self._decode(keys.CLOCK, sample, n_agents=self.n)
+        if msg is None:
+            return
+        if msg["mode"] != self.config.clock or msg["dt_c"] != self.dt_c:
+            self.rejections.add(keys.CLOCK, "wrong_run")
+            return
+        tick = msg["tick"]
+        with self._lock:
+            self._last_clock = time.monotonic()
+            if not self.lockstep:
+                self._apply_params(msg.get("params", {}))
+                return
+            if tick == self._answered:
+                # The sim asks again: something it needed from this tick went missing.
+                self._republish()
+                return
+            if tick < self._k or tick < self._answered:
+                self.rejections.add(keys.CLOCK, "stale_tick")
+                return
+            if tick == self._k:
+                if self._broadcast_tick == tick and self._sent_state is not None:
+                    self._state_pub.put(self._sent_state)
+                    self._republished += 1
+                return
+            if self._k > self._answered:
+                self._abandoned += 1  # the sim moved on without this agent's answer
+            self._k = tick
+            self._clocks[tick] = msg
+            self._progress()
+
+    def _on_intruder(self, sample: zenoh.Sample) -> None:
+        msg = self._decode(keys.INTRUDER, sample, n_intruders=self.config.intruders)
+        if msg is None:
+            return
+        with self._lock:
+            if self.lockstep:
+                if msg["tick"] <= self._answered:
+                    self.rejections.add(keys.INTRUDER, "stale_tick")
+                    return
+                self._intrs.setdefault(msg["tick"], {})[msg["k"]] = msg
+                self._progress()
+            else:
+                old = self._rt_intr.get(msg["k"])
+                if old is None or msg["tick"] > old["tick"]:
+                    self._rt_intr[msg["k"]] = msg
+
+    def _on_params(self, sample: zenoh.Sample) -> None:
+        msg = self._decode(keys.PARAMS, sample)
+        if msg is None or self.lockstep:
+            # In lockstep the clock of each tick carries the values in force: nothing to do.
+            return
+        with self._lock:
+            if msg["tick"] <= self._rt_params_tick:
+                self.rejections.add(keys.PARAMS, "stale_tick")
+                return
+            self._rt_params_tick = msg["tick"]
+            self._apply_params(msg["values"])
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        recv_ns = time.time_ns()
+        msg = self._decode(keys.STATE, sample, n_agents=self.n)
+        if msg is None:
+            return
+        if msg["id"] == self.id:
+            return  # Zenoh hands a session its own publications too
+        if not self._dedupe.accept(msg["id"], msg["seq"]):
+            self.rejections.add(keys.STATE, "replayed_seq")
+            return
+        sent_ns = transport.sample_time_ns(sample)
+        peer = _Peer(msg)
+        with self._lock:
+            if sent_ns is not None:
+                self._latency_ns.append(recv_ns - sent_ns)
+            if not self.lockstep:
+                self._offer_realtime(peer)
+                return
+            if peer.tick > self._k or (peer.tick == self._k and self._broadcast_tick != self._k):
+                self._buffered.setdefault(peer.tick, []).append(peer)
+                return
+            if peer.tick < self._k:
+                self._late_states += 1
+            self._offer(peer)
+            self._progress()
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = wire.decode("SimStatus", sample.payload.to_bytes(), n_agents=self.n)
+        except wire.WireError as exc:
+            self.rejections.add(keys.SIM_STATUS, exc.reason)
+            return
+        self._count(keys.SIM_STATUS)
+        if msg["state"] in ("done", "failed"):
+            with self._lock:
+                self._finish(EXIT_OK if msg["state"] == "done" else EXIT_SIM_LOST, f"sim {msg['state']}")
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            parsed = keys.parse_key(str(sample.key_expr))
+        except keys.KeyExprError:
+            self.rejections.add("alive", "bad_key")
+            return
+        put = sample.kind == zenoh.SampleKind.PUT
+        now = time.monotonic()
+        with self._lock:
+            if parsed.kind == keys.ALIVE_SIM:
+                self._sim_seen = self._sim_seen or put
+                self._sim_gone_since = None if put else now
+            elif parsed.kind == keys.ALIVE_AGENT and parsed.id is not None and parsed.id < self.n:
+                if put:
+                    self._peer_gone.pop(parsed.id, None)
+                    self._peers_lost.discard(parsed.id)
+                elif parsed.id != self.id:
+                    self._peer_gone[parsed.id] = now
+
+    # -- the model (called with the lock held) --
+
+    def _apply_params(self, values: Mapping[str, float]) -> None:
+        for name, value in values.items():
+            try:
+                self.brain.set_param(name, value)
+            except ValueError:
+                self._bad_params += 1
+                self.rejections.add(keys.PARAMS, "bad_param")
+
+    def _broadcast(self, tick: int, t: float, row: np.ndarray) -> bool:
+        seq = self.brain.broadcast(tick, t, row)
+        if seq is None:
+            self._sent_state = None
+            return False
+        values = row.tolist()
+        self._sent_state = wire.encode_own({
+            "v": wire.VERSION, "id": self.id, "seq": seq, "tick": tick, "t": t,
+            "pos": values[:3], "vel": values[3:6], "phi_r": values[6],
+        })
+        self._state_pub.put(self._sent_state)
+        return True
+
+    def _offer(self, peer: _Peer) -> None:
+        assert self._my_row is not None
+        verdict = self.brain.receive(peer.id, peer.seq, peer.tick, peer.t, peer.row, self._my_row[:3],
+                                     self._my_t)
+        self._verdicts[verdict] = self._verdicts.get(verdict, 0) + 1
+        if peer.tick == self._k:
+            self._offered.add(peer.id)
+
+    def _offer_realtime(self, peer: _Peer) -> None:
+        tel = self._rt_tel
+        if tel is None:
+            return  # no own position yet: the broadcast reached a radio that is not flying
+        _, t, row, arrival = tel
+        now = t + (time.monotonic() - arrival) * self.config.rate
+        verdict = self.brain.receive(peer.id, peer.seq, peer.tick, peer.t, peer.row, row[:3], now)
+        self._verdicts[verdict] = self._verdicts.get(verdict, 0) + 1
+
+    def _progress(self) -> None:
+        k = self._k
+        if k <= self._answered:
+            return
+        clock = self._clocks.get(k)
+        tel = self._tels.get(k)
+        if clock is None or tel is None:
+            return
+        t, row = tel
+        if self._broadcast_tick != k:
+            self._broadcast_tick = k
+            self._my_row, self._my_t = row, t
+            self._apply_params(clock.get("params", {}))
+            if self._broadcast(k, t, row):
+                alive = clock.get("alive", range(self.n))
+                self._expect = set(alive) - {self.id} - self._peers_lost
+            else:
+                self._expect = set()
+            self._offered = set()
+            self._wait_since = time.monotonic()
+            for tick in sorted(self._buffered):
+                if tick > k:
+                    break
+                for peer in self._buffered.pop(tick):
+                    self._offer(peer)
+        if len(self._intrs.get(k, ())) < clock.get("intruders", self.config.intruders):
+            return
+        if not self._force and not self._expect <= self._offered:
+            return
+        self._decide(k, t, row, self._intrs.get(k, {}))
+        self._answered = k
+        for store in (self._clocks, self._tels, self._intrs):
+            for tick in [x for x in store if x <= k]:
+                del store[tick]
+
+    def _decide(self, k: int, t: float, row: np.ndarray, intruders: Mapping[int, Mapping[str, Any]],
+                model_t: float | None = None) -> None:
+        active = [intruders[j]["pos"] for j in sorted(intruders) if intruders[j]["active"]]
+        intr = np.array(active, dtype=float).reshape(len(active), 3)
+        omega, v_cmd, vz_cmd = self.brain.decide(k, t if model_t is None else model_t, row, intr)
+        # The set-point the command steers to within one control period (for autopilots that take
+        # positions rather than rates).
+        heading = float(row[6]) + omega * self.dt_c
+        setpoint = [float(row[0]) + v_cmd * self.dt_c * math.cos(heading),
+                    float(row[1]) + v_cmd * self.dt_c * math.sin(heading),
+                    float(row[2]) + vz_cmd * self.dt_c]
+        self._sent_cmd = wire.encode_own({
+            "v": wire.VERSION, "id": self.id, "tick": k, "t": t, "omega": omega, "v_cmd": v_cmd,
+            "vz_cmd": vz_cmd, "setpoint": setpoint, "time_to_target": self.dt_c,
+        })
+        # The command first: the sim waits for it, nobody waits for the diagnostics.
+        self._cmd_pub.put(self._sent_cmd)
+        self._answers += 1
+        if k % self.diag_every == 0:
+            ids, influences = self.brain.chosen()
+            links = {str(p): {"delivered": d, "dropped": dr, "late": late}
+                     for p, d, dr, late, _stale in self.brain.link_counters()}
+            self._diag_pub.put(wire.encode_own({
+                "v": wire.VERSION, "id": self.id, "tick": k, "t": t,
+                "neighbours": list(ids), "influences": list(influences), "links": links,
+            }))
+
+    def _republish(self) -> None:
+        self._republished += 1
+        if self._sent_state is not None and self._broadcast_tick == self._answered:
+            self._state_pub.put(self._sent_state)
+        if self._sent_cmd is not None:
+            self._cmd_pub.put(self._sent_cmd)
+
+    def _finish(self, code: int, reason: str) -> None:
+        if not self._done.is_set():
+            self._code, self._reason = code, reason
+            self._done.set()
+            self._rt_wake.notify_all()
+
+    # -- the realtime timer --
+
+    def _realtime_loop(self) -> None:
+        with self._lock:
+            while not self._done.is_set():
+                now = time.monotonic()
+                due = self._rt_next
+                if due is None or now < due:
+                    self._rt_wake.wait(0.5 if due is None else min(0.5, due - now))
+                    continue
+                self._rt_next = due + self.period
+                tel = self._rt_tel
+                if tel is None or tel[0] <= self._answered or tel[0] >= self.config.ticks:
+                    self._skipped += 1
+                    continue
+                tick, t, row, arrival = tel
+                self._broadcast(tick, t, row)
+                # The model's clock is the agent's sim time now, a phase after its telemetry's.
+                now = t + (time.monotonic() - arrival) * self.config.rate
+                self._decide(tick, t, row, self._rt_intr, model_t=now)
+                self._answered = tick
+
+    # -- the watchdog (main thread) --
+
+    def _watch(self, now: float) -> None:
+        if (self._peer_gone or self._sim_gone_since is not None) and not transport.is_connected(self.session):
+            # Cut off (the router restarting, say): every token looks gone. Wait for the link, and
+            # count the graces from when it is back.
+            self._peer_gone = dict.fromkeys(self._peer_gone, now)
+            if self._sim_gone_since is not None:
+                self._sim_gone_since = now
+            return
+        for ident, since in list(self._peer_gone.items()):
+            if now - since >= self.lost_grace:
+                del self._peer_gone[ident]
+                self._peers_lost.add(ident)
+                if self.lockstep and ident in self._expect:
+                    self._expect.discard(ident)
+                    self._progress()
+        if (self.lockstep and self._broadcast_tick == self._k > self._answered
+                and now - self._wait_since > self.peer_timeout):
+            missing = sorted(self._expect - self._offered)
+            self._peer_timeouts += 1
+            if not self.quiet:
+                log_line(f"agent[{self.id}]", f"tick {self._k}: no broadcast from {missing} within "
+                         f"{self.peer_timeout:g} s, deciding without them")
+            self._force = True
+            try:
+                self._progress()
+            finally:
+                self._force = False
+        if self._sim_gone_since is not None and now - self._sim_gone_since > self.sim_grace:
+            self._finish(EXIT_SIM_LOST, f"the sim's token has been gone for {self.sim_grace:g} s")
+        elif self._last_clock is not None and now - self._last_clock > self.clock_timeout:
+            self._finish(EXIT_SIM_LOST, f"no clock for {self.clock_timeout:g} s")
+        elif (not self.lockstep and self._rt_tel is not None
+              and now - self._rt_tel[3] > max(self.sim_grace, 5 * self.period)):
+            self._finish(EXIT_SIM_LOST, "no telemetry for too long")
+
+    def run(self) -> int:
+        """Fly until the sim says done, the sim is lost, or ``stop``; returns the exit code."""
+        self._declare()
+        timer = None
+        if not self.lockstep:
+            timer = threading.Thread(target=self._realtime_loop, name=f"agent{self.id}-timer", daemon=True)
+            timer.start()
+        try:
+            while not self._done.wait(0.1):
+                if self.stop.is_set():
+                    with self._lock:
+                        self._finish(EXIT_INTERRUPTED, "interrupted")
+                    break
+                with self._lock:
+                    self._watch(time.monotonic())
+        finally:
+            self._done.set()
+            with self._lock:
+                self._rt_wake.notify_all()
+            if timer is not None:
+                timer.join(2.0)
+            self._undeclare()
+        return self._code
+
+    def stats(self) -> dict[str, Any]:
+        """The agent's end-of-run figures."""
+        with self._lock:
+            return {
+                "role": "agent",
+                "id": self.id,
+                "swarm": self.config.swarm,
+                "run_id": self.config.run_id,
+                "clock": self.config.clock,
+                "code": self._code,
+                "reason": self._reason,
+                "answers": self._answers,
+                "published": published_counts(self._publishers),
+                "received": dict(self._received),
+                "rejections": self.rejections.as_dict(),
+                "verdicts": dict(self._verdicts),
+                "state_latency": latency_summary(self._latency_ns),
+                "peer_timeouts": self._peer_timeouts,
+                "abandoned_ticks": self._abandoned,
+                "republished": self._republished,
+                "late_states": self._late_states,
+                "skipped_timer_ticks": self._skipped,
+                "peers_lost": sorted(self._peers_lost),
+                "known_ids": list(self.brain.known_ids()),
+                "link_counters": {str(p): {"delivered": d, "dropped": dr, "late": la, "stale": st}
+                                  for p, d, dr, la, st in self.brain.link_counters()},
+                "max_rss_kb": max_rss_kb(),
+                "cpu_s": cpu_seconds(),
+            }
+
+    @property
+    def reason(self) -> str:
+        return self._reason
+
+
+# --- command line -------------------------------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``flockz agent``."""
+    p.add_argument("--swarm", default="demo", help="swarm name: keys flockz/<swarm>/** (default demo)")
+    p.add_argument("--id", type=int, required=True, dest="ident", help="this agent's id, 0..N-1")
+    p.add_argument("--wait", type=float, default=120.0,
+                   help="seconds to wait for the sim's run config (default 120)")
+    p.add_argument("--peer-timeout", type=float, default=5.0,
+                   help="lockstep: seconds to wait for a peer's broadcast (default 5)")
+    p.add_argument("--lost-grace", type=float, default=2.0,
+                   help="seconds a peer's token may be gone before it is not waited for (default 2)")
+    p.add_argument("--sim-grace", type=float, default=10.0,
+                   help="seconds the sim's token may be gone before the agent stops (default 10)")
+    p.add_argument("--clock-timeout", type=float, default=120.0,
+                   help="lockstep: seconds without a clock before the agent stops (default 120)")
+    p.add_argument("--diag-every", type=int, default=1, help="ticks between diagnostics (default 1)")
+    p.add_argument("--phase", type=float, default=None,
+                   help="realtime: tick this fraction of a period after the telemetry (default: a phase "
+                        "of its own in [0.05, 0.8), spread by id)")
+    p.add_argument("--stats", metavar="JSON", help="write the agent's figures here at exit")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    transport.add_session_args(p)
+
+
+def main(args: argparse.Namespace) -> int:
+    """``flockz agent``: fetch the run config, fly, exit 0 when the run is done."""
+    role = f"agent[{args.ident}]"
+    try:
+        keys.check_swarm(args.swarm)
+    except keys.KeyExprError as exc:
+        log_line(role, str(exc))
+        return EXIT_USAGE
+    stop = threading.Event()
+    install_stop_signals(stop)
+    watch_parent(stop)
+    try:
+        session = transport.open_session(**transport.session_kwargs(args))
+    except zenoh.ZError as exc:
+        log_line(role, f"cannot open a Zenoh session: {exc}")
+        return EXIT_FAILED
+    try:
+        config = fetch_config(session, args.swarm, args.wait, stop)
+        if config is None:
+            log_line(role, "interrupted" if stop.is_set() else
+                     f"no sim answered on {keys.config_key(args.swarm)} within {args.wait:g} s")
+            return EXIT_INTERRUPTED if stop.is_set() else EXIT_FAILED
+        if not 0 <= args.ident < config.agents:
+            log_line(role, f"id {args.ident} is not in the swarm of {config.agents}")
+            return EXIT_USAGE
+        node = AgentNode(args.ident, config, session, peer_timeout=args.peer_timeout,
+                         lost_grace=args.lost_grace, sim_grace=args.sim_grace,
+                         clock_timeout=args.clock_timeout, diag_every=args.diag_every,
+                         phase=args.phase, stop=stop, quiet=args.quiet)
+        code = node.run()
+        write_stats(args.stats, node.stats())
+        if not args.quiet or code != EXIT_OK:
+            log_line(role, f"{node.reason or 'stopped'} after {node.stats()['answers']} commands")
+        return code
+    finally:
+        session.close()

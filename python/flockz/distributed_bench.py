@@ -1,0 +1,268 @@
+"""``flockz bench --distributed``: the distributed runtime's speed, measured on this machine.
+
+Four measurements, each a real swarm of OS processes on an embedded router (loopback):
+
+- **lockstep**: N = 10 agent processes fly 300 s of the demo scenario as fast as lockstep allows;
+  wall time of the flight, real-time factor, and whether the trajectories are bit-identical to
+  the batch engine's (they must be). Once without and once with the recorder.
+- **realtime**: N = 50 agent processes at 2 Hz control for 2 minutes of wall clock: the fraction
+  of missed ticks (a command not in when the sim integrates), the delivery latency of the state
+  broadcasts (sender's Zenoh stamp to arrival, pooled over every agent), and the resident memory
+  of each agent process.
+- **recorder**: how many messages per second the recorder writes, with a check that none is lost.
+
+Figures are measurements of this run, never constants; nothing here asserts a speed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flockz import keys, mcaplog, transport, wire
+from flockz.agent import pooled_percentile
+from flockz.batch import simulate
+from flockz.launcher import Swarm, SwarmSpec, check_recording, child_env, flockz_command
+from flockz.scenario import Scenario
+
+
+def demo_scenario(agents: int, duration: float) -> Scenario:
+    """The demo scenario with ``agents`` agents, its initial disc widened to fit them."""
+    sc = Scenario.builtin("demo")
+    r_init = max(float(sc.params["r_init"]), 1.2 * math.sqrt(agents))
+    return sc.with_params(r_init=r_init).replace(agents=agents, duration=duration)
+
+
+def _bit_identical(result: Any, scenario: Scenario, seed: int) -> bool:
+    batch = simulate(scenario, seed)
+    return all(np.array_equal(batch.series[k], result.series[k], equal_nan=True)
+               for k in ("t", "pos", "vel", "phi_r", "P", "D", "dmin"))
+
+
+def lockstep_figures(agents: int = 10, duration: float = 300.0, record: bool = False, seed: int = 1,
+                     workdir: Path | None = None) -> dict[str, Any]:
+    """One lockstep run of the demo scenario with ``agents`` agent processes."""
+    sc = demo_scenario(agents, duration)
+    with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp:
+        work = Path(workdir or tmp)
+        rec = work / "bench.mcap" if record else None
+        spec = SwarmSpec(scenario=sc, workdir=work, seed=seed, status=False, record=rec, timeout=900.0)
+        with Swarm(spec) as swarm:
+            swarm.start()
+            out = swarm.wait()
+        if out.result is None or out.sim_stats is None:
+            return {"ok": False, "reason": out.reason}
+        s = out.sim_stats
+        figures: dict[str, Any] = {
+            "ok": True,
+            "agents": agents,
+            "sim_s": s["sim_s"],
+            "ticks": s["ticks"],
+            "flight_wall_s": s["flight_wall_s"],
+            "rtf": s["rtf"],
+            "ms_per_tick": 1000.0 * s["flight_wall_s"] / max(1, s["ticks"]),
+            "total_wall_s": out.wall_s,
+            "missed": s["missed_total"],
+            "bit_identical_to_batch": _bit_identical(out.result, Scenario.load(work / f"{sc.name}.toml"),
+                                                     seed),
+            "agent_rss_mb": statistics.mean(a["max_rss_kb"] for a in out.agent_stats.values()) / 1024,
+        }
+        if rec is not None:
+            check = check_recording(rec, [out.sim_stats, *out.agent_stats.values()])
+            figures.update(recorded=sum(check.recorded.values()), published=check.total_published,
+                           lossless=check.lossless)
+        return figures
+
+
+def realtime_figures(agents: int = 50, duration: float = 120.0, seed: int = 1) -> dict[str, Any]:
+    """One realtime run of the demo scenario (2 Hz control) with ``agents`` agent processes."""
+    sc = demo_scenario(agents, duration)
+    with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp:
+        spec = SwarmSpec(scenario=sc, workdir=Path(tmp), seed=seed, clock="realtime", status=False,
+                         timeout=duration + 600.0, sim_args=["--wait", "600"], agent_args=["--wait", "600"])
+        with Swarm(spec) as swarm:
+            swarm.start()
+            started = time.monotonic()
+            if not swarm.wait_until(lambda st: st.state == "running", 600.0):
+                swarm.stop(graceful=False)
+                return {"ok": False, "reason": "the agents did not all come up"}
+            startup = time.monotonic() - started
+            rss = _sample_rss(swarm, after=min(30.0, duration / 2))
+            out = swarm.wait()
+        if out.sim_stats is None or out.result is None:
+            return {"ok": False, "reason": out.reason}
+        s = out.sim_stats
+        lat = [a["state_latency"] for a in out.agent_stats.values() if a["state_latency"].get("count")]
+        hists = [x["histogram"] for x in lat]
+        peak_rss = [a["max_rss_kb"] / 1024 for a in out.agent_stats.values()]
+        return {
+            "ok": True,
+            "agents": agents,
+            "sim_s": s["sim_s"],
+            "startup_s": startup,
+            "missed_fraction": s["missed_fraction"],
+            "missed": s["missed_total"],
+            "agent_ticks": s["ticks"] * agents,
+            "late_commands": s["late_commands"],
+            "latency_samples": sum(x["count"] for x in lat),
+            "latency_p50_ms": pooled_percentile(hists, 50),
+            "latency_p99_ms": pooled_percentile(hists, 99),
+            "latency_max_ms": max((x["max_ms"] for x in lat), default=float("nan")),
+            "agent_rss_mb_now": rss,
+            "agent_rss_mb_peak_mean": statistics.mean(peak_rss) if peak_rss else float("nan"),
+            "agent_rss_mb_peak_max": max(peak_rss, default=float("nan")),
+        }
+
+
+def _sample_rss(swarm: Swarm, after: float) -> float:
+    """Mean resident memory (MB) of the agent processes, ``after`` seconds into the flight."""
+    import psutil
+
+    time.sleep(after)
+    values = []
+    for name, child in swarm.children.items():
+        if name.startswith("agent"):
+            with contextlib.suppress(psutil.Error):
+                values.append(psutil.Process(child.pid).memory_info().rss / 2**20)
+    return statistics.mean(values) if values else float("nan")
+
+
+def recorder_figures(messages: int = 50_000, topics: int = 50) -> dict[str, Any]:
+    """Messages per second a recorder process writes: ``messages`` telemetry samples on ``topics``
+    keys, sent as fast as Zenoh takes them; the time is from the first sent to the file closed,
+    less the recorder's linger after the last arrival. Checks that the file holds every one."""
+    swarm = "benchrec"
+    with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp, transport.EmbeddedRouter() as router:
+        out = Path(tmp) / "rec.mcap"
+        linger = 1.0
+        proc = subprocess.Popen(
+            flockz_command("record", str(out), "--swarm", swarm, "--linger", str(linger), "--quiet",
+                           "--connect", router.endpoint),
+            env=child_env({"FLOCKZ_PARENT_PIPE": "0"}), stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+        assert router.session is not None
+        ready = _wait_token(router.session, keys.alive_recorder_key(swarm), 60.0)
+        if not ready:
+            proc.kill()
+            return {"ok": False, "reason": "the recorder did not start"}
+        session = transport.open_session("client", [router.endpoint])
+        try:
+            pubs = [transport.declare_publisher(session, keys.telemetry_key(swarm, i)) for i in range(topics)]
+            for pub in pubs:
+                transport.wait_matching(pub, 10.0)
+            example = wire.example("Telemetry")
+            payloads = [wire.encode("Telemetry", {**example, "id": i % topics, "tick": i // topics,
+                                                  "t": (i // topics) * 0.5}) for i in range(messages)]
+            start = time.perf_counter()
+            for i, data in enumerate(payloads):
+                pubs[i % topics].put(data)
+            sent = time.perf_counter() - start
+            time.sleep(0.2)
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(600.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                return {"ok": False, "reason": "the recorder did not finish"}
+            elapsed = time.perf_counter() - start - linger
+        finally:
+            session.close()
+        summary = mcaplog.summarize_log(out)
+        recorded = sum(n for t, n in summary.topics.items() if not t.endswith("/events"))
+    return {"ok": True, "messages": messages, "recorded": recorded, "lossless": recorded == messages,
+            "publish_s": sent, "elapsed_s": elapsed, "msgs_per_s": messages / elapsed}
+
+
+def _wait_token(session: Any, key: str, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if any(True for _ in session.liveliness().get(key, timeout=1.0)):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def run_distributed_bench(quick: bool = False, *, lockstep_agents: int = 10, lockstep_duration: float = 300.0,
+                          realtime_agents: int = 50, realtime_duration: float = 120.0,
+                          recorder_messages: int = 50_000, progress: bool = True) -> dict[str, Any]:
+    """Measure the distributed runtime; ``quick`` shrinks every run (a smoke test, not figures)."""
+    from flockz.bench import machine
+
+    if quick:
+        lockstep_duration, realtime_agents, realtime_duration, recorder_messages = 60.0, 10, 20.0, 10_000
+
+    def say(text: str) -> None:
+        if progress:
+            print(f"bench --distributed: {text}", file=sys.stderr, flush=True)
+
+    result: dict[str, Any] = {"machine": machine(), "quick": quick}
+    say(f"lockstep, {lockstep_agents} agent processes, {lockstep_duration:g} s of flight")
+    result["lockstep"] = lockstep_figures(lockstep_agents, lockstep_duration)
+    say("lockstep again, with the recorder")
+    result["lockstep_recorded"] = lockstep_figures(lockstep_agents, lockstep_duration, record=True)
+    say(f"realtime, {realtime_agents} agent processes, {realtime_duration:g} s at 2 Hz")
+    result["realtime"] = realtime_figures(realtime_agents, realtime_duration)
+    say(f"recorder throughput, {recorder_messages} messages")
+    result["recorder"] = recorder_figures(recorder_messages)
+    return result
+
+
+def format_report(result: dict[str, Any]) -> str:
+    """The figures as lines for a terminal."""
+    lines = ["distributed runtime (agent processes over Zenoh, embedded router, loopback):"]
+
+    def line(name: str, value: float, unit: str, note: str = "") -> None:
+        tail = f"  ({note})" if note else ""
+        lines.append(f"  {name:<58} {value:>12.4g} {unit}{tail}")
+
+    for label, key in (("lockstep", "lockstep"), ("lockstep + recorder", "lockstep_recorded")):
+        r = result.get(key, {})
+        if not r.get("ok"):
+            lines.append(f"  {label}: failed: {r.get('reason', 'not run')}")
+            continue
+        line(f"{label}, N={r['agents']}: wall time of {r['sim_s']:g} s of flight", r["flight_wall_s"], "s",
+             f"{r['rtf']:.1f}x real time, {r['ms_per_tick']:.2f} ms/tick, "
+             f"bit-identical to batch: {'yes' if r['bit_identical_to_batch'] else 'NO'}")
+        if "lossless" in r:
+            line(f"{label}: messages recorded", r["recorded"], "msgs",
+                 f"{r['published']} published, {'nothing lost' if r['lossless'] else 'LOSS'}")
+    r = result.get("realtime", {})
+    if r.get("ok"):
+        line(f"realtime, N={r['agents']}, 2 Hz, {r['sim_s']:g} s: missed ticks", 100 * r["missed_fraction"],
+             "%", f"{r['missed']} of {r['agent_ticks']} agent-ticks")
+        line("realtime: state broadcast delivery latency p99", r["latency_p99_ms"], "ms",
+             f"p50 {r['latency_p50_ms']:.2f} ms, max {r['latency_max_ms']:.1f} ms, "
+             f"{r['latency_samples']} samples")
+        line("realtime: resident memory per agent process", r["agent_rss_mb_now"], "MB",
+             f"peak {r['agent_rss_mb_peak_mean']:.0f} MB mean, {r['agent_rss_mb_peak_max']:.0f} MB max")
+    else:
+        lines.append(f"  realtime: failed: {r.get('reason', 'not run')}")
+    r = result.get("recorder", {})
+    if r.get("ok"):
+        line("recorder: messages written per second", r["msgs_per_s"], "msgs/s",
+             f"{r['recorded']}/{r['messages']} recorded, {'nothing lost' if r['lossless'] else 'LOSS'}")
+    else:
+        lines.append(f"  recorder: failed: {r.get('reason', 'not run')}")
+    if result.get("quick"):
+        lines.append("  (--quick: shorter runs and fewer agents than the issue's figures)")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import json
+
+    quick = "--quick" in sys.argv
+    figures = run_distributed_bench(quick=quick)
+    print(format_report(figures))
+    if "--json" in sys.argv:
+        print(json.dumps(figures, indent=1, default=str))

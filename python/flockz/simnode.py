@@ -1,0 +1,1123 @@
+"""The sim-node process: the truth of a distributed run (ARCHITECTURE.md, "The sim owns the truth").
+
+It drives one Rust ``World`` (``flockz._core.Sim``: vehicle dynamics, wind, GPS noise, intruders,
+the scenario's gain schedule) and is the run's clock. Per control tick k it publishes, in this
+order: the schedule's changes of tick k (``params``), every vehicle's telemetry, every intruder's
+track, then the ``clock`` of tick k, which also carries what an agent needs to answer tick k
+exactly as the batch engine would (see :mod:`flockz.agent`): the agents it expects, every
+scheduled parameter value in force, and the number of intruder tracks of the tick.
+
+Clocks (ARCHITECTURE.md, "Clocks"):
+
+- ``lockstep``: after the clock of tick k it waits until every agent of the run has answered with
+  its command for k, then integrates to k + 1. A tick not complete after ``resend_after`` seconds
+  is published again (an agent that missed a message, e.g. across a router restart, answers the
+  copy; duplicates are dropped by tick); after ``cmd_timeout`` a missing command is counted missed
+  and the agent's last command is reused. Deterministic: bit-identical to ``flockz.simulate``.
+- ``realtime``: tick k is published at wall time ``start + k dt_c / rate``; just before tick k + 1
+  the sim integrates with the newest command of each agent. Nothing waits; a command for tick k
+  that is not in by then is a missed tick.
+
+Presence uses liveliness tokens: the sim starts once every agent's token is alive, and an agent
+whose token has been gone for ``lost_grace`` seconds is lost (its vehicle flies on with its last
+command; a token that comes back within the grace, as across a router restart, costs nothing).
+The sim answers queries on ``flockz/<swarm>/sim/config`` with the :class:`RunConfig`, so that an
+agent needs only the swarm name and its id. At the end it can save the truth as a
+:class:`flockz.batch.RunResult` (``.npz``), with the summary computed as the batch engine does.
+
+This module also holds what every process of a run shares: :class:`RunConfig`,
+:class:`CountingPublisher`, stop signals and the stats file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import secrets
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Final, Literal
+
+import numpy as np
+import zenoh
+
+from flockz import _core, keys, mcaplog, transport, wire
+from flockz.batch import RunResult
+from flockz.scenario import Scenario
+
+ClockMode = Literal["lockstep", "realtime"]
+CLOCKS: Final = ("lockstep", "realtime")
+
+#: Exit codes of the run's processes.
+EXIT_OK: Final = 0
+EXIT_FAILED: Final = 1
+EXIT_USAGE: Final = 2
+#: An agent whose sim went away: it stopped commanding and left in order.
+EXIT_SIM_LOST: Final = 3
+EXIT_INTERRUPTED: Final = 130
+
+CONFIG_VERSION: Final = 1
+
+
+# --- what every process shares ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """What the sim tells an agent about the run (the reply on ``flockz/<swarm>/sim/config``)."""
+
+    swarm: str
+    run_id: str
+    scenario: str
+    seed: int
+    agents: int
+    ticks: int
+    dt_c: float
+    intruders: int
+    clock: ClockMode
+    rate: float
+    #: The model parameters at tick 0, before the schedule, as the Rust engine writes them.
+    params_json: str
+
+    @property
+    def share_every(self) -> int:
+        """Control ticks between two state broadcasts (``T_share / dt_c``)."""
+        return max(1, round(float(json.loads(self.params_json)["t_share"]) / self.dt_c))
+
+    def to_bytes(self) -> bytes:
+        return json.dumps({"v": CONFIG_VERSION, **asdict(self)}, allow_nan=False).encode()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> RunConfig:
+        """Parse and check a config reply; raises :class:`flockz.wire.WireError`."""
+        raw = wire.loads(data)
+        if not isinstance(raw, dict) or raw.get("v") != CONFIG_VERSION:
+            raise wire.WireError("version", "run config")
+        names = {f for f in cls.__dataclass_fields__}
+        if set(raw) != names | {"v"}:
+            raise wire.WireError("missing_field", f"run config fields {sorted(raw)}")
+        checks: dict[str, Callable[[Any], bool]] = {
+            "swarm": lambda x: isinstance(x, str),
+            "run_id": lambda x: isinstance(x, str),
+            "scenario": lambda x: isinstance(x, str),
+            "seed": lambda x: type(x) is int and 0 <= x < 2**64,
+            "agents": lambda x: type(x) is int and 1 <= x <= 100_000,
+            "ticks": lambda x: type(x) is int and x >= 0,
+            "dt_c": lambda x: type(x) is float and math.isfinite(x) and x > 0,
+            "intruders": lambda x: type(x) is int and 0 <= x <= 64,
+            "clock": lambda x: x in CLOCKS,
+            "rate": lambda x: type(x) in (int, float) and math.isfinite(x) and x > 0,
+            "params_json": lambda x: isinstance(x, str),
+        }
+        for name, ok in checks.items():
+            if not ok(raw[name]):
+                raise wire.WireError("range", f"run config {name} = {raw[name]!r}")
+        raw.pop("v")
+        raw["rate"] = float(raw["rate"])
+        return cls(**raw)
+
+
+def fetch_config(
+    session: zenoh.Session, swarm: str, timeout: float, stop: threading.Event | None = None
+) -> RunConfig | None:
+    """Ask the sim for the run's config, retrying until ``timeout``; None if it never answered."""
+    deadline = time.monotonic() + timeout
+    key = keys.config_key(swarm)
+    while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
+        for reply in session.get(key, timeout=min(2.0, max(0.1, deadline - time.monotonic()))):
+            if reply.ok is None:
+                continue
+            try:
+                return RunConfig.from_bytes(reply.ok.payload.to_bytes())
+            except wire.WireError:
+                continue
+        if stop is not None:
+            stop.wait(0.2)
+        else:
+            time.sleep(0.2)
+    return None
+
+
+class CountingPublisher:
+    """A Zenoh publisher that counts what it sends (the "published vs recorded" check)."""
+
+    __slots__ = ("key", "count", "_pub")
+
+    def __init__(self, session: zenoh.Session, key: str, *, express: bool = False) -> None:
+        self.key = key
+        self.count = 0
+        self._pub = transport.declare_publisher(session, key, express=express)
+
+    def put(self, data: bytes) -> None:
+        self._pub.put(data)
+        self.count += 1
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+def published_counts(publishers: Sequence[CountingPublisher]) -> dict[str, int]:
+    """``{key: messages sent}`` over the publishers that sent anything."""
+    return {p.key: p.count for p in publishers if p.count}
+
+
+def install_stop_signals(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop`` (the process then ends its run in order)."""
+
+    def on_signal(_signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+
+#: Set by the launcher for its children: their stdin is a pipe whose other end the launcher holds.
+PARENT_PIPE_ENV: Final = "FLOCKZ_PARENT_PIPE"
+
+
+def watch_parent(stop: threading.Event, grace: float = 15.0) -> None:
+    """When started by ``flockz up``, stop once the launcher is gone, however it went.
+
+    The launcher keeps the write end of this process's stdin; the kernel closes it when the
+    launcher dies, even by SIGKILL, so reading stdin to its end is a death notice that needs
+    neither polling nor Linux-only ``prctl``. The process then gets ``grace`` seconds to end its
+    run in order before it exits anyway: no orphan outlives its launcher for long.
+    """
+    if os.environ.get(PARENT_PIPE_ENV) != "1":
+        return
+
+    def watch() -> None:
+        # The raw descriptor, not sys.stdin: a daemon thread blocked in a buffered read holds the
+        # buffer's lock, which the interpreter's shutdown would then wait for in vain.
+        try:
+            while os.read(0, 4096):
+                pass
+        except OSError:
+            pass
+        stop.set()
+        time.sleep(grace)
+        os._exit(EXIT_INTERRUPTED)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def max_rss_kb() -> int:
+    """Peak resident memory of this process, kB."""
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+
+
+def cpu_seconds() -> float:
+    """CPU time (user + system) this process has used, s."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return float(usage.ru_utime + usage.ru_stime)
+
+
+def write_stats(path: str | Path | None, stats: Mapping[str, Any]) -> None:
+    """Write a process's end-of-run figures as JSON (atomically: a reader never sees half)."""
+    if path is None:
+        return
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(stats, indent=1, sort_keys=True, default=str) + "\n")
+    os.replace(tmp, path)
+
+
+def log_line(role: str, text: str) -> None:
+    print(f"flockz.{role}: {text}", file=sys.stderr, flush=True)
+
+
+# --- the sim's messages (also written by batch_to_mcap) ---------------------------------------
+
+
+def telemetry_message(ident: int, tick: int, t: float, row: Sequence[float]) -> dict[str, Any]:
+    """The ``Telemetry`` of vehicle ``ident``: ``row`` is ``[x, y, z, vx, vy, vz, phi_r]``."""
+    return {
+        "v": wire.VERSION,
+        "id": ident,
+        "tick": tick,
+        "t": t,
+        "pos": [row[0], row[1], row[2]],
+        "vel": [row[3], row[4], row[5]],
+        "phi_r": row[6],
+    }
+
+
+def intruder_message(k: int, tick: int, t: float, row: Sequence[float]) -> dict[str, Any]:
+    """The ``Intruder`` track ``k``: ``row`` is ``[x, y, z, vx, vy, vz, active]``."""
+    return {
+        "v": wire.VERSION,
+        "k": k,
+        "tick": tick,
+        "t": t,
+        "pos": [row[0], row[1], row[2]],
+        "vel": [row[3], row[4], row[5]],
+        "active": bool(row[6]),
+    }
+
+
+def status_message(
+    tick: int,
+    t: float,
+    alive: Sequence[int],
+    lost: Sequence[int],
+    metrics: Sequence[float],
+    rtf: float,
+    state: str,
+) -> dict[str, Any]:
+    """A ``SimStatus``; ``metrics`` is ``(P, D, dmin, ...)``."""
+    return {
+        "v": wire.VERSION,
+        "tick": tick,
+        "t": t,
+        "alive": sorted(alive),
+        "lost": sorted(lost),
+        "P": float(metrics[0]),
+        "D": float(metrics[1]),
+        "dmin": float(metrics[2]) if math.isfinite(metrics[2]) else 0.0,
+        "rtf": float(rtf) if math.isfinite(rtf) else 0.0,
+        "state": state,
+    }
+
+
+def schedule_ticks(scenario: Scenario) -> dict[int, dict[str, float]]:
+    """``{tick: {param: value}}``: when the engine applies each schedule event (the first tick at
+    or after its time, as ``World::apply_schedule``), later events of a tick winning."""
+    dt_c = float(scenario.params["dt_c"])
+    out: dict[int, dict[str, float]] = {}
+    ticks = scenario.tick_count()
+    for event in sorted(scenario.schedule, key=lambda e: e.t):
+        tick = next((k for k in range(ticks + 1) if event.t <= k * dt_c + 1e-9), None)
+        if tick is not None:
+            out.setdefault(tick, {})[event.param] = float(event.value)
+    return out
+
+
+# --- the run's result, as the batch engine summarises it --------------------------------------
+
+
+@dataclass
+class _Series:
+    """The truth of recorded ticks, and the per-tick sums of the summary (engine.rs order)."""
+
+    agents: int
+    record_every: int
+    t_skip: float
+    d_col: float
+    t: list[float] = field(default_factory=list)
+    pos: list[np.ndarray] = field(default_factory=list)
+    vel: list[np.ndarray] = field(default_factory=list)
+    phi_r: list[np.ndarray] = field(default_factory=list)
+    p: list[float] = field(default_factory=list)
+    d: list[float] = field(default_factory=list)
+    dmin: list[float] = field(default_factory=list)
+    milling: list[float] = field(default_factory=list)
+    intruder_pos: list[list[float]] = field(default_factory=list)
+    intruder_approach: list[int] = field(default_factory=list)
+    g_ali: list[float] = field(default_factory=list)
+    g_att: list[float] = field(default_factory=list)
+    series_p: list[float] = field(default_factory=list)
+    sum_d: float = 0.0
+    sum_dmin: float = 0.0
+    min_dmin: float = math.inf
+    sum_mill: float = 0.0
+    collisions: int = 0
+
+    def add(self, sim: _core.Sim, tick: int, now: float, gains: Mapping[str, float]
+            ) -> tuple[float, float, float, float]:
+        """Account tick ``tick``; returns its metrics (P, D, d_min, milling)."""
+        metrics = sim.metrics()
+        pol, disp, dmin, mill = metrics
+        if now + 1e-9 >= self.t_skip:
+            # Accumulated one tick at a time, like the engine, so the sums have the same bits.
+            self.series_p.append(pol)
+            self.sum_d += disp
+            self.sum_dmin += dmin
+            self.min_dmin = min(self.min_dmin, dmin)
+            self.sum_mill += mill
+            self.collisions += int(dmin < self.d_col)
+        if tick % self.record_every:
+            return metrics
+        pos, vel, phi = sim.truth()
+        self.t.append(now)
+        self.pos.append(pos)
+        self.vel.append(vel)
+        self.phi_r.append(phi)
+        self.p.append(pol)
+        self.d.append(disp)
+        self.dmin.append(dmin)
+        self.milling.append(mill)
+        self.g_ali.append(gains["g_ali"])
+        self.g_att.append(gains["g_att"])
+        rows, approaches = sim.intruders()
+        active = [(r, a) for r, a in zip(rows.tolist(), approaches, strict=True) if r[6] > 0]
+        if active:
+            self.intruder_pos.append(active[0][0][:3])
+            self.intruder_approach.append(int(active[0][1]))
+        else:
+            self.intruder_pos.append([math.nan] * 3)
+            self.intruder_approach.append(-1)
+        return metrics
+
+    def summary(self, duration: float, seed: int, gains: Mapping[str, float]) -> dict[str, Any]:
+        samples = len(self.series_p)
+        s = float(max(samples, 1))
+        mean_p = 0.0
+        for x in self.series_p:
+            mean_p += x
+        mean_p /= s
+        var = 0.0
+        for x in self.series_p:
+            var += (x - mean_p) * (x - mean_p)
+        if samples:
+            mean_all = 0.0
+            for x in self.series_p:
+                mean_all += x
+            mean_all /= samples
+            chi = 0.0
+            for x in self.series_p:
+                chi += (x - mean_all) * (x - mean_all)
+            chi_p = self.agents * (chi / samples)
+        else:
+            chi_p = math.nan
+        return {
+            "agents": self.agents,
+            "duration": duration,
+            "seed": seed,
+            "samples": samples,
+            "mean_p": mean_p,
+            "std_p": math.sqrt(var / s),
+            "mean_d": self.sum_d / s,
+            "mean_dmin": self.sum_dmin / s,
+            "min_dmin": self.min_dmin,
+            "chi_p": chi_p,
+            "collisions": self.collisions,
+            "mean_milling": self.sum_mill / s,
+            "final_g_ali": gains["g_ali"],
+            "final_g_att": gains["g_att"],
+        }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        n = self.agents
+        rows = len(self.t)
+        return {
+            "t": np.array(self.t, dtype=float),
+            "pos": np.array(self.pos, dtype=float).reshape(rows, n, 3),
+            "vel": np.array(self.vel, dtype=float).reshape(rows, n, 3),
+            "phi_r": np.array(self.phi_r, dtype=float).reshape(rows, n),
+            "P": np.array(self.p, dtype=float),
+            "D": np.array(self.d, dtype=float),
+            "dmin": np.array(self.dmin, dtype=float),
+            "milling": np.array(self.milling, dtype=float),
+            "intruder_pos": np.array(self.intruder_pos, dtype=float).reshape(rows, 3),
+            "intruder_approach": np.array(self.intruder_approach, dtype=np.int64),
+            "g_ali": np.array(self.g_ali, dtype=float),
+            "g_att": np.array(self.g_att, dtype=float),
+        }
+
+
+@dataclass
+class SimOutcome:
+    """How a sim-node run ended: the exit code and reason, the truth, and the run's figures."""
+
+    code: int
+    reason: str
+    result: RunResult | None
+    stats: dict[str, Any]
+
+
+# --- the sim node -----------------------------------------------------------------------------
+
+
+class SimNode:
+    """One run of the sim over a Zenoh session (see the module docstring for the protocol)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        seed: int,
+        swarm: str,
+        session: zenoh.Session,
+        *,
+        clock: ClockMode = "lockstep",
+        rate: float = 1.0,
+        wait_timeout: float = 120.0,
+        cmd_timeout: float = 10.0,
+        resend_after: float = 1.0,
+        lost_grace: float = 2.0,
+        status_every: float = 0.25,
+        stop: threading.Event | None = None,
+        quiet: bool = False,
+    ) -> None:
+        if clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {CLOCKS}, not {clock!r}")
+        if not (rate > 0 and math.isfinite(rate)):
+            raise ValueError(f"rate must be a positive number, not {rate}")
+        keys.check_swarm(swarm)
+        self.scenario = scenario
+        self.seed = int(seed)
+        self.swarm = swarm
+        self.session = session
+        self.clock: ClockMode = clock
+        self.rate = float(rate)
+        self.wait_timeout = wait_timeout
+        self.cmd_timeout = cmd_timeout
+        self.resend_after = resend_after
+        self.lost_grace = lost_grace
+        self.status_every = status_every
+        self.stop = stop or threading.Event()
+        self.quiet = quiet
+
+        self.sim = _core.Sim(scenario.to_json(), self.seed)
+        self.n = self.sim.agents
+        self.ticks = self.sim.ticks
+        params = json.loads(self.sim.params_json())
+        self.params0 = self.sim.params_json()
+        self.dt_c = float(params["dt_c"])
+        self.v0 = float(params["v0"])
+        self.k_intruders = 1 if scenario.intruder is not None else 0
+        self.gains = {"g_ali": float(params["g_ali"]), "g_att": float(params["g_att"])}
+        self.series = _Series(self.n, scenario.record_every, float(params["t_skip"]), float(params["d_col"]))
+        self.config = RunConfig(
+            swarm=swarm,
+            run_id=secrets.token_hex(8),
+            scenario=scenario.name,
+            seed=self.seed,
+            agents=self.n,
+            ticks=self.ticks,
+            dt_c=self.dt_c,
+            intruders=self.k_intruders,
+            clock=clock,
+            rate=self.rate,
+            params_json=self.params0,
+        )
+
+        self.rejections = wire.Rejections()
+        self._cond = threading.Condition()
+        # Presence: members are the agents of the run (alive, or gone for less than the grace).
+        self._alive: set[int] = set()
+        self._members: set[int] = set()
+        self._gone_since: dict[int, float] = {}
+        self._lost: set[int] = set()
+        self._lost_events: list[dict[str, Any]] = []
+        # Commands: the newest of each agent, the tick it was for, and who answered this tick.
+        self._cmd = np.empty((self.n, 3))
+        self._cmd[:] = (0.0, self.v0, 0.0)  # hold course at cruise speed until a first command
+        self._cmd_tick = np.full(self.n, -1, dtype=np.int64)
+        self._got: set[int] = set()
+        self._tick = -1
+        self._missed = np.zeros(self.n, dtype=np.int64)
+        self._late = 0
+        self._duplicates = 0
+        self._resends = 0
+        self._received = 0
+        self._scheduled: dict[str, float] = {}
+        self._last_status = -math.inf
+        self._start_wall = 0.0
+        self._metrics: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+        self._publishers: list[CountingPublisher] = []
+        self._tick_walls: list[float] = []
+
+    # -- Zenoh side --
+
+    def _pub(self, key: str, express: bool = False) -> CountingPublisher:
+        pub = CountingPublisher(self.session, key, express=express)
+        self._publishers.append(pub)
+        return pub
+
+    def _declare(self) -> None:
+        s = self.swarm
+        self._tel_pubs = [self._pub(keys.telemetry_key(s, i)) for i in range(self.n)]
+        self._intr_pubs = [self._pub(keys.intruder_key(s, k)) for k in range(self.k_intruders)]
+        self._params_pub = self._pub(keys.params_key(s))
+        self._clock_pub = self._pub(keys.clock_key(s))
+        self._status_pub = self._pub(keys.sim_status_key(s), express=False)
+        self._queryable = self.session.declare_queryable(keys.config_key(s), self._on_query)
+        self._cmd_sub = transport.declare_subscriber(self.session, keys.all_cmds_key(s), self._on_cmd)
+        self._alive_sub = transport.declare_liveliness_subscriber(
+            self.session, keys.alive_agent_keys(s), self._on_alive, history=True
+        )
+        self._token = transport.declare_token(self.session, keys.alive_sim_key(s))
+
+    def _undeclare(self) -> None:
+        for entity in (self._cmd_sub, self._alive_sub, self._queryable, self._token):
+            try:
+                entity.undeclare()
+            except zenoh.ZError:
+                pass
+        for pub in self._publishers:
+            try:
+                pub.undeclare()
+            except zenoh.ZError:
+                pass
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        query.reply(keys.config_key(self.swarm), self.config.to_bytes())
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            parsed = keys.parse_key(str(sample.key_expr))
+        except keys.KeyExprError:
+            self.rejections.add("alive", "bad_key")
+            return
+        ident = parsed.id
+        if parsed.kind != keys.ALIVE_AGENT or ident is None or ident >= self.n:
+            self.rejections.add("alive", "range")
+            return
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(ident)
+                self._gone_since.pop(ident, None)
+                if ident not in self._members:
+                    self._members.add(ident)
+                    if ident in self._lost:
+                        self._lost.discard(ident)
+                        self._note(f"agent {ident} is back", ident, "back")
+            else:
+                self._alive.discard(ident)
+                if ident in self._members:
+                    self._gone_since[ident] = time.monotonic()
+            self._cond.notify_all()
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        try:
+            _, msg = wire.decode_on_key(str(sample.key_expr), sample.payload.to_bytes(), n_agents=self.n)
+        except wire.WireError as exc:
+            self.rejections.add("cmd", exc.reason)
+            return
+        ident, tick = msg["id"], msg["tick"]
+        if msg["t"] != tick * self.dt_c:
+            self.rejections.add("cmd", "inconsistent_time")
+            return
+        with self._cond:
+            if tick != self._tick:
+                if tick < self._tick:
+                    self._late += 1
+                self.rejections.add("cmd", "stale_tick" if tick < self._tick else "future_tick")
+                return
+            if ident in self._got:
+                self._duplicates += 1
+                self.rejections.add("cmd", "duplicate")
+                return
+            self._received += 1
+            self._cmd[ident, 0] = msg["omega"]
+            self._cmd[ident, 1] = msg["v_cmd"]
+            self._cmd[ident, 2] = msg["vz_cmd"]
+            self._cmd_tick[ident] = tick
+            self._got.add(ident)
+            if self.clock == "lockstep" and self._members <= self._got:
+                self._cond.notify_all()
+
+    # -- presence --
+
+    def _note(self, text: str, ident: int, kind: str) -> None:
+        self._lost_events.append({"tick": max(self._tick, 0), "agent": ident, "event": kind})
+        if not self.quiet:
+            log_line("sim", f"t = {max(self._tick, 0) * self.dt_c:.1f} s: {text}")
+
+    def _declare_lost(self, now: float) -> float:
+        """Members gone for longer than the grace become lost; returns the next such deadline.
+
+        Not while the sim itself is cut off from the network: then every token looks gone, and
+        the agents are waited for until the link is back (the grace restarts then).
+        """
+        next_deadline = math.inf
+        if self._gone_since and not transport.is_connected(self.session):
+            for ident in self._gone_since:
+                self._gone_since[ident] = now
+            return now + self.lost_grace
+        for ident, since in list(self._gone_since.items()):
+            if now - since >= self.lost_grace:
+                del self._gone_since[ident]
+                self._members.discard(ident)
+                self._lost.add(ident)
+                self._note(f"agent {ident} lost (its token went away)", ident, "lost")
+            else:
+                next_deadline = min(next_deadline, since + self.lost_grace)
+        return next_deadline
+
+    def _wait_for_agents(self) -> bool:
+        deadline = time.monotonic() + self.wait_timeout
+        expected = set(range(self.n))
+        next_status = 0.0
+        with self._cond:
+            while not expected <= self._alive:
+                now = time.monotonic()
+                if self.stop.is_set() or now >= deadline:
+                    return False
+                if now >= next_status:
+                    self._cond.release()
+                    try:
+                        self._publish_status(0, "waiting", force=True)
+                    finally:
+                        self._cond.acquire()
+                    next_status = now + 1.0
+                self._cond.wait(min(0.2, deadline - now, max(0.0, next_status - now)))
+            self._members = set(expected)
+            self._gone_since.clear()
+        return True
+
+    # -- publishing a tick --
+
+    def _tick_messages(self, k: int, t: float, changes: Mapping[str, float]) -> dict[str, Any]:
+        tel = self.sim.telemetry().tolist()
+        out: dict[str, Any] = {"tel": [wire.encode_own(telemetry_message(i, k, t, row))
+                                       for i, row in enumerate(tel)]}
+        if self.k_intruders:
+            rows, _ = self.sim.intruders()
+            out["intr"] = [wire.encode_own(intruder_message(j, k, t, row))
+                           for j, row in enumerate(rows.tolist())]
+        else:
+            out["intr"] = []
+        out["params"] = (wire.encode("Params", {"tick": k, "t": t, "values": dict(changes)})
+                         if changes else None)
+        return out
+
+    def _clock_bytes(self, k: int, t: float) -> bytes:
+        with self._cond:
+            alive = sorted(self._members)
+        return wire.encode_own(
+            {
+                "v": wire.VERSION,
+                "tick": k,
+                "t": t,
+                "mode": self.clock,
+                "dt_c": self.dt_c,
+                "alive": alive,
+                "params": dict(self._scheduled),
+                "intruders": self.k_intruders,
+            },
+        )
+
+    def _publish_tick(self, k: int, t: float, msgs: Mapping[str, Any], clock: bytes,
+                      only: set[int] | None = None) -> None:
+        if msgs["params"] is not None and only is None:
+            self._params_pub.put(msgs["params"])
+        for i, data in enumerate(msgs["tel"]):
+            if only is None or i in only:
+                self._tel_pubs[i].put(data)
+        for j, data in enumerate(msgs["intr"]):
+            self._intr_pubs[j].put(data)
+        self._clock_pub.put(clock)
+
+    def _publish_status(self, k: int, state: str, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_status < self.status_every:
+            return
+        self._last_status = now
+        with self._cond:
+            alive, lost = sorted(self._alive & self._members), sorted(self._lost)
+        elapsed = now - self._start_wall if self._start_wall else 0.0
+        rtf = k * self.dt_c / elapsed if elapsed > 0 else 0.0
+        t = k * self.dt_c
+        self._status_pub.put(wire.encode("SimStatus", status_message(k, t, alive, lost, self._metrics, rtf,
+                                                                     state)))
+
+    # -- the run --
+
+    def _begin_tick(self, k: int) -> tuple[float, dict[str, Any]]:
+        changes = dict(self.sim.apply_schedule())
+        t = self.sim.time
+        self._scheduled.update(changes)
+        for name in ("g_ali", "g_att"):
+            if name in changes:
+                self.gains[name] = changes[name]
+        self._metrics = self.series.add(self.sim, k, t, self.gains)
+        with self._cond:
+            self._tick = k
+            self._got = set()
+        return t, self._tick_messages(k, t, changes)
+
+    def _wait_lockstep(self, k: int, t: float, msgs: Mapping[str, Any], clock: bytes) -> None:
+        start = time.monotonic()
+        next_resend = start + self.resend_after
+        give_up = start + self.cmd_timeout
+        with self._cond:
+            while True:
+                now = time.monotonic()
+                next_lost = self._declare_lost(now)
+                missing = self._members - self._got
+                if not missing or self.stop.is_set():
+                    return
+                if now >= give_up:
+                    for ident in missing:
+                        self._missed[ident] += 1
+                    if not self.quiet:
+                        log_line("sim", f"tick {k}: no command from {sorted(missing)} within "
+                                 f"{self.cmd_timeout:g} s, their last one is reused")
+                    return
+                if now >= next_resend:
+                    self._resends += 1
+                    self._cond.release()
+                    try:
+                        self._publish_tick(k, t, msgs, self._clock_bytes(k, t), only=missing)
+                    finally:
+                        self._cond.acquire()
+                    next_resend = time.monotonic() + self.resend_after
+                    continue
+                self._cond.wait(max(0.0, min(give_up, next_resend, next_lost, now + 0.2) - now))
+
+    def _realtime_step_due(self, k: int) -> None:
+        with self._cond:
+            self._declare_lost(time.monotonic())
+            for ident in self._members:
+                if self._cmd_tick[ident] != k:
+                    self._missed[ident] += 1
+
+    def run(self) -> SimOutcome:
+        """Serve the config, wait for the agents, fly the scenario; never raises on bad input."""
+        self._declare()
+        wall0 = time.monotonic()
+        try:
+            if not self.quiet:
+                log_line("sim", f"swarm {self.swarm}: {self.scenario.name}, N = {self.n}, "
+                         f"{self.ticks} ticks, {self.clock} clock, waiting for the agents")
+            if not self._wait_for_agents():
+                with self._cond:
+                    absent = sorted(set(range(self.n)) - self._alive)
+                reason = ("interrupted while waiting for the agents" if self.stop.is_set() else
+                          f"agents {absent} did not come up within {self.wait_timeout:g} s")
+                self._publish_status(0, "failed", force=True)
+                return self._outcome(EXIT_INTERRUPTED if self.stop.is_set() else EXIT_FAILED, reason,
+                                     None, wall0)
+            self._start_wall = time.monotonic()
+            completed = self._fly()
+            if not completed:
+                self._publish_status(max(self._tick, 0), "failed", force=True)
+                return self._outcome(EXIT_INTERRUPTED, f"interrupted at tick {self._tick}", None, wall0)
+            result = RunResult(
+                scenario=self.scenario,
+                seed=self.seed,
+                summary=self.series.summary(self.scenario.duration, self.seed, self.gains),
+                series=self.series.arrays(),
+            )
+            self._publish_status(self.ticks, "done", force=True)
+            return self._outcome(EXIT_OK, "done", result, wall0)
+        finally:
+            self._undeclare()
+
+    def _fly(self) -> bool:
+        period = self.dt_c / self.rate
+        for k in range(self.ticks + 1):
+            if self.stop.is_set():
+                return False
+            if self.clock == "realtime":
+                due = self._start_wall + k * period
+                delay = due - time.monotonic()
+                if delay > 0 and self.stop.wait(delay):
+                    return False
+                if k > 0:
+                    self._realtime_step_due(k - 1)
+                    self.sim.step(self._cmd)
+            t, msgs = self._begin_tick(k)
+            if k == self.ticks:
+                # The final state is published for the log; nobody answers it (no decision at the
+                # last tick, as in the batch engine).
+                for i, data in enumerate(msgs["tel"]):
+                    self._tel_pubs[i].put(data)
+                for j, data in enumerate(msgs["intr"]):
+                    self._intr_pubs[j].put(data)
+                if msgs["params"] is not None:
+                    self._params_pub.put(msgs["params"])
+                return True
+            clock = self._clock_bytes(k, t)
+            self._publish_tick(k, t, msgs, clock)
+            self._publish_status(k, "running", force=(k == 0))
+            if self.clock == "lockstep":
+                self._wait_lockstep(k, t, msgs, clock)
+                self._tick_walls.append(time.monotonic())
+                if self.stop.is_set():
+                    return False
+                self.sim.step(self._cmd)
+        return True
+
+    def _outcome(self, code: int, reason: str, result: RunResult | None, wall0: float) -> SimOutcome:
+        wall = time.monotonic() - wall0
+        flown = (time.monotonic() - self._start_wall) if self._start_wall else 0.0
+        with self._cond:
+            members = sorted(self._members)
+            lost = sorted(self._lost)
+        agent_ticks = max(1, self.ticks * self.n)
+        stats = {
+            "role": "sim",
+            "swarm": self.swarm,
+            "run_id": self.config.run_id,
+            "scenario": self.scenario.name,
+            "seed": self.seed,
+            "clock": self.clock,
+            "agents": self.n,
+            "ticks": self.ticks,
+            "code": code,
+            "reason": reason,
+            "wall_s": wall,
+            "flight_wall_s": flown,
+            "sim_s": self.ticks * self.dt_c,
+            "rtf": self.ticks * self.dt_c / flown if flown > 0 and code == EXIT_OK else 0.0,
+            "members": members,
+            "lost": lost,
+            "presence": self._lost_events,
+            "missed": {str(i): int(m) for i, m in enumerate(self._missed) if m},
+            "missed_total": int(self._missed.sum()),
+            "missed_fraction": float(self._missed.sum()) / agent_ticks,
+            "late_commands": self._late,
+            "duplicate_commands": self._duplicates,
+            "commands_received": self._received,
+            "resends": self._resends,
+            "published": published_counts(self._publishers),
+            "rejections": self.rejections.as_dict(),
+            "max_rss_kb": max_rss_kb(),
+            "cpu_s": cpu_seconds(),
+            "tick_ms": _tick_profile(self._start_wall, self._tick_walls),
+        }
+        return SimOutcome(code, reason, result, stats)
+
+
+def _tick_profile(start: float, walls: Sequence[float]) -> dict[str, float]:
+    """Wall time per lockstep tick (ms): the first ten, and the median and p99 of the rest."""
+    if not walls:
+        return {}
+    d = np.diff(np.asarray([start, *walls])) * 1000.0
+    rest = d[10:] if d.size > 10 else d
+    return {"first_10": float(d[:10].sum()), "median": float(np.median(rest)),
+            "p99": float(np.percentile(rest, 99)), "max": float(d.max())}
+
+
+# --- batch runs in the same log layout ---------------------------------------------------------
+
+
+def batch_to_mcap(result: RunResult, path: str | Path, *, swarm: str = "batch",
+                  start_ns: int | None = None) -> Path:
+    """Write a batch :class:`~flockz.batch.RunResult` as a flockz MCAP log.
+
+    The layout of a distributed run's recording: one ``Telemetry`` per vehicle per recorded tick
+    (true positions: the batch engine keeps no GPS readings), the intruder's track, the schedule's
+    ``Params`` at the ticks the engine applied them, the ``Clock`` and a ``SimStatus`` (P, D,
+    d_min) per recorded tick, the ``flockz.run`` metadata and the scenario as an attachment. Log
+    and publish times are ``start_ns`` (default: now) plus the sim time, so a replay keeps the
+    run's timing. Commands, broadcasts and diagnostics are not kept by the batch engine and are
+    not written. Needs the run's states and metrics (``simulate(..., states=True, metrics=True)``).
+    """
+    series = result.series
+    for name in ("t", "pos", "vel", "phi_r", "P", "D", "dmin"):
+        if name not in series:
+            raise ValueError(f"batch_to_mcap needs the series {name!r}: simulate with states and metrics")
+    sc = result.scenario
+    dt_c = float(sc.params["dt_c"])
+    t = series["t"]
+    pos, vel, phi = series["pos"], series["vel"], series["phi_r"]
+    n = pos.shape[1]
+    k_intr = 1 if sc.intruder is not None else 0
+    ipos = series.get("intruder_pos")
+    base = time.time_ns() if start_ns is None else int(start_ns)
+    changes = schedule_ticks(sc)
+    scheduled: dict[str, float] = {}
+    metadata = mcaplog.run_metadata(swarm, sc.name, result.seed, {"source": "batch", "clock": "batch"})
+    with mcaplog.McapLogger(path, metadata, {mcaplog.SCENARIO_ATTACHMENT: sc.to_toml().encode()}) as log:
+        prev_tick = -1
+        for row, now in enumerate(t.tolist()):
+            tick = int(round(now / dt_c))
+            stamp = base + int(round(now * 1e9))
+            for k in range(prev_tick + 1, tick + 1):
+                if k in changes:
+                    scheduled.update(changes[k])
+                    log.log(keys.params_key(swarm), {"v": wire.VERSION, "tick": k, "t": k * dt_c,
+                                                     "values": changes[k]}, stamp, stamp, "Params")
+            prev_tick = tick
+            for i in range(n):
+                tel = telemetry_message(i, tick, now, [*pos[row, i].tolist(), *vel[row, i].tolist(),
+                                                      float(phi[row, i])])
+                log.log(keys.telemetry_key(swarm, i), tel, stamp, stamp, "Telemetry")
+            if k_intr and ipos is not None:
+                here = ipos[row]
+                active = bool(np.isfinite(here).all())
+                ivel = [0.0, 0.0, 0.0]
+                if active and row > 0 and np.isfinite(ipos[row - 1]).all() and now > t[row - 1]:
+                    ivel = ((here - ipos[row - 1]) / (now - t[row - 1])).tolist()
+                irow = [*(here.tolist() if active else [0.0, 0.0, 0.0]), *ivel, 1.0 if active else 0.0]
+                log.log(keys.intruder_key(swarm, 0), intruder_message(0, tick, now, irow), stamp, stamp,
+                        "Intruder")
+            clock = {"v": wire.VERSION, "tick": tick, "t": now, "mode": "lockstep", "dt_c": dt_c,
+                     "alive": list(range(n)), "params": dict(scheduled), "intruders": k_intr}
+            log.log(keys.clock_key(swarm), clock, stamp, stamp, "Clock")
+            metrics = (float(series["P"][row]), float(series["D"][row]), float(series["dmin"][row]))
+            last = row == len(t) - 1
+            log.log(keys.sim_status_key(swarm),
+                    status_message(tick, now, range(n), [], metrics, 0.0, "done" if last else "running"),
+                    stamp, stamp, "SimStatus")
+    return Path(path)
+
+
+def result_from_mcap(path: str | Path, *, resample: bool | None = None, rate: float = 10.0
+                     ) -> tuple[RunResult, dict[str, Any]]:
+    """A :class:`~flockz.batch.RunResult` rebuilt from a flockz MCAP log, metrics computed anew.
+
+    Reads the vehicles' telemetry (the first copy of each (vehicle, tick)), the intruder's track,
+    the schedule (clocks and params) and the scenario attachment; computes P, D, d_min, milling and
+    the summary with :mod:`flockz.metrics` from the logged positions and velocities (GPS readings in
+    a distributed recording). ``resample`` (None: when telemetry comes at 1 Hz or slower, as in the
+    field) resamples the tracks at ``rate`` Hz with :func:`flockz.analysis.resample_log` (Akima +
+    Savitzky-Golay, the paper's preprocessing) before the metrics. Returns the result and facts
+    about the log (rate, span, whether it was resampled).
+    """
+    from flockz import metrics
+
+    summary_log = mcaplog.summarize_log(path)
+    meta = summary_log.metadata.get(mcaplog.RUN_METADATA, {})
+    scenario_bytes = mcaplog.read_attachment(path, mcaplog.SCENARIO_ATTACHMENT)
+    tel: dict[int, dict[int, tuple[float, list[float], list[float], float]]] = {}
+    intr: dict[int, list[float]] = {}
+    gains: dict[int, dict[str, float]] = {}
+    for topic, _log_ns, _pub_ns, msg in mcaplog.read_log(path, strict=False):
+        try:
+            kind = keys.parse_key(topic).kind
+        except keys.KeyExprError:
+            continue
+        if not isinstance(msg, dict):
+            continue
+        try:
+            if kind == keys.TELEMETRY:
+                m = wire.validate("Telemetry", msg)
+                tel.setdefault(m["tick"], {}).setdefault(m["id"], (m["t"], m["pos"], m["vel"], m["phi_r"]))
+            elif kind == keys.INTRUDER:
+                m = wire.validate("Intruder", msg)
+                if m["active"]:
+                    intr.setdefault(m["tick"], m["pos"])
+            elif kind == keys.PARAMS:
+                m = wire.validate("Params", msg)
+                gains.setdefault(m["tick"], {}).update(m["values"])
+        except wire.WireError:
+            continue
+    if not tel:
+        raise ValueError(f"{path}: no telemetry in the log")
+    n = max(max(row) for row in tel.values()) + 1
+    ticks = sorted(k for k, row in tel.items() if len(row) == n)
+    if len(ticks) < 2:
+        raise ValueError(f"{path}: fewer than two ticks with the telemetry of every vehicle")
+    if scenario_bytes is not None:
+        scenario = Scenario.from_toml(scenario_bytes, source=f"{path}:{mcaplog.SCENARIO_ATTACHMENT}")
+    else:
+        scenario = Scenario.preset("paper-sim", agents=n)
+    if scenario.agents != n:
+        scenario = scenario.replace(agents=n)
+    t = np.array([tel[k][0][0] for k in ticks])
+    pos = np.array([[tel[k][i][1] for i in range(n)] for k in ticks])
+    vel = np.array([[tel[k][i][2] for i in range(n)] for k in ticks])
+    phi = np.array([[tel[k][i][3] for i in range(n)] for k in ticks])
+    raw_dt = float(np.median(np.diff(t)))
+    do_resample = raw_dt >= 1.0 - 1e-9 if resample is None else resample
+    ipos = np.array([intr.get(k, [math.nan] * 3) for k in ticks], dtype=float).reshape(len(ticks), 3)
+    if do_resample:
+        from flockz.analysis import resample_log
+
+        res = resample_log(t, pos, rate)
+        grid = res.t
+        pos, vel = res.pos, res.vel
+        # The course reference and intruder are not smoothed: the nearest logged tick stands in.
+        nearest = np.clip(np.searchsorted(t, grid), 0, len(t) - 1)
+        phi, ipos = phi[nearest], ipos[nearest]
+        t = grid
+    gali, gatt = float(scenario.params["g_ali"]), float(scenario.params["g_att"])
+    first = {k: v for k, v in gains.items()}
+    g_ali, g_att = [], []
+    tick_of = [round(x / float(scenario.params["dt_c"])) for x in t]
+    changes = sorted(first.items())
+    j = 0
+    for k in tick_of:
+        while j < len(changes) and changes[j][0] <= k:
+            gali = changes[j][1].get("g_ali", gali)
+            gatt = changes[j][1].get("g_att", gatt)
+            j += 1
+        g_ali.append(gali)
+        g_att.append(gatt)
+    p_series = metrics.polarization(vel)
+    series = {
+        "t": t, "pos": pos, "vel": vel, "phi_r": phi,
+        "P": p_series, "D": metrics.dispersion(pos), "dmin": metrics.min_distance(pos),
+        "milling": metrics.milling(pos, vel), "intruder_pos": ipos,
+        "intruder_approach": np.where(np.isfinite(ipos).all(axis=1), 0, -1).astype(np.int64),
+        "g_ali": np.array(g_ali), "g_att": np.array(g_att),
+    }
+    summary: dict[str, Any] = metrics.summarize(t - t[0], pos, vel, t_skip=float(scenario.params["t_skip"]),
+                                                d_col=float(scenario.params["d_col"]))
+    summary.update(duration=float(t[-1] - t[0]), final_g_ali=gali, final_g_att=gatt)
+    seed_text = meta.get("seed", "")
+    seed = int(seed_text) if seed_text.isdigit() else 0
+    info = {"raw_rate_hz": 1.0 / raw_dt if raw_dt > 0 else math.nan, "span_s": float(t[-1] - t[0]),
+            "resampled": bool(do_resample), "ticks": len(ticks), "agents": n,
+            "swarm": meta.get("swarm", ""), "truncated": summary_log.truncated}
+    return RunResult(scenario=scenario, seed=seed, summary=summary, series=series), info
+
+
+# --- command line -------------------------------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``flockz sim-node``."""
+    from flockz.commands import SCENARIO_HELP
+
+    p.add_argument("scenario", nargs="?", default="demo", help=SCENARIO_HELP + "; default demo")
+    p.add_argument("--agents", type=int, help="number of agents N (overrides the scenario)")
+    p.add_argument("--duration", type=float, help="run length in seconds (overrides the scenario)")
+    p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a model parameter")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--swarm", default="demo", help="swarm name: keys flockz/<swarm>/** (default demo)")
+    p.add_argument("--clock", choices=CLOCKS, default="lockstep", help="lockstep (default) or realtime")
+    p.add_argument("--rate", type=float, default=1.0,
+                   help="realtime only: sim seconds per wall second (default 1)")
+    p.add_argument("--wait", type=float, default=120.0, help="seconds to wait for the agents (default 120)")
+    p.add_argument("--cmd-timeout", type=float, default=10.0,
+                   help="lockstep: seconds before a missing command is reused (default 10)")
+    p.add_argument("--resend-after", type=float, default=1.0,
+                   help="lockstep: seconds before an unanswered tick is published again (default 1)")
+    p.add_argument("--lost-grace", type=float, default=2.0,
+                   help="seconds an agent's token may be gone before it is lost (default 2)")
+    p.add_argument("--result", metavar="NPZ", help="write the truth and summary here (RunResult.save)")
+    p.add_argument("--stats", metavar="JSON", help="write the run's figures (messages, misses) here")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    transport.add_session_args(p)
+
+
+def main(args: argparse.Namespace) -> int:
+    """``flockz sim-node``: run the sim until the scenario ends (0) or fails."""
+    from flockz.commands import apply_overrides, load_scenario
+    from flockz.scenario import ScenarioError
+
+    try:
+        scenario = apply_overrides(load_scenario(args.scenario), args)
+        keys.check_swarm(args.swarm)
+    except (ScenarioError, FileNotFoundError, keys.KeyExprError) as exc:
+        log_line("sim", str(exc))
+        return EXIT_USAGE
+    stop = threading.Event()
+    install_stop_signals(stop)
+    watch_parent(stop)
+    try:
+        session = transport.open_session(**transport.session_kwargs(args))
+    except zenoh.ZError as exc:
+        log_line("sim", f"cannot open a Zenoh session: {exc}")
+        return EXIT_FAILED
+    try:
+        node = SimNode(scenario, args.seed, args.swarm, session, clock=args.clock, rate=args.rate,
+                       wait_timeout=args.wait, cmd_timeout=args.cmd_timeout,
+                       resend_after=args.resend_after, lost_grace=args.lost_grace, stop=stop,
+                       quiet=args.quiet)
+        outcome = node.run()
+    finally:
+        session.close()
+    if outcome.result is not None and args.result:
+        outcome.result.save(args.result)
+    write_stats(args.stats, outcome.stats)
+    if not args.quiet or outcome.code != EXIT_OK:
+        s = outcome.stats
+        log_line("sim", f"{outcome.reason}: {s['ticks']} ticks in {s['flight_wall_s']:.2f} s "
+                 f"({s['rtf']:.1f}x real time), missed commands {s['missed_total']}, lost {s['lost']}")
+    return outcome.code

@@ -1,0 +1,56 @@
+"""Lockstep equivalence (issue 3, item 3): a swarm of processes flies exactly the batch run.
+
+N = 10 agent processes, 60 s of sim time (120 control ticks), the same scenario file and seed as
+``flockz.simulate``: every trajectory array and the summary must be equal bit for bit, without
+and with injected latency and loss, and with a gain schedule, an intruder, a finite range and a
+slower broadcast period (which exercise the params-before-decision ordering, the intruder tracks,
+range drops and off-period ticks).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from flockz.scenario import Scenario
+from test_distributed_harness import assert_bit_identical, batch_of, fly, needs_processes, scenario
+
+pytestmark = needs_processes
+
+N = 10
+DURATION = 60.0
+
+
+def _check(tmp_path: Path, sc: Scenario, seed: int) -> dict[int, dict[str, int]]:
+    outcome = fly(tmp_path, sc, seed)
+    assert outcome.code == 0, outcome.reason
+    assert outcome.result is not None
+    assert outcome.sim_stats is not None and outcome.sim_stats["missed_total"] == 0
+    assert_bit_identical(batch_of(outcome, seed), outcome.result)
+    return {i: s["verdicts"] for i, s in outcome.agent_stats.items()}
+
+
+def test_lockstep_swarm_of_processes_is_bit_identical_to_the_batch_engine(tmp_path: Path) -> None:
+    # GPS noise and wind on: the sim's randomness crosses the wire in the telemetry.
+    sc = scenario(DURATION, N, sigma_gps=0.1, sigma_wind=0.2)
+    verdicts = _check(tmp_path, sc, seed=7)
+    assert all(v["delivered"] > 0 and v["lost"] == 0 for v in verdicts.values())
+
+
+def test_lockstep_with_injected_latency_and_loss_is_bit_identical(tmp_path: Path) -> None:
+    sc = scenario(DURATION, N, l0=0.3, jitter=0.4, loss_model="bernoulli", p_loss=0.2)
+    verdicts = _check(tmp_path, sc, seed=3)
+    # The link model really acted: messages held back for later ticks, and lost.
+    assert all(v["pending"] > 0 and v["lost"] > 0 for v in verdicts.values())
+
+
+def test_lockstep_with_schedule_intruder_range_and_bursty_loss_is_bit_identical(tmp_path: Path) -> None:
+    base = scenario(DURATION, N, l0=0.1, loss_model="gilbert_elliott", p_gb=0.1, p_bg=0.3, p_bad=0.8,
+                    r_comm=12.0, t_share=1.0)
+    doc = base.to_dict()
+    # A gain step and a switch back, inside the run: agents must apply them at the right tick.
+    doc["schedule"] = [{"t": 20.0, "param": "g_ali", "value": 0.05},
+                       {"t": 20.0, "param": "g_att", "value": 0.6},
+                       {"t": 41.3, "param": "g_ali", "value": 0.3}]
+    doc["intruder"] = {"enabled": True, "start": 15.0, "attack_angles": [30.0], "approaches": 0}
+    sc = Scenario.from_dict(doc)
+    _check(tmp_path, sc, seed=11)

@@ -1,0 +1,46 @@
+"""The code stays as the project's style asks: ruff, rustfmt and clippy clean.
+
+These run the real tools on the real tree; a tool missing from the machine is a skip, not a pass.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _run(cmd: list[str], timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def test_python_is_ruff_clean() -> None:
+    ruff = shutil.which("ruff")
+    if ruff is None:
+        pytest.skip("ruff is not installed (it is in the test extras: pip install -e '.[test]')")
+    r = _run([ruff, "check", "python", "tests"])
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def _cargo_has(sub: str) -> bool:
+    cargo = shutil.which("cargo")
+    return cargo is not None and _run([cargo, sub, "--version"], 60).returncode == 0
+
+
+def test_rust_is_rustfmt_clean() -> None:
+    if not _cargo_has("fmt"):
+        pytest.skip("cargo fmt is not available on this machine")
+    r = _run(["cargo", "fmt", "--all", "--check"])
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_rust_is_clippy_clean_with_and_without_bindings() -> None:
+    if not _cargo_has("clippy"):
+        pytest.skip("cargo clippy is not available on this machine")
+    for features in ([], ["--features", "python"]):
+        r = _run(["cargo", "clippy", "--release", "--all-targets", *features, "--", "-D", "warnings"], 1200)
+        assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
