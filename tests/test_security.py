@@ -845,47 +845,14 @@ def fly(
     tmp_path: Path,
     swarm_name: str,
     *,
-    secure_swarm: secure.SecureLocalSwarm | None = None,
+    secure_run: bool = False,
     attack: bool = False,
     forge_clock: bool = True,
     timeout: float = 120.0,
 ) -> tuple[Any, dict[str, int]]:
-    """Fly the scenario (seed 11, lockstep, recorded); return the outcome and attack counters."""
+    """Fly the scenario (seed 11, lockstep, recorded) with the launcher, as `flockz up [--secure]`
+    does; return the outcome and attack counters."""
     launcher = _launcher()
-
-    class SecureSwarm(launcher.Swarm):  # type: ignore[misc, name-defined]
-        # launcher.Swarm with each child on its own certificate: what `flockz up --secure` does.
-        def __init__(self, spec: Any, local: secure.SecureLocalSwarm) -> None:
-            super().__init__(spec)
-            self.local = local
-            self._role: tuple[str, int | None] = ("sim", None)
-
-        def start(self) -> Any:
-            # The launcher watches the run through the router's own session, inside the swarm.
-            self.session = self.local.session
-            self.endpoints = [self.local.endpoint]
-            self._subs.append(
-                transport.declare_subscriber(self.session, keys.sim_status_key(self.swarm), self._on_status)
-            )
-            self._subs.append(
-                transport.declare_liveliness_subscriber(
-                    self.session, keys.alive_keys(self.swarm), self._on_alive
-                )
-            )
-            self._role = ("recorder", None)
-            self.start_recorder()
-            if not self.wait_until(lambda s: s.recorder_alive, TIMEOUT):
-                raise RuntimeError(f"the recorder did not start: {self.children['recorder'].log_tail()}")
-            self._role = ("sim", None)
-            self.start_sim()
-            for ident in range(self.n):
-                self._role = ("agent", ident)
-                self.start_agent(ident)
-            return self
-
-        def _session_args(self) -> list[str]:
-            return ["--zenoh-config", str(self.local.config_for(*self._role))]
-
     spec = launcher.SwarmSpec(
         scenario=run_scenario(),
         workdir=tmp_path / swarm_name,
@@ -895,28 +862,25 @@ def fly(
         record=tmp_path / f"{swarm_name}.mcap",
         status=False,
         timeout=timeout,
+        secure=secure_run,
     )
     counters: dict[str, int] = {}
-    swarm = SecureSwarm(spec, secure_swarm) if secure_swarm is not None else launcher.Swarm(spec)
-    with swarm:
+    with launcher.Swarm(spec) as swarm:
         forger_session: zenoh.Session | None = None
         forger = rogue = None
         swarm.start()
         try:
             if attack:
-                if secure_swarm is not None:
+                local = swarm.secure
+                if local is not None:
                     # agent 3's certificate, in a second session (a compromised companion process)
-                    config = secure.session_config(
-                        "agent", 3, secure_swarm.certs_dir, [secure_swarm.endpoint]
-                    )
+                    config = secure.session_config("agent", 3, local.certs_dir, [local.endpoint])
                     forger_session = transport.open_session(
                         config_file=secure.write_config(config, tmp_path / "forger.json5")
                     )
-                    ca = str(secure_swarm.certs_dir / certs.CA_CERT)
+                    ca = str(local.certs_dir / certs.CA_CERT)
                     rogue = Rogue(
-                        rogue_config(
-                            tmp_path / "rogue.json5", secure_swarm.endpoint, {"root_ca_certificate": ca}
-                        )
+                        rogue_config(tmp_path / "rogue.json5", local.endpoint, {"root_ca_certificate": ca})
                     )
                 else:
                     forger_session = transport.open_session("client", connect=swarm.endpoints)
@@ -951,8 +915,7 @@ def clean_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
 
 @pytest.mark.slow
 def test_attacked_secure_swarm_flies_the_clean_runs_trajectories(tmp_path: Path, clean_run: Any) -> None:
-    with secure.SecureLocalSwarm(tmp_path / "pki", "attacked", SWARM_AGENTS) as local:
-        outcome, counters = fly(tmp_path, "attacked", secure_swarm=local, attack=True)
+    outcome, counters = fly(tmp_path, "attacked", secure_run=True, attack=True)
     assert outcome.code == 0, outcome.reason
     assert counters["forged"] >= 5 * 10, counters  # it answered the sim's ticks all along
     assert counters["rogue_attempts"] >= 1 and counters["rogue_joined"] == 0, counters

@@ -39,6 +39,7 @@ import zenoh
 from flockz import keys, mcaplog, transport, wire
 from flockz.batch import RunResult
 from flockz.scenario import Scenario
+from flockz.secure import SecureLocalSwarm
 from flockz.simnode import (
     CLOCKS,
     EXIT_FAILED,
@@ -80,6 +81,9 @@ class SwarmSpec:
     timeout: float | None = None
     status: bool = True
     env: Mapping[str, str] | None = None
+    #: Mutual TLS with the access rules (deploy/README.md): every child holds its own certificate,
+    #: made in ``workdir/certs`` by a swarm CA; the embedded router enforces who may publish what.
+    secure: bool = False
 
 
 @dataclass
@@ -183,6 +187,7 @@ class Swarm:
         self.scenario_path.write_text(sc.to_toml())
         self.result_path = self.workdir / f"{sc.name}-seed{spec.seed}.npz"
         self.router: transport.EmbeddedRouter | None = None
+        self.secure: SecureLocalSwarm | None = None
         self.session: zenoh.Session | None = None
         self.endpoints: list[str] = []
         self.children: dict[str, Child] = {}
@@ -198,7 +203,13 @@ class Swarm:
     def start(self) -> Swarm:
         """Router, recorder (ready before anything flies), sim and agents."""
         spec = self.spec
-        if spec.connect:
+        if spec.secure:
+            if spec.connect or spec.listen:
+                raise RuntimeError("--secure runs its own mutual-TLS router: it takes no --connect/--listen")
+            self.secure = SecureLocalSwarm(self.workdir, self.swarm, self.n).start()
+            self.session = self.secure.session
+            self.endpoints = [self.secure.endpoint]
+        elif spec.connect:
             self.endpoints = list(spec.connect)
             self.session = transport.open_session("client", self.endpoints)
         else:
@@ -223,7 +234,11 @@ class Swarm:
             self.start_agent(i)
         return self
 
-    def _session_args(self) -> list[str]:
+    def _session_args(self, role: str, ident: int | None = None) -> list[str]:
+        """How child ``role`` (agent ``ident``, sim, recorder) reaches the router: with --secure,
+        its own certificate's session config; otherwise the router's endpoints."""
+        if self.secure is not None:
+            return ["--zenoh-config", str(self.secure.config_for(role, ident))]
         args = ["--mode", self.spec.child_mode]
         for e in self.endpoints:
             args += ["--connect", e]
@@ -252,18 +267,18 @@ class Swarm:
         args = ["record", str(self.spec.record), "--swarm", self.swarm, "--scenario", str(self.scenario_path),
                 "--seed", str(self.spec.seed), "--n-agents", str(self.n),
                 "--n-intruders", str(1 if self.spec.scenario.intruder is not None else 0),
-                *self.spec.recorder_args, *self._session_args()]
+                *self.spec.recorder_args, *self._session_args("recorder")]
         return self.spawn("recorder", args)
 
     def start_sim(self) -> Child:
         args = ["sim-node", str(self.scenario_path), "--seed", str(self.spec.seed), "--swarm", self.swarm,
                 "--clock", self.spec.clock, "--rate", repr(self.spec.rate), "--result", str(self.result_path),
-                "--quiet", *self.spec.sim_args, *self._session_args()]
+                "--quiet", *self.spec.sim_args, *self._session_args("sim")]
         return self.spawn("sim", args)
 
     def start_agent(self, ident: int) -> Child:
         args = ["agent", "--swarm", self.swarm, "--id", str(ident), "--quiet", *self.spec.agent_args,
-                *self._session_args()]
+                *self._session_args("agent", ident)]
         return self.spawn(f"agent-{ident}", args)
 
     # -- watching --
@@ -404,6 +419,8 @@ class Swarm:
                 sub.undeclare()
         if self.router is not None:
             self.router.close()
+        elif self.secure is not None:
+            self.secure.close()
         elif self.session is not None:
             self.session.close()
 
@@ -558,6 +575,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, help="give up after this many wall seconds")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     p.add_argument("--no-status", action="store_true", help="no live status line")
+    p.add_argument("--secure", action="store_true",
+                   help="mutual TLS with the access rules: a swarm CA and one certificate per process "
+                        "(made in <out>/certs), a TLS router that lets agent i publish only as agent i, "
+                        "only the sim publish telemetry, clock, params and intruders")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -579,7 +600,7 @@ def main(args: argparse.Namespace) -> int:
     spec = SwarmSpec(scenario=scenario, workdir=out, seed=args.seed, clock=args.clock, rate=args.rate,
                      swarm=args.swarm, record=record, connect=args.connect, listen=args.listen,
                      child_mode=args.child_mode, tolerate_lost_agents=args.tolerate_lost_agents,
-                     timeout=args.timeout, status=not args.no_status)
+                     timeout=args.timeout, status=not args.no_status, secure=args.secure)
     interrupt = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: interrupt.set())
     print(f"flockz up: {scenario.name}, N = {scenario.agents} agent processes, {scenario.duration:g} s, "
