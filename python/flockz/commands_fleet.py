@@ -138,3 +138,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("router", help="run a Zenoh router (plain, TLS, or mutual TLS with the access rules)")
     router.add_arguments(p)
     p.set_defaults(func=_run(router.run_from_args))
+
+    from flockz import soak
+
+    p = sub.add_parser("soak", help="a long realtime flight under loss and latency, watched for leaks",
+                       description="Fly N agent processes in realtime with Bernoulli loss and latency on "
+                       "every link, recorded; report missed ticks, memory growth per process, messages "
+                       "recorded vs sent and collisions; exit non-zero if a process grew too much or the "
+                       "recorder lost a message.")
+    soak.add_arguments(p)
+    p.set_defaults(func=soak.main)

@@ -1,0 +1,151 @@
+"""``flockz soak``: a long realtime flight under bad links, watched for leaks and lost messages.
+
+Issue 5's soak: N agent processes in realtime with Bernoulli loss and a fixed latency on every
+link, recorded to MCAP. While the swarm flies, the resident memory of every process is sampled;
+at the end the soak reports missed ticks, memory growth per process (from the first sample after
+the warm-up to the last), messages recorded against messages sent, and collisions. It exits
+non-zero if any process grew by more than the allowed fraction or the recorder lost anything.
+A benchmark and an operator's check, not a CI test: it runs for as long as it is told to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from flockz.launcher import Swarm, SwarmSpec, check_recording
+
+#: Seconds of flight before the memory baseline is taken: imports, Zenoh buffers and the first
+#: peers' slots settle first.
+WARM_UP = 60.0
+SAMPLE_EVERY = 10.0
+
+
+def _sample(swarm: Swarm) -> dict[str, float]:
+    import psutil
+
+    out = {}
+    for name, child in swarm.children.items():
+        with contextlib.suppress(psutil.Error):
+            out[name] = psutil.Process(child.pid).memory_info().rss / 2**20
+    return out
+
+
+def soak(agents: int, minutes: float, loss: float, latency: float, workdir: Path, seed: int = 0,
+         max_growth: float = 0.20, scenario: str = "demo") -> dict[str, Any]:
+    """Fly and measure; returns the report (see the module docstring)."""
+    from flockz.commands import load_scenario
+
+    duration = minutes * 60.0
+    sc = load_scenario(scenario).replace(agents=agents, duration=duration, name=f"soak-{agents}")
+    sc = sc.with_params(loss_model="bernoulli", p_loss=loss, l0=latency, jitter=0.0)
+    record = workdir / f"{sc.name}.mcap"
+    spec = SwarmSpec(scenario=sc, workdir=workdir, seed=seed, clock="realtime", record=record,
+                     status=True, timeout=duration + 900.0, sim_args=["--wait", "600"],
+                     agent_args=["--wait", "600"])
+    samples: list[tuple[float, dict[str, float]]] = []
+    stop = threading.Event()
+    with Swarm(spec) as swarm:
+        swarm.start()
+        if not swarm.wait_until(lambda st: st.state == "running", 600.0):
+            swarm.stop(graceful=False)
+            return {"ok": False, "reason": "the agents did not all come up"}
+        started = time.monotonic()
+
+        def sampler() -> None:
+            while not stop.wait(SAMPLE_EVERY):
+                samples.append((time.monotonic() - started, _sample(swarm)))
+
+        thread = threading.Thread(target=sampler, daemon=True)
+        thread.start()
+        outcome = swarm.wait()
+        stop.set()
+        thread.join()
+    if outcome.result is None or outcome.sim_stats is None:
+        return {"ok": False, "reason": outcome.reason}
+    first = samples[0][1] if samples else {}
+    baseline = next((s for t, s in samples if t >= min(WARM_UP, duration / 4)), first)
+    # The last sample taken while every process was still flying.
+    final = next((s for _, s in reversed(samples) if set(s) >= set(baseline)), {})
+    growth = {name: (final[name] - mb) / mb for name, mb in baseline.items() if name in final and mb > 0}
+    check = check_recording(record, [outcome.sim_stats, *outcome.agent_stats.values()])
+    sim = outcome.sim_stats
+    worst = max(growth.items(), key=lambda kv: kv[1], default=("none", 0.0))
+    report = {
+        "ok": True,
+        "agents": agents,
+        "minutes": minutes,
+        "p_loss": loss,
+        "latency_s": latency,
+        "sim_s": sim.get("sim_s"),
+        "missed_ticks": sim.get("missed_total"),
+        "agent_ticks": sim.get("ticks", 0) * agents,
+        "missed_fraction": sim.get("missed_fraction"),
+        "memory_samples": len(samples),
+        "rss_mb_baseline": baseline,
+        "rss_mb_final": final,
+        "growth": growth,
+        "worst_growth": {"process": worst[0], "fraction": worst[1]},
+        "recorded": sum(check.recorded.values()),
+        "published": check.total_published,
+        "missing": check.missing,
+        "collisions": outcome.result.summary["collisions"],
+        "mean_p": outcome.result.summary["mean_p"],
+        "min_dmin": outcome.result.summary["min_dmin"],
+    }
+    report["passed"] = bool(check.lossless and worst[1] <= max_growth)
+    return report
+
+
+def format_report(r: dict[str, Any]) -> str:
+    if not r.get("ok"):
+        return f"soak failed to fly: {r.get('reason')}"
+    w = r["worst_growth"]
+    lines = [
+        f"soak: {r['agents']} agents, {r['minutes']:g} min realtime, loss {r['p_loss']:g}, "
+        f"latency {1000 * r['latency_s']:.0f} ms",
+        f"  missed ticks                  {r['missed_ticks']} of {r['agent_ticks']} agent-ticks "
+        f"({100 * (r['missed_fraction'] or 0):.2f} %)",
+        f"  memory growth, worst process  {100 * w['fraction']:+.1f} % ({w['process']}), "
+        f"{r['memory_samples']} samples",
+        f"  messages recorded / sent      {r['recorded']} / {r['published']}"
+        + ("" if not r["missing"] else f"  MISSING {r['missing']}"),
+        f"  collisions (ticks d_min<d_col) {r['collisions']}, mean P {r['mean_p']:.3f}, "
+        f"smallest d_min {r['min_dmin']:.2f} m",
+        f"  verdict                       {'passed' if r['passed'] else 'FAILED'}",
+    ]
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--agents", type=int, default=20, help="agent processes (default 20)")
+    p.add_argument("--minutes", type=float, default=30.0, help="minutes of realtime flight (default 30)")
+    p.add_argument("--loss", type=float, default=0.10, help="Bernoulli loss on every link (default 0.10)")
+    p.add_argument("--latency", type=float, default=0.200, help="latency L0 of every link, s (default 0.2)")
+    p.add_argument("--max-growth", type=float, default=0.20,
+                   help="largest allowed memory growth of any process, as a fraction (default 0.20)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--out", default="out/soak", help="directory for logs, the MCAP file and soak.json")
+
+
+def main(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = soak(args.agents, args.minutes, args.loss, args.latency, out, seed=args.seed,
+                  max_growth=args.max_growth)
+    (out / "soak.json").write_text(json.dumps(report, indent=1, default=str) + "\n")
+    print(format_report(report))
+    print(f"wrote {out / 'soak.json'}")
+    return 0 if report.get("passed") else 1
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(prog="python -m flockz.soak")
+    add_arguments(parser)
+    sys.exit(main(parser.parse_args()))
