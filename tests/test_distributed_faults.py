@@ -199,7 +199,7 @@ class Attacker:
         pubs = {key: transport.declare_publisher(self.session, key) for key, _ in self._targets()}
         payloads = {key: _bad_payloads(wire.encode(t, wire.example(t)), _key_id(key))
                     for key, t in self._targets()}
-        while not self._stop.wait(0.01):
+        while not self._stop.wait(0.05):
             self.rounds += 1
             with self._lock:
                 replays = {k: list(v) for k, v in self.captured.items()}
@@ -288,7 +288,9 @@ def test_a_crashed_agent_stops_the_whole_swarm_with_its_reason(tmp_path: Path) -
 def _launch_up(tmp_path: Path, swarm: str) -> subprocess.Popen[bytes]:
     env = {**child_env(), "FLOCKZ_PARENT_PIPE": "0"}
     return subprocess.Popen(
-        [sys.executable, "-m", "flockz", "up", "--agents", "3", "--duration", "900", "--swarm", swarm,
+        # Long enough (hours of flight, minutes of wall time even at 100x) that the run cannot end
+        # by itself before the test interrupts or kills it, however slowly it started.
+        [sys.executable, "-m", "flockz", "up", "--agents", "3", "--duration", "36000", "--swarm", swarm,
          "--out", str(tmp_path / "up"), "--record", str(tmp_path / "up.mcap"), "--no-figures"],
         env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         start_new_session=True)

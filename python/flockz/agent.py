@@ -59,6 +59,7 @@ from flockz.simnode import (
     EXIT_OK,
     EXIT_SIM_LOST,
     EXIT_USAGE,
+    RECONNECT_GRACE,
     CountingPublisher,
     RunConfig,
     cpu_seconds,
@@ -89,6 +90,46 @@ def latency_summary(samples_ns: list[int]) -> dict[str, Any]:
     counts, _ = np.histogram(np.clip(arr, LATENCY_EDGES_MS[0], LATENCY_EDGES_MS[-1]), LATENCY_EDGES_MS)
     return {"count": int(arr.size), "p50_ms": float(p50), "p90_ms": float(p90), "p99_ms": float(p99),
             "max_ms": float(arr.max()), "mean_ms": float(arr.mean()), "histogram": counts.tolist()}
+
+
+class LatencyStats:
+    """Delivery latencies of a long run in bounded memory: samples are folded into the
+    histogram of :data:`LATENCY_EDGES_MS` in batches; count, mean and max stay exact."""
+
+    _BATCH = 8192
+
+    def __init__(self) -> None:
+        self._pending: list[int] = []
+        self._counts = np.zeros(len(LATENCY_EDGES_MS) - 1, dtype=np.int64)
+        self._n = 0
+        self._sum_ms = 0.0
+        self._max_ms = -math.inf
+
+    def add(self, ns: int) -> None:
+        self._pending.append(ns)
+        if len(self._pending) >= self._BATCH:
+            self._fold()
+
+    def _fold(self) -> None:
+        if not self._pending:
+            return
+        arr = np.asarray(self._pending, dtype=float) / 1e6
+        self._pending.clear()
+        counts, _ = np.histogram(np.clip(arr, LATENCY_EDGES_MS[0], LATENCY_EDGES_MS[-1]), LATENCY_EDGES_MS)
+        self._counts += counts
+        self._n += arr.size
+        self._sum_ms += float(arr.sum())
+        self._max_ms = max(self._max_ms, float(arr.max()))
+
+    def summary(self) -> dict[str, Any]:
+        """Like :func:`latency_summary`, percentiles to the histogram's precision."""
+        self._fold()
+        if not self._n:
+            return {"count": 0}
+        hist = [self._counts.tolist()]
+        return {"count": self._n, "p50_ms": pooled_percentile(hist, 50),
+                "p90_ms": pooled_percentile(hist, 90), "p99_ms": pooled_percentile(hist, 99),
+                "max_ms": self._max_ms, "mean_ms": self._sum_ms / self._n, "histogram": hist[0]}
 
 
 def pooled_percentile(histograms: list[list[int]], q: float) -> float:
@@ -189,7 +230,8 @@ class AgentNode:
         self._sim_gone_since: float | None = None
         self._last_clock: float | None = None
         # Figures.
-        self._latency_ns: list[int] = []
+        self._latency = LatencyStats()
+        self._count_lock = threading.Lock()
         self._verdicts = dict.fromkeys(_VERDICTS, 0)
         self._received: dict[str, int] = {}
         self._answers = 0
@@ -230,7 +272,8 @@ class AgentNode:
                 pass
 
     def _count(self, kind: str) -> None:
-        self._received[kind] = self._received.get(kind, 0) + 1
+        with self._count_lock:
+            self._received[kind] = self._received.get(kind, 0) + 1
 
     def _decode(self, kind: str, sample: zenoh.Sample, **limits: int) -> dict[str, Any] | None:
         """Decode a sample on a flockz key, checking its time; None (counted) if invalid."""
@@ -349,7 +392,7 @@ class AgentNode:
         peer = _Peer(msg)
         with self._lock:
             if sent_ns is not None:
-                self._latency_ns.append(recv_ns - sent_ns)
+                self._latency.add(recv_ns - sent_ns)
             if not self.lockstep:
                 self._offer_realtime(peer)
                 return
@@ -533,8 +576,8 @@ class AgentNode:
     def _watch(self, now: float) -> None:
         if (self._peer_gone or self._sim_gone_since is not None) and not transport.is_connected(self.session):
             # Cut off (the router restarting, say): every token looks gone. Wait for the link, and
-            # count the graces from when it is back.
-            self._peer_gone = dict.fromkeys(self._peer_gone, now)
+            # then give the others time to find the router again too.
+            self._peer_gone = dict.fromkeys(self._peer_gone, now + RECONNECT_GRACE)
             if self._sim_gone_since is not None:
                 self._sim_gone_since = now
             return
@@ -605,7 +648,7 @@ class AgentNode:
                 "received": dict(self._received),
                 "rejections": self.rejections.as_dict(),
                 "verdicts": dict(self._verdicts),
-                "state_latency": latency_summary(self._latency_ns),
+                "state_latency": self._latency.summary(),
                 "peer_timeouts": self._peer_timeouts,
                 "abandoned_ticks": self._abandoned,
                 "republished": self._republished,

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import signal
 import statistics
 import subprocess
@@ -206,6 +207,8 @@ def run_distributed_bench(quick: bool = False, *, lockstep_agents: int = 10, loc
             print(f"bench --distributed: {text}", file=sys.stderr, flush=True)
 
     result: dict[str, Any] = {"machine": machine(), "quick": quick}
+    # Other work on the machine moves every figure here: the load is part of the result.
+    result["load_before"] = os.getloadavg()
     say(f"lockstep, {lockstep_agents} agent processes, {lockstep_duration:g} s of flight")
     result["lockstep"] = lockstep_figures(lockstep_agents, lockstep_duration)
     say("lockstep again, with the recorder")
@@ -214,6 +217,7 @@ def run_distributed_bench(quick: bool = False, *, lockstep_agents: int = 10, loc
     result["realtime"] = realtime_figures(realtime_agents, realtime_duration)
     say(f"recorder throughput, {recorder_messages} messages")
     result["recorder"] = recorder_figures(recorder_messages)
+    result["load_after"] = os.getloadavg()
     return result
 
 
@@ -253,6 +257,10 @@ def format_report(result: dict[str, Any]) -> str:
              f"{r['recorded']}/{r['messages']} recorded, {'nothing lost' if r['lossless'] else 'LOSS'}")
     else:
         lines.append(f"  recorder: failed: {r.get('reason', 'not run')}")
+    if "load_before" in result:
+        before, after = result["load_before"], result.get("load_after", (math.nan,) * 3)
+        lines.append(f"  load average (1 min) before / after: {before[0]:.2f} / {after[0]:.2f} "
+                     f"on {os.cpu_count()} cores (other work on the machine moves these figures)")
     if result.get("quick"):
         lines.append("  (--quick: shorter runs and fewer agents than the issue's figures)")
     return "\n".join(lines)

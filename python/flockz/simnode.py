@@ -65,6 +65,8 @@ EXIT_SIM_LOST: Final = 3
 EXIT_INTERRUPTED: Final = 130
 
 CONFIG_VERSION: Final = 1
+#: Seconds a process waits for the others after its own link to the router came back.
+RECONNECT_GRACE: Final = 10.0
 
 
 # --- what every process shares ---------------------------------------------------------------
@@ -210,7 +212,18 @@ def watch_parent(stop: threading.Event, grace: float = 15.0) -> None:
 
 
 def max_rss_kb() -> int:
-    """Peak resident memory of this process, kB."""
+    """Peak resident memory of this process, kB.
+
+    From ``VmHWM`` on Linux: ``getrusage``'s maximum survives ``exec``, so a child forked from a
+    big parent would report the parent's size.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 
 
@@ -505,7 +518,7 @@ class SimNode:
         # Presence: members are the agents of the run (alive, or gone for less than the grace).
         self._alive: set[int] = set()
         self._members: set[int] = set()
-        self._gone_since: dict[int, float] = {}
+        self._gone_since: dict[int, tuple[float, float]] = {}  # since, grace
         self._lost: set[int] = set()
         self._lost_events: list[dict[str, Any]] = []
         # Commands: the newest of each agent, the tick it was for, and who answered this tick.
@@ -585,7 +598,7 @@ class SimNode:
             else:
                 self._alive.discard(ident)
                 if ident in self._members:
-                    self._gone_since[ident] = time.monotonic()
+                    self._gone_since[ident] = (time.monotonic(), self.lost_grace)
             self._cond.notify_all()
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
@@ -625,24 +638,25 @@ class SimNode:
             log_line("sim", f"t = {max(self._tick, 0) * self.dt_c:.1f} s: {text}")
 
     def _declare_lost(self, now: float) -> float:
-        """Members gone for longer than the grace become lost; returns the next such deadline.
+        """Members gone for longer than their grace become lost; returns the next such deadline.
 
         Not while the sim itself is cut off from the network: then every token looks gone, and
-        the agents are waited for until the link is back (the grace restarts then).
+        the agents are waited for until the link is back, and then for ``RECONNECT_GRACE`` more
+        (each client finds the restarted router on its own retry schedule).
         """
         next_deadline = math.inf
         if self._gone_since and not transport.is_connected(self.session):
             for ident in self._gone_since:
-                self._gone_since[ident] = now
+                self._gone_since[ident] = (now, max(self.lost_grace, RECONNECT_GRACE))
             return now + self.lost_grace
-        for ident, since in list(self._gone_since.items()):
-            if now - since >= self.lost_grace:
+        for ident, (since, grace) in list(self._gone_since.items()):
+            if now - since >= grace:
                 del self._gone_since[ident]
                 self._members.discard(ident)
                 self._lost.add(ident)
                 self._note(f"agent {ident} lost (its token went away)", ident, "lost")
             else:
-                next_deadline = min(next_deadline, since + self.lost_grace)
+                next_deadline = min(next_deadline, since + grace)
         return next_deadline
 
     def _wait_for_agents(self) -> bool:
@@ -755,6 +769,11 @@ class SimNode:
                         log_line("sim", f"tick {k}: no command from {sorted(missing)} within "
                                  f"{self.cmd_timeout:g} s, their last one is reused")
                     return
+                if now >= next_resend and not transport.is_connected(self.session):
+                    # Cut off: asking again is pointless, and the wait does not count.
+                    give_up = max(give_up, now + self.cmd_timeout)
+                    next_resend = now + self.resend_after
+                    continue
                 if now >= next_resend:
                     self._resends += 1
                     self._cond.release()
