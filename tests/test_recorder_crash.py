@@ -16,7 +16,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +25,8 @@ import zenoh
 
 import flockz.recorder
 from flockz import keys, mcaplog, transport, wire
+from test_recorder import subprocess_env as child_env
+from test_recorder import wait_for
 
 SWARM = "crashtest"
 TICK_HZ = 20.0
@@ -34,20 +36,6 @@ TIMEOUT = 60.0
 MAX_LOSS_S = 1.0
 
 
-def wait_for(condition: Callable[[], bool], timeout: float = TIMEOUT) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
-
-
-def child_env() -> dict[str, str]:
-    package_root = str(Path(flockz.recorder.__file__).absolute().parents[1])
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
-    return env
 
 
 @dataclass
