@@ -603,6 +603,9 @@ def main(args: argparse.Namespace) -> int:
                      timeout=args.timeout, status=not args.no_status, secure=args.secure)
     interrupt = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: interrupt.set())
+    # Ctrl-C must stop the swarm even when flockz up was started with SIGINT ignored (as a
+    # background job of a non-interactive shell is), which Python would otherwise inherit.
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     print(f"flockz up: {scenario.name}, N = {scenario.agents} agent processes, {scenario.duration:g} s, "
           f"{args.clock} clock, seed {args.seed}" + (f", recording to {record}" if record else ""),
           file=sys.stderr)
@@ -621,6 +624,7 @@ def main(args: argparse.Namespace) -> int:
         return EXIT_INTERRUPTED
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
     if outcome.code != EXIT_OK or outcome.result is None:
         print(f"flockz up: failed: {outcome.reason}", file=sys.stderr)
         return outcome.code or EXIT_FAILED
