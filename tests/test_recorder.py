@@ -457,3 +457,44 @@ def test_run_recorder_in_a_thread_stops_on_its_event(
     stats = results[0]
     assert stats.topics[keys.state_key("threadtest", 1)] == 3
     assert stats.rejections == {"state": {"replayed_seq": 1}}
+
+
+def test_a_recorder_far_behind_makes_zenoh_wait_and_loses_nothing(
+    router: transport.EmbeddedRouter, tmp_path: Path
+) -> None:
+    """A queue of one sample: a burst of thousands must stall Zenoh's thread, never drop."""
+    out = tmp_path / "tiny-queue.mcap"
+    stop = threading.Event()
+    ready = threading.Event()
+    results: list[flockz.recorder.RecorderStats] = []
+    thread = threading.Thread(target=lambda: results.append(flockz.recorder.run_recorder(
+        out, "stalltest", connect=[router.endpoint], stop_event=stop, ready_event=ready, max_queue=1,
+        linger=1.0)))
+    thread.start()
+    sent = 3000
+    try:
+        assert ready.wait(TIMEOUT)
+        session = transport.open_session("client", connect=[router.endpoint])
+        try:
+            pub = transport.declare_publisher(session, keys.telemetry_key("stalltest", 0))
+            assert transport.wait_matching(pub, TIMEOUT)
+            example = wire.example("Telemetry")
+            for tick in range(sent):
+                pub.put(wire.encode("Telemetry", {**example, "id": 0, "tick": tick, "t": 0.05 * tick}))
+        finally:
+            session.close()
+    finally:
+        stop.set()
+        thread.join(TIMEOUT)
+    assert not thread.is_alive() and results
+    stats = results[0]
+    assert stats.topics[keys.telemetry_key("stalltest", 0)] == sent
+    assert stats.queue_stalls > 0
+    record = mcaplog.summarize_log(out).metadata["flockz.recorder"]
+    assert int(record["queue_stalls"]) == stats.queue_stalls
+    assert mcaplog.summarize_log(out).topics[keys.telemetry_key("stalltest", 0)] == sent
+
+
+def test_the_recorder_refuses_an_empty_queue(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="max_queue must be at least 1, not 0"):
+        flockz.recorder.run_recorder(tmp_path / "x.mcap", "q", stop_event=threading.Event(), max_queue=0)

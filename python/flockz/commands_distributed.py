@@ -96,6 +96,7 @@ def _record(args: argparse.Namespace) -> int:
         args.out, args.swarm, **transport.session_kwargs(args), stop_event=stop,
         metadata=mcaplog.run_metadata(args.swarm, name, args.seed), attachments=attachments,
         n_agents=args.n_agents, n_intruders=args.n_intruders, ready_event=ready, linger=args.linger,
+        max_queue=args.max_queue,
     )
     figures: dict[str, Any] = {"role": "recorder", **asdict(stats), "messages": stats.messages,
                                "max_rss_kb": max_rss_kb(), "cpu_s": cpu_seconds()}
@@ -188,6 +189,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description="Record every message under flockz/<swarm>/** to one MCAP file, with the run "
         "metadata and the scenario as an attachment; invalid messages are counted, not kept. "
         "Stops on SIGINT / SIGTERM after what is still on its way has arrived.")
+    from flockz.recorder import DEFAULT_MAX_QUEUE
+
     p.add_argument("out", help="MCAP file to write")
     p.add_argument("--swarm", default="demo", help="swarm name (default demo)")
     p.add_argument("--scenario", help="scenario TOML (or bundled name) to attach")
@@ -196,6 +199,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--n-intruders", type=int, help="intruder count (indices beyond it are invalid)")
     p.add_argument("--linger", type=float, default=1.0,
                    help="on stop, go on until nothing has arrived for this many seconds (default 1)")
+    p.add_argument("--max-queue", type=int, default=DEFAULT_MAX_QUEUE,
+                   help="samples that may wait to be written; when full, Zenoh waits for the writer "
+                        f"(default {DEFAULT_MAX_QUEUE})")
     p.add_argument("--stats", metavar="JSON", help="write the recorder's figures here at exit")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     transport.add_session_args(p)

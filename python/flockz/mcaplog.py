@@ -12,6 +12,13 @@ exceeds ``chunk_size`` and at least every ``flush_interval`` (0.5 s by default),
 flushing the file and ``fsync``-ing it, so a crash loses at most about a second of messages. A
 file cut short (no footer, or cut mid-record) is still readable up to its last complete record
 through :func:`iter_raw` / :func:`summarize_log`, which report it truncated instead of failing.
+
+Indexes: the summary holds chunk, attachment and metadata indexes but no per-message indexes.
+Frequent crash-safety flushes make many small chunks, and the ``mcap`` writer keeps every chunk's
+index in memory until the file closes; with per-message indexes that was about 5 kB per chunk at
+80 channels (a recorder grew 19 MB over 3600 flushes), without them about 0.7 kB. Readers lose
+nothing they need: a chunk is small, so seeking by time reads at most 64 kB more than required.
+For flights of hours, :class:`flockz.recorder` also splits the log into several files.
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ from typing import Any, BinaryIO, NamedTuple
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from flockz import keys, wire
 
@@ -42,6 +49,8 @@ RUN_METADATA = "flockz.run"
 SCENARIO_ATTACHMENT = "scenario.toml"
 DEFAULT_CHUNK_SIZE = 64 * 1024
 DEFAULT_FLUSH_INTERVAL = 0.5
+#: The summary's indexes (see the module docstring for why not per-message ones).
+INDEX_TYPES = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
 
 _MEDIA_TYPES = {
     ".toml": "application/toml",
@@ -96,7 +105,8 @@ class McapLogger:
         self._clock = clock
         self._flush_interval = flush_interval
         self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115  # closed in close()
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression,
+                              index_types=INDEX_TYPES)
         self._writer.start(profile="", library=_library_id())
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}

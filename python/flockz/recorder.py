@@ -10,7 +10,11 @@ record ``flockz.recorder`` with counts per topic, rejections, lost agents and no
 the file. See :mod:`flockz.mcaplog` for the layout and the crash-safety flushes.
 
 Zenoh delivers samples on its own threads; they are queued and written by one thread, so the
-log is in arrival order and the writer needs no locking against itself.
+log is in arrival order and the writer needs no locking against itself. The queue is bounded
+(``max_queue`` samples): when the writer falls that far behind, Zenoh's thread waits for room
+rather than dropping, which pushes back through the transport's blocking congestion control, so
+a flood slows the senders instead of growing the recorder without bound or losing messages. Each
+such wait is counted and written in the final record.
 
 Run as ``python -m flockz.recorder --out run.mcap --swarm S --connect tcp/127.0.0.1:7447``.
 """
@@ -38,6 +42,8 @@ RECORDER_METADATA = "flockz.recorder"
 #: How long before the sim's final status a token may go away and still count as leaving with the
 #: run rather than lost.
 _LEAVING_NS = 500_000_000
+#: Samples the recorder may hold unwritten; at ~300 B each, about 30 MB.
+DEFAULT_MAX_QUEUE = 100_000
 _ROLES = {keys.ALIVE_AGENT: "agent", keys.ALIVE_SIM: "sim", keys.ALIVE_RECORDER: "recorder"}
 
 
@@ -59,6 +65,8 @@ class RecorderStats:
     events: int = 0
     lost_agents: list[int] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    #: Times a Zenoh thread had to wait for room in the full queue (back-pressure, not loss).
+    queue_stalls: int = 0
 
     @property
     def messages(self) -> int:
@@ -75,6 +83,7 @@ class RecorderStats:
             "events": str(self.events),
             "lost_agents": self.lost_agents,
             "notes": self.notes,
+            "queue_stalls": str(self.queue_stalls),
         }
 
 
@@ -210,6 +219,7 @@ def run_recorder(
     ready_event: threading.Event | None = None,
     flush_interval: float = mcaplog.DEFAULT_FLUSH_INTERVAL,
     linger: float = 0.0,
+    max_queue: int = DEFAULT_MAX_QUEUE,
 ) -> RecorderStats:
     """Record swarm ``swarm`` to ``out_path`` until ``stop_event`` is set.
 
@@ -220,17 +230,29 @@ def run_recorder(
     the recorder goes on until no sample has arrived for ``linger`` seconds (at most 20 times
     that), so that what was still on its way when the run ended is kept. The file is complete
     (summary, footer, the ``flockz.recorder`` record) when this returns, also if it returns by an
-    exception.
+    exception. ``max_queue`` bounds the samples waiting to be written (see the module docstring).
     """
     keys.check_swarm(swarm)
+    if max_queue < 1:
+        raise ValueError(f"max_queue must be at least 1, not {max_queue}")
     if mode is None and config_file is None:
         mode = "client" if connect else "peer"
-    items: queue.SimpleQueue[_Item] = queue.SimpleQueue()
+    items: queue.Queue[_Item] = queue.Queue(maxsize=max_queue)
     last_arrival = [time.monotonic()]
+    stalls = [0]
+    stalls_lock = threading.Lock()
+
+    def enqueue(item: _Item) -> None:
+        try:
+            items.put_nowait(item)
+        except queue.Full:
+            with stalls_lock:  # several Zenoh threads may be waiting at once
+                stalls[0] += 1
+            items.put(item)
 
     def on_sample(sample: zenoh.Sample) -> None:
         last_arrival[0] = time.monotonic()
-        items.put(
+        enqueue(
             _Item(
                 False,
                 str(sample.key_expr),
@@ -242,7 +264,7 @@ def run_recorder(
         )
 
     def on_presence(sample: zenoh.Sample) -> None:
-        items.put(_Item(True, str(sample.key_expr), sample.kind, b"", time.time_ns(), None))
+        enqueue(_Item(True, str(sample.key_expr), sample.kind, b"", time.time_ns(), None))
 
     session = transport.open_session(mode, connect, listen, config_file)
     try:
@@ -292,6 +314,10 @@ def run_recorder(
             raise
         finally:
             stats = recording.stats()
+            stats.queue_stalls = stalls[0]
+            if stalls[0]:
+                stats.notes.append(f"the writer fell {max_queue} samples behind {stalls[0]} times; "
+                                   "Zenoh waited for it (nothing was dropped)")
             logger.add_metadata(RECORDER_METADATA, stats.as_metadata())
             logger.close()
     finally:
