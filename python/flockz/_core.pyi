@@ -18,6 +18,13 @@ Verdict = Literal["delivered", "pending", "lost", "out_of_range", "ignored"]
 def default_params_json() -> str:
     """The default parameters (preset ``paper-sim``) as a JSON object."""
 
+def decode_state(
+    key: str, payload: bytes, n_agents: int | None = None
+) -> tuple[int, int, int, float, Float] | None:
+    """A state broadcast on ``key`` as ``(id, seq, tick, t, [x, y, z, vx, vy, vz, phi_r])`` when
+    the fast reader vouches for it; None otherwise (decode it with :mod:`flockz.wire`, which
+    accepts it or names the reason)."""
+
 def check_scenario_json(scenario_json: str) -> str:
     """Check a scenario as the engine reads it; returns its normalised JSON. Raises ValueError."""
 
@@ -91,6 +98,10 @@ class Agent:
     def decide(self, tick: int, t: float, telemetry: Float, intruders: Float) -> tuple[float, float, float]:
         """(omega, v_cmd, vz_cmd) for this tick."""
     def chosen(self) -> tuple[list[int], list[float]]: ...
+    def diagnostics(self, tick: int, t: float) -> bytes:
+        """This agent's ``Diag`` message of ``tick`` as JSON (chosen neighbours and
+        influences of its last decision, every link's delivered / dropped / late counts)."""
+
     def known_ids(self) -> list[int]: ...
     def link_counters(self) -> list[tuple[int, int, int, int, int]]:
         """[(peer, delivered, dropped, late, stale)]."""

@@ -144,16 +144,21 @@ def pooled_percentile(histograms: list[list[int]], q: float) -> float:
 
 
 class _Peer:
-    """One peer broadcast, decoded."""
+    """One peer broadcast, decoded: its row is ``[x, y, z, vx, vy, vz, phi_r]``."""
 
     __slots__ = ("id", "seq", "tick", "t", "row")
 
-    def __init__(self, msg: Mapping[str, Any]) -> None:
-        self.id: int = msg["id"]
-        self.seq: int = msg["seq"]
-        self.tick: int = msg["tick"]
-        self.t: float = msg["t"]
-        self.row = np.array([*msg["pos"], *msg["vel"], msg["phi_r"]])
+    def __init__(self, ident: int, seq: int, tick: int, t: float, row: np.ndarray) -> None:
+        self.id = ident
+        self.seq = seq
+        self.tick = tick
+        self.t = t
+        self.row = row
+
+    @classmethod
+    def from_message(cls, msg: Mapping[str, Any]) -> _Peer:
+        return cls(msg["id"], msg["seq"], msg["tick"], msg["t"],
+                   np.array([*msg["pos"], *msg["vel"], msg["phi_r"]]))
 
 
 class AgentNode:
@@ -254,7 +259,10 @@ class AgentNode:
         sub = transport.declare_subscriber
         self._subs = [
             sub(self.session, keys.telemetry_key(s, me), self._on_telemetry),
-            sub(self.session, keys.all_states_key(s), self._on_state, remote_only=True),
+            # Realtime: peers' broadcasts are handled on Zenoh's network thread as they are
+            # read, without the hop to a Python thread of their own (the delivery latency).
+            sub(self.session, keys.all_states_key(s), self._on_state, remote_only=True,
+                direct=not self.lockstep),
             sub(self.session, keys.all_intruders_key(s), self._on_intruder),
             sub(self.session, keys.params_key(s), self._on_params),
             sub(self.session, keys.clock_key(s), self._on_clock),
@@ -277,21 +285,27 @@ class AgentNode:
 
     def _decode(self, kind: str, sample: zenoh.Sample, **limits: int) -> dict[str, Any] | None:
         """Decode a sample on a flockz key, checking its time; None (counted) if invalid."""
+        return self._decode_payload(kind, str(sample.key_expr), sample.payload.to_bytes(), **limits)
+
+    def _decode_payload(self, kind: str, key: str, data: bytes, **limits: int) -> dict[str, Any] | None:
         try:
-            _, msg = wire.decode_on_key(str(sample.key_expr), sample.payload.to_bytes(), **limits)
+            _, msg = wire.decode_on_key(key, data, **limits)
         except wire.WireError as exc:
             self.rejections.add(kind, exc.reason)
             return None
-        tick = msg["tick"]
+        return msg if self._timely(kind, msg["tick"], msg["t"]) else None
+
+    def _timely(self, kind: str, tick: int, t: float) -> bool:
+        """Whether a valid message's tick and time belong to this run (counted either way)."""
         if tick > self.config.ticks:
             self.rejections.add(kind, "tick_range")
-            return None
-        if msg["t"] != tick * self.dt_c:
+            return False
+        if t != tick * self.dt_c:
             # The sim's times are tick * dt_c exactly; anything else was not sent by it.
             self.rejections.add(kind, "inconsistent_time")
-            return None
+            return False
         self._count(kind)
-        return msg
+        return True
 
     # -- callbacks (Zenoh threads) --
 
@@ -379,17 +393,28 @@ class AgentNode:
             self._apply_params(msg["values"])
 
     def _on_state(self, sample: zenoh.Sample) -> None:
+        # The hot path: N - 1 of these per broadcast period. In realtime it runs on Zenoh's
+        # network thread (see _declare), so it never waits for anything but the lock, which no
+        # thread holds across a Zenoh call there.
         recv_ns = time.time_ns()
-        msg = self._decode(keys.STATE, sample, n_agents=self.n)
-        if msg is None:
-            return
-        if msg["id"] == self.id:
-            return  # Zenoh hands a session its own publications too
-        if not self._dedupe.accept(msg["id"], msg["seq"]):
+        key, data = str(sample.key_expr), sample.payload.to_bytes()
+        fast = _core.decode_state(key, data, self.n)
+        if fast is not None:
+            peer = _Peer(*fast)
+            if not self._timely(keys.STATE, peer.tick, peer.t):
+                return
+        else:
+            # Not vouched for by the fast reader: the strict decoder decides and names why.
+            msg = self._decode_payload(keys.STATE, key, data, n_agents=self.n)
+            if msg is None:
+                return
+            peer = _Peer.from_message(msg)
+        if peer.id == self.id:
+            return  # another session speaking for this agent; its own are filtered by Zenoh
+        if not self._dedupe.accept(peer.id, peer.seq):
             self.rejections.add(keys.STATE, "replayed_seq")
             return
         sent_ns = transport.sample_time_ns(sample)
-        peer = _Peer(msg)
         with self._lock:
             if sent_ns is not None:
                 self._latency.add(recv_ns - sent_ns)
@@ -445,17 +470,23 @@ class AgentNode:
                 self.rejections.add(keys.PARAMS, "bad_param")
 
     def _broadcast(self, tick: int, t: float, row: np.ndarray) -> bool:
+        state = self._state_payload(tick, t, row)
+        if state is not None:
+            self._state_pub.put(state)
+        return state is not None
+
+    def _state_payload(self, tick: int, t: float, row: np.ndarray) -> bytes | None:
+        """The tick's state broadcast, or None if it is not a broadcast tick."""
         seq = self.brain.broadcast(tick, t, row)
         if seq is None:
             self._sent_state = None
-            return False
+            return None
         values = row.tolist()
         self._sent_state = wire.encode_own({
             "v": wire.VERSION, "id": self.id, "seq": seq, "tick": tick, "t": t,
             "pos": values[:3], "vel": values[3:6], "phi_r": values[6],
         })
-        self._state_pub.put(self._sent_state)
-        return True
+        return self._sent_state
 
     def _offer(self, peer: _Peer) -> None:
         assert self._my_row is not None
@@ -509,8 +540,18 @@ class AgentNode:
             for tick in [x for x in store if x <= k]:
                 del store[tick]
 
-    def _decide(self, k: int, t: float, row: np.ndarray, intruders: Mapping[int, Mapping[str, Any]],
-                model_t: float | None = None) -> None:
+    def _decide(self, k: int, t: float, row: np.ndarray, intruders: Mapping[int, Mapping[str, Any]]) -> None:
+        self._send_answer(*self._answer(k, t, row, intruders))
+
+    def _send_answer(self, cmd: bytes, diag: bytes | None) -> None:
+        # The command first: the sim waits for it, nobody waits for the diagnostics.
+        self._cmd_pub.put(cmd)
+        if diag is not None:
+            self._diag_pub.put(diag)
+
+    def _answer(self, k: int, t: float, row: np.ndarray, intruders: Mapping[int, Mapping[str, Any]],
+                model_t: float | None = None) -> tuple[bytes, bytes | None]:
+        """Decide tick ``k``: the command's and (on diagnostics ticks) the diagnostics' payloads."""
         active = [intruders[j]["pos"] for j in sorted(intruders) if intruders[j]["active"]]
         intr = np.array(active, dtype=float).reshape(len(active), 3)
         omega, v_cmd, vz_cmd = self.brain.decide(k, t if model_t is None else model_t, row, intr)
@@ -524,17 +565,9 @@ class AgentNode:
             "v": wire.VERSION, "id": self.id, "tick": k, "t": t, "omega": omega, "v_cmd": v_cmd,
             "vz_cmd": vz_cmd, "setpoint": setpoint, "time_to_target": self.dt_c,
         })
-        # The command first: the sim waits for it, nobody waits for the diagnostics.
-        self._cmd_pub.put(self._sent_cmd)
         self._answers += 1
-        if k % self.diag_every == 0:
-            ids, influences = self.brain.chosen()
-            links = {str(p): {"delivered": d, "dropped": dr, "late": late}
-                     for p, d, dr, late, _stale in self.brain.link_counters()}
-            self._diag_pub.put(wire.encode_own({
-                "v": wire.VERSION, "id": self.id, "tick": k, "t": t,
-                "neighbours": list(ids), "influences": list(influences), "links": links,
-            }))
+        # The diagnostics (about 2 kB at N = 50, every tick) are written by the Rust side.
+        return self._sent_cmd, None if k % self.diag_every else self.brain.diagnostics(k, t)
 
     def _republish(self) -> None:
         self._republished += 1
@@ -552,24 +585,39 @@ class AgentNode:
     # -- the realtime timer --
 
     def _realtime_loop(self) -> None:
-        with self._lock:
-            while not self._done.is_set():
-                now = time.monotonic()
-                due = self._rt_next
-                if due is None or now < due:
-                    self._rt_wake.wait(0.5 if due is None else min(0.5, due - now))
+        # Messages are built under the lock and sent after it is released: a put may wait for
+        # the network, and the state callback, on Zenoh's network thread, waits for the lock.
+        while not self._done.is_set():
+            with self._lock:
+                tel = self._realtime_due()
+                if tel is None:
                     continue
-                self._rt_next = due + self.period
-                tel = self._rt_tel
-                if tel is None or tel[0] <= self._answered or tel[0] >= self.config.ticks:
-                    self._skipped += 1
-                    continue
-                tick, t, row, arrival = tel
-                self._broadcast(tick, t, row)
+                tick, t, row, _ = tel
+                state = self._state_payload(tick, t, row)
+            if state is not None:
+                self._state_pub.put(state)
+            with self._lock:
                 # The model's clock is the agent's sim time now, a phase after its telemetry's.
-                now = t + (time.monotonic() - arrival) * self.config.rate
-                self._decide(tick, t, row, self._rt_intr, model_t=now)
+                now = t + (time.monotonic() - tel[3]) * self.config.rate
+                answer = self._answer(tick, t, row, self._rt_intr, model_t=now)
                 self._answered = tick
+            self._send_answer(*answer)
+
+    def _realtime_due(self) -> tuple[int, float, np.ndarray, float] | None:
+        """Wait (lock held) for the timer; the telemetry to answer when it fires, else None."""
+        now = time.monotonic()
+        due = self._rt_next
+        if self._done.is_set():
+            return None
+        if due is None or now < due:
+            self._rt_wake.wait(0.5 if due is None else min(0.5, due - now))
+            return None
+        self._rt_next = due + self.period
+        tel = self._rt_tel
+        if tel is None or tel[0] <= self._answered or tel[0] >= self.config.ticks:
+            self._skipped += 1
+            return None
+        return tel
 
     # -- the watchdog (main thread) --
 
@@ -704,6 +752,7 @@ def main(args: argparse.Namespace) -> int:
     stop = threading.Event()
     install_stop_signals(stop)
     watch_parent(stop)
+    transport.use_one_runtime_thread()
     try:
         session = transport.open_session(**transport.session_kwargs(args))
     except zenoh.ZError as exc:
@@ -722,6 +771,7 @@ def main(args: argparse.Namespace) -> int:
                          lost_grace=args.lost_grace, sim_grace=args.sim_grace,
                          clock_timeout=args.clock_timeout, diag_every=args.diag_every,
                          phase=args.phase, stop=stop, quiet=args.quiet)
+        transport.freeze_heap()
         code = node.run()
         write_stats(args.stats, node.stats())
         if not args.quiet or code != EXIT_OK:

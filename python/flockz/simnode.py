@@ -1129,6 +1129,7 @@ def main(args: argparse.Namespace) -> int:
                        wait_timeout=args.wait, cmd_timeout=args.cmd_timeout,
                        resend_after=args.resend_after, lost_grace=args.lost_grace, stop=stop,
                        quiet=args.quiet)
+        transport.freeze_heap()
         outcome = node.run()
     finally:
         session.close()

@@ -24,7 +24,9 @@ Zenoh the same way. Facts this relies on (checked against zenoh-python 1.10):
 from __future__ import annotations
 
 import argparse
+import gc
 import json
+import os
 import socket
 import time
 from collections.abc import Callable, Sequence
@@ -38,6 +40,44 @@ Mode = Literal["peer", "client", "router"]
 SampleCallback = Callable[[zenoh.Sample], Any]
 
 _MODES: frozenset[str] = frozenset({"peer", "client", "router"})
+
+
+#: Zenoh's async runtime with every pool handed to one worker thread (RON, read by zenoh-runtime
+#: from ``ZENOH_RUNTIME`` when the first session opens).
+ONE_THREAD_RUNTIME = (
+    "(rx: (handover: app), tx: (handover: app), net: (handover: app), acc: (handover: app), "
+    "app: (worker_threads: 1))"
+)
+
+
+def use_one_runtime_thread() -> bool:
+    """Run this process's Zenoh on one runtime thread (unless ``ZENOH_RUNTIME`` is already set).
+
+    By default Zenoh keeps five runtime pools (rx with two workers), and a sample read on one
+    thread wakes others; on a machine shared by dozens of processes, each wake-up is a context
+    switch that delays everyone. With one thread, a fan-out probe (one publisher, 49 subscriber
+    processes, 600 samples) measured half the context switches per sample and p99 latency down
+    from 5.2 ms to 3.6 ms. Call it before the first session opens; True if it took effect.
+    """
+    if "ZENOH_RUNTIME" in os.environ:
+        return False
+    os.environ["ZENOH_RUNTIME"] = ONE_THREAD_RUNTIME
+    return True
+
+
+def freeze_heap() -> None:
+    """Exempt every object alive now (modules, Zenoh, numpy, the run's setup) from garbage
+    collection, just before a process's steady work begins.
+
+    CPython's full collections walk every tracked object, about 28 000 once numpy, zenoh and
+    flockz are imported: 6 ms each on this machine, holding the GIL, and more when the process is
+    preempted midway, as it is among fifty others on two cores. A process that allocates a few
+    dicts per message reaches a full collection every few seconds, and each one stalls every
+    callback of the process: the tail of the delivery latency. Frozen objects are never walked
+    again; the messages of the flight are still collected as usual.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -180,16 +220,29 @@ def declare_publisher(
 
 
 def declare_subscriber(
-    session: zenoh.Session, key: str, callback: SampleCallback, *, remote_only: bool = False
+    session: zenoh.Session,
+    key: str,
+    callback: SampleCallback,
+    *,
+    remote_only: bool = False,
+    direct: bool = False,
 ) -> zenoh.Subscriber[None]:
     """A subscriber calling ``callback(sample)`` from Zenoh's threads for each sample.
 
     A session also receives what it publishes itself on matching keys; ``remote_only`` leaves
     those out (an agent has no use for its own broadcast).
+
+    By default zenoh-python hands each sample to a Python thread of the subscriber's own: one
+    thread switch per sample. ``direct`` runs ``callback`` on Zenoh's network thread instead
+    (``zenoh.handlers.Callback(..., indirect=False)``), as soon as the sample is read. Such a
+    callback holds up the network while it runs, so it must be short and must never wait for
+    anything that needs the network to move: no put (a full queue waits for the network), no
+    query, no lock that another thread holds across such a call.
     """
+    handler: Any = zenoh.handlers.Callback(callback, indirect=False) if direct else callback
     if remote_only:
-        return session.declare_subscriber(key, callback, allowed_origin=zenoh.Locality.REMOTE)
-    return session.declare_subscriber(key, callback)
+        return session.declare_subscriber(key, handler, allowed_origin=zenoh.Locality.REMOTE)
+    return session.declare_subscriber(key, handler)
 
 
 def declare_token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:

@@ -3,7 +3,8 @@
 //! One file per concept of the paper: [`interaction`] (the four pairwise terms), [`neighbors`]
 //! (influence and the k most influential), [`arena`], [`navigation`], [`intruder`],
 //! [`decision`] (the one decision function), [`dynamics`], [`link`], [`rng`], [`metrics`];
-//! [`world`] and [`agent`] are the simulator's and an agent's sides, [`engine`] the batch engine.
+//! [`world`] and [`agent`] are the simulator's and an agent's sides, [`engine`] the batch engine,
+//! [`wire`] the fast reader of the state broadcasts agents exchange.
 //! The Python bindings live in `python.rs`, behind the `python` feature.
 
 pub mod agent;
@@ -22,6 +23,7 @@ pub mod neighbors;
 pub mod params;
 pub mod rng;
 pub mod scenario;
+pub mod wire;
 pub mod world;
 
 #[cfg(feature = "python")]

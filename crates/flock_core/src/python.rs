@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::{PyBytes, PyDict, PyList};
 
 use crate::agent::AgentBrain;
 use crate::decision::{decide, Decision};
@@ -113,6 +113,24 @@ fn pair_interaction_ns(py: Python<'_>, n: usize, reps: usize, seed: u64) -> PyRe
 }
 
 /// The default parameters (preset `paper-sim`) as a JSON object.
+/// A peer's state broadcast as `(id, seq, tick, t, [x, y, z, vx, vy, vz, phi_r])` when the fast
+/// reader vouches for it (`wire.rs`), else None: the caller decodes it with `flockz.wire`.
+#[pyfunction]
+#[pyo3(signature = (key, payload, n_agents=None))]
+#[allow(clippy::type_complexity)]
+fn decode_state<'py>(
+    py: Python<'py>,
+    key: &str,
+    payload: &[u8],
+    n_agents: Option<u32>,
+) -> Option<(u32, u64, u64, f64, Bound<'py, PyArray1<f64>>)> {
+    let m = crate::wire::decode_state(key, payload, n_agents)?;
+    let row = [
+        m.pos.x, m.pos.y, m.pos.z, m.vel.x, m.vel.y, m.vel.z, m.phi_r,
+    ];
+    Some((m.id, m.seq, m.tick, m.t, PyArray1::from_slice(py, &row)))
+}
+
 #[pyfunction]
 fn default_params_json() -> String {
     Params::default().to_json()
@@ -648,6 +666,32 @@ impl Agent {
             .unzip()
     }
 
+    /// This agent's diagnostics (`Diag`) of tick `tick` as JSON bytes (see `wire.rs`): the
+    /// neighbours chosen at its last decision and every link's counters.
+    fn diagnostics<'py>(
+        &self,
+        py: Python<'py>,
+        tick: u64,
+        t: f64,
+    ) -> PyResult<Bound<'py, PyBytes>> {
+        let (ids, influences): (Vec<u32>, Vec<f64>) = self
+            .brain
+            .chosen()
+            .iter()
+            .map(|c| (c.id, c.influence()))
+            .unzip();
+        let text = crate::wire::encode_diagnostics(
+            self.brain.id,
+            tick,
+            t,
+            &ids,
+            &influences,
+            &self.brain.link_counters(),
+        )
+        .map_err(|e| PyValueError::new_err(format!("non-finite {} in diagnostics", e.0)))?;
+        Ok(PyBytes::new(py, text.as_bytes()))
+    }
+
     /// Ids of the peers currently known.
     fn known_ids(&self) -> Vec<u32> {
         self.brain.known_ids()
@@ -668,6 +712,7 @@ impl Agent {
 fn core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(default_params_json, m)?)?;
+    m.add_function(wrap_pyfunction!(decode_state, m)?)?;
     m.add_function(wrap_pyfunction!(check_scenario_json, m)?)?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(sweep, m)?)?;
