@@ -10,6 +10,9 @@ Four measurements, each a real swarm of OS processes on an embedded router (loop
   broadcasts (sender's Zenoh stamp to arrival, pooled over every agent), and the resident memory
   of each agent process.
 - **recorder**: how many messages per second the recorder writes, with a check that none is lost.
+- **fan-out floor**: one publisher and 49 subscriber processes that only stamp each sample's
+  arrival, set up as agents are (one Zenoh runtime thread, callback on the network thread): the
+  delivery latency that any agent process on this machine starts from.
 
 Figures are measurements of this run, never constants; nothing here asserts a speed.
 """
@@ -184,6 +187,87 @@ def recorder_figures(messages: int = 50_000, topics: int = 50) -> dict[str, Any]
             "publish_s": sent, "elapsed_s": elapsed, "msgs_per_s": messages / elapsed}
 
 
+_FANOUT_KEY = "flockz/benchfanout/data"
+_FANOUT_STOP = b"stop"
+
+
+def _fanout_subscriber() -> None:
+    """Child of :func:`fanout_floor_figures`: ``argv = [endpoint, out.json]``. Stamps every
+    sample's arrival against its sender's stamp, as an agent does, and does nothing else."""
+    import json
+    import threading
+
+    endpoint, out = sys.argv[1], sys.argv[2]
+    transport.use_one_runtime_thread()
+    session = transport.open_session("client", [endpoint])
+    latencies: list[int] = []
+    done = threading.Event()
+
+    def on_sample(sample: Any) -> None:
+        arrival = time.time_ns()
+        if sample.payload.to_bytes() == _FANOUT_STOP:
+            done.set()
+            return
+        sent = transport.sample_time_ns(sample)
+        if sent is not None:
+            latencies.append(arrival - sent)
+
+    sub = transport.declare_subscriber(session, _FANOUT_KEY, on_sample, direct=True)
+    token = transport.declare_token(session, f"flockz/benchfanout/alive/{os.getpid()}")
+    done.wait(600.0)
+    Path(out).write_text(json.dumps(latencies))
+    del sub, token
+    session.close()
+
+
+def fanout_floor_figures(subscribers: int = 49, samples: int = 600, gap: float = 0.01) -> dict[str, Any]:
+    """Latency of one publisher's samples, ``gap`` s apart, to ``subscribers`` do-nothing processes."""
+    import json
+
+    code = "from flockz.distributed_bench import _fanout_subscriber; _fanout_subscriber()"
+    with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp, transport.EmbeddedRouter() as router:
+        outs = [Path(tmp) / f"sub{i}.json" for i in range(subscribers)]
+        procs = [subprocess.Popen([sys.executable, "-c", code, router.endpoint, str(out)],
+                                  env=child_env({"FLOCKZ_PARENT_PIPE": "0"}), stdin=subprocess.DEVNULL,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+                 for out in outs]
+        session = transport.open_session("client", [router.endpoint])
+        try:
+            deadline = time.monotonic() + 300.0
+            while (sum(1 for _ in session.liveliness().get("flockz/benchfanout/alive/*", timeout=2.0))
+                   < subscribers):
+                if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
+                    return {"ok": False, "reason": "the subscriber processes did not all come up"}
+                time.sleep(0.2)
+            pub = transport.declare_publisher(session, _FANOUT_KEY)
+            transport.wait_matching(pub, 10.0)
+            time.sleep(1.0)  # let every subscriber's declaration settle before the first sample
+            payload = wire.encode("State", wire.example("State"))  # an agent broadcast's size
+            for _ in range(samples):
+                pub.put(payload)
+                time.sleep(gap)
+            for _ in range(3):
+                pub.put(_FANOUT_STOP)
+                time.sleep(0.2)
+            for proc in procs:
+                try:
+                    proc.wait(60.0)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+        finally:
+            for proc in procs:
+                if proc.poll() is None:
+                    proc.kill()
+            session.close()
+        lat = np.concatenate([np.asarray(json.loads(o.read_text()), dtype=float) for o in outs if o.exists()])
+    if lat.size == 0:
+        return {"ok": False, "reason": "no sample arrived"}
+    ms = lat / 1e6
+    p50, p99 = np.percentile(ms, [50, 99])
+    return {"ok": True, "subscribers": subscribers, "samples": samples, "received": int(ms.size),
+            "p50_ms": float(p50), "p99_ms": float(p99), "max_ms": float(ms.max())}
+
+
 def _wait_token(session: Any, key: str, timeout: float) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -195,12 +279,14 @@ def _wait_token(session: Any, key: str, timeout: float) -> bool:
 
 def run_distributed_bench(quick: bool = False, *, lockstep_agents: int = 10, lockstep_duration: float = 300.0,
                           realtime_agents: int = 50, realtime_duration: float = 120.0,
-                          recorder_messages: int = 50_000, progress: bool = True) -> dict[str, Any]:
+                          recorder_messages: int = 50_000, fanout_subscribers: int = 49,
+                          progress: bool = True) -> dict[str, Any]:
     """Measure the distributed runtime; ``quick`` shrinks every run (a smoke test, not figures)."""
     from flockz.bench import machine
 
     if quick:
         lockstep_duration, realtime_agents, realtime_duration, recorder_messages = 60.0, 10, 20.0, 10_000
+        fanout_subscribers = 10
 
     def say(text: str) -> None:
         if progress:
@@ -217,6 +303,8 @@ def run_distributed_bench(quick: bool = False, *, lockstep_agents: int = 10, loc
     result["realtime"] = realtime_figures(realtime_agents, realtime_duration)
     say(f"recorder throughput, {recorder_messages} messages")
     result["recorder"] = recorder_figures(recorder_messages)
+    say(f"fan-out floor, 1 publisher to {fanout_subscribers} do-nothing subscriber processes")
+    result["fanout"] = fanout_floor_figures(fanout_subscribers)
     result["load_after"] = os.getloadavg()
     return result
 
@@ -257,6 +345,12 @@ def format_report(result: dict[str, Any]) -> str:
              f"{r['recorded']}/{r['messages']} recorded, {'nothing lost' if r['lossless'] else 'LOSS'}")
     else:
         lines.append(f"  recorder: failed: {r.get('reason', 'not run')}")
+    r = result.get("fanout", {})
+    if r.get("ok"):
+        line(f"fan-out floor, 1 publisher to {r['subscribers']} do-nothing processes: p99", r["p99_ms"], "ms",
+             f"p50 {r['p50_ms']:.2f} ms, max {r['max_ms']:.1f} ms, {r['received']} samples")
+    else:
+        lines.append(f"  fan-out floor: failed: {r.get('reason', 'not run')}")
     if "load_before" in result:
         before, after = result["load_before"], result.get("load_after", (math.nan,) * 3)
         lines.append(f"  load average (1 min) before / after: {before[0]:.2f} / {after[0]:.2f} "
