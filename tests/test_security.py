@@ -29,6 +29,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 import flockz.router
 from flockz import certs, commands_fleet, keys, mcaplog, secure, transport, wire
+from test_distributed_harness import cli, needs_processes
 
 SWARM = "sectest"
 N_AGENTS = 5
@@ -540,6 +541,26 @@ def test_shipped_plain_configs_work(tmp_path: Path) -> None:
     router = localise(DEPLOY_ZENOH / "plain" / "router.json5", tmp_path / "router.json5", swaps)
     client = localise(DEPLOY_ZENOH / "plain" / "client.json5", tmp_path / "client.json5", swaps)
     exchange(router, client, client, keys.state_key("demo", 0))
+
+
+@needs_processes
+def test_flockz_up_runs_its_embedded_router_from_a_shipped_config(tmp_path: Path) -> None:
+    port = str(transport.free_port())
+    router = localise(DEPLOY_ZENOH / "plain" / "router.json5", tmp_path / "router.json5",
+                      {"0.0.0.0:7447": f"0.0.0.0:{port}"})
+    proc = cli(["up", "demo", "--agents", "3", "--duration", "5", "--router-config", str(router),
+                "--out", str(tmp_path / "up"), "--no-status", "--no-figures"], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    # The only router was the one the file made listen on that port: the children found it.
+    assert "mean polarization P" in proc.stdout
+
+
+def test_flockz_up_refuses_a_router_config_with_another_router(tmp_path: Path) -> None:
+    config = DEPLOY_ZENOH / "plain" / "router.json5"
+    proc = cli(["up", "demo", "--agents", "2", "--router-config", str(config), "--connect", "tcp/127.0.0.1:9",
+                "--out", str(tmp_path / "up"), "--no-status"], cwd=tmp_path)
+    assert proc.returncode != 0
+    assert "--router-config configures the embedded router" in proc.stderr
 
 
 def test_shipped_tls_configs_work_with_passwords_and_refuse_a_wrong_one(tmp_path: Path) -> None:

@@ -36,7 +36,14 @@ a real wait before a message becomes usable. Nothing waits for anyone.
 
 Every sample is decoded strictly (:mod:`flockz.wire`); garbage, wrong schemas, non-finite
 numbers, ids that do not match their key, replayed sequence numbers and stale ticks are counted
-and dropped. When the sim goes away (its token gone for ``sim_grace`` seconds, or no clock for
+and dropped. Peers' broadcasts, N - 1 per period and the bulk of an agent's work, first meet the
+Rust reader ``_core.decode_state``, which vouches only for payloads ``flockz.wire`` accepts with
+the same values; anything else takes the strict decoder, which names the reason.
+
+Latency (realtime): the broadcast callback runs on Zenoh's network thread, the process runs Zenoh
+on one runtime thread (:func:`flockz.transport.use_one_runtime_thread`), its start-up heap is
+frozen out of the garbage collector (:func:`flockz.transport.freeze_heap`), and no thread holds
+the agent's lock across a Zenoh call, so a callback never waits for the network. When the sim goes away (its token gone for ``sim_grace`` seconds, or no clock for
 ``clock_timeout``) the agent stops commanding and exits with :data:`flockz.simnode.EXIT_SIM_LOST`.
 """
 
@@ -64,11 +71,10 @@ from flockz.simnode import (
     RunConfig,
     cpu_seconds,
     fetch_config,
-    install_stop_signals,
     log_line,
     max_rss_kb,
+    open_process_session,
     published_counts,
-    watch_parent,
     write_stats,
 )
 
@@ -749,15 +755,11 @@ def main(args: argparse.Namespace) -> int:
     except keys.KeyExprError as exc:
         log_line(role, str(exc))
         return EXIT_USAGE
-    stop = threading.Event()
-    install_stop_signals(stop)
-    watch_parent(stop)
     transport.use_one_runtime_thread()
-    try:
-        session = transport.open_session(**transport.session_kwargs(args))
-    except zenoh.ZError as exc:
-        log_line(role, f"cannot open a Zenoh session: {exc}")
+    opened = open_process_session(role, args)
+    if opened is None:
         return EXIT_FAILED
+    stop, session = opened
     try:
         config = fetch_config(session, args.swarm, args.wait, stop)
         if config is None:

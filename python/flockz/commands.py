@@ -82,7 +82,10 @@ def apply_overrides(sc: Scenario, args: argparse.Namespace) -> Scenario:
     return sc.with_params(**params) if params else sc
 
 
-def _add_scenario_options(p: argparse.ArgumentParser, default: str | None = "paper-sim") -> None:
+def add_scenario_options(p: argparse.ArgumentParser, default: str | None = "paper-sim", *,
+                         seed: bool = False) -> None:
+    """The scenario and its overrides (read back by :func:`load_scenario` and
+    :func:`apply_overrides`), shared by every command that runs one; ``seed`` adds ``--seed``."""
     p.add_argument("scenario", nargs="?" if default else None, default=default, help=SCENARIO_HELP +
                    (f"; default {default}" if default else ""))
     p.add_argument("--agents", type=int, help="number of agents N (overrides the scenario)")
@@ -90,6 +93,8 @@ def _add_scenario_options(p: argparse.ArgumentParser, default: str | None = "pap
     p.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="override a model parameter, e.g. --set g_ali=0.1 --set arena=false "
                         "(repeatable; names as in MODEL.md section 8)")
+    if seed:
+        p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
 
 def format_summary(summary: dict[str, Any]) -> str:
@@ -194,15 +199,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                        description="Run one scenario in the batch engine, print its summary, and "
                        "write the time series (.npz), a trajectory/metrics figure (.png) and the "
                        "summary (.json).")
-    _add_scenario_options(p)
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    add_scenario_options(p, seed=True)
     p.add_argument("--out", default="out/sim", help="output directory (default out/sim)")
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("sweep", help="a grid over g_ali x g_att x seeds",
                        description="Run a scenario over a grid of alignment and attraction gains and "
                        "seeds, in parallel on all cores, and write a table of run summaries.")
-    _add_scenario_options(p)
+    add_scenario_options(p)
     p.add_argument("--g-ali", type=parse_grid, metavar="GRID",
                    help="alignment gains: START:STOP:STEP (inclusive) or a comma list; "
                         "default the scenario's value")

@@ -68,6 +68,9 @@ class SwarmSpec:
     connect: Sequence[str] = ()
     #: Where the embedded router listens (default a free port on loopback).
     listen: Sequence[str] = ()
+    #: A Zenoh config file for the embedded router (its listen endpoints, transport, access
+    #: rules); ``listen`` overrides its endpoints.
+    router_config: Path | None = None
     #: Zenoh mode of the children: "client" (through the router) or "peer".
     child_mode: str = "client"
     #: Agent ids to start (default all); the others may be started by someone else.
@@ -203,6 +206,9 @@ class Swarm:
     def start(self) -> Swarm:
         """Router, recorder (ready before anything flies), sim and agents."""
         spec = self.spec
+        if spec.router_config is not None and (spec.secure or spec.connect):
+            raise RuntimeError("--router-config configures the embedded router: it takes no --secure "
+                               "(which makes its own) and no --connect (which uses another router)")
         if spec.secure:
             if spec.connect or spec.listen:
                 raise RuntimeError("--secure runs its own mutual-TLS router: it takes no --connect/--listen")
@@ -213,9 +219,15 @@ class Swarm:
             self.endpoints = list(spec.connect)
             self.session = transport.open_session("client", self.endpoints)
         else:
-            if spec.listen:
-                self.session = transport.open_session("router", listen=list(spec.listen))
-                self.endpoints = [_loopback(e) for e in spec.listen]
+            if spec.listen or spec.router_config is not None:
+                self.session = transport.open_session("router", listen=list(spec.listen),
+                                                      config_file=spec.router_config)
+                listen = list(spec.listen)
+                if not listen and spec.router_config is not None:
+                    listen = transport.listen_endpoints(spec.router_config)
+                if not listen:
+                    raise RuntimeError(f"{spec.router_config}: the router listens on no endpoint")
+                self.endpoints = [_loopback(e) for e in listen]
             else:
                 self.router = transport.EmbeddedRouter().start()
                 self.session = self.router.session
@@ -548,13 +560,9 @@ def check_recording(record: Path, process_stats: Sequence[Mapping[str, Any] | No
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``flockz up``."""
-    from flockz.commands import SCENARIO_HELP
+    from flockz.commands import add_scenario_options
 
-    p.add_argument("scenario", nargs="?", default="demo", help=SCENARIO_HELP + "; default demo")
-    p.add_argument("--agents", type=int, help="number of agent processes N (overrides the scenario)")
-    p.add_argument("--duration", type=float, help="run length in seconds (overrides the scenario)")
-    p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a model parameter")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    add_scenario_options(p, "demo", seed=True)
     p.add_argument("--clock", choices=CLOCKS, default="lockstep",
                    help="lockstep: deterministic, as fast as possible (default); realtime: wall clock")
     p.add_argument("--rate", type=float, default=1.0, help="realtime: sim seconds per wall second")
@@ -566,6 +574,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="where the embedded router listens (default a free loopback port); e.g. "
                         "tcp/0.0.0.0:7447 to let agents on other machines join")
+    p.add_argument("--router-config", type=Path, metavar="FILE",
+                   help="Zenoh config of the embedded router, e.g. deploy/zenoh/plain/router.json5 "
+                        "(its listen endpoints unless --listen is given)")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="use this router instead of an embedded one")
     p.add_argument("--child-mode", choices=("client", "peer"), default="client",
@@ -599,6 +610,7 @@ def main(args: argparse.Namespace) -> int:
         record.parent.mkdir(parents=True, exist_ok=True)
     spec = SwarmSpec(scenario=scenario, workdir=out, seed=args.seed, clock=args.clock, rate=args.rate,
                      swarm=args.swarm, record=record, connect=args.connect, listen=args.listen,
+                     router_config=args.router_config,
                      child_mode=args.child_mode, tolerate_lost_agents=args.tolerate_lost_agents,
                      timeout=args.timeout, status=not args.no_status, secure=args.secure)
     interrupt = threading.Event()

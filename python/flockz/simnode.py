@@ -233,6 +233,20 @@ def cpu_seconds() -> float:
     return float(usage.ru_utime + usage.ru_stime)
 
 
+def open_process_session(role: str, args: argparse.Namespace) -> tuple[threading.Event, zenoh.Session] | None:
+    """What every process of a run does first: a stop event set by SIGINT / SIGTERM and when the
+    parent goes away, then its Zenoh session from the command line's options (the caller closes
+    it). None, with the reason on stderr, if the session cannot open."""
+    stop = threading.Event()
+    install_stop_signals(stop)
+    watch_parent(stop)
+    try:
+        return stop, transport.open_session(**transport.session_kwargs(args))
+    except zenoh.ZError as exc:
+        log_line(role, f"cannot open a Zenoh session: {exc}")
+        return None
+
+
 def write_stats(path: str | Path | None, stats: Mapping[str, Any]) -> None:
     """Write a process's end-of-run figures as JSON (atomically: a reader never sees half)."""
     if path is None:
@@ -1081,13 +1095,9 @@ def result_from_mcap(path: str | Path, *, resample: bool | None = None, rate: fl
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``flockz sim-node``."""
-    from flockz.commands import SCENARIO_HELP
+    from flockz.commands import add_scenario_options
 
-    p.add_argument("scenario", nargs="?", default="demo", help=SCENARIO_HELP + "; default demo")
-    p.add_argument("--agents", type=int, help="number of agents N (overrides the scenario)")
-    p.add_argument("--duration", type=float, help="run length in seconds (overrides the scenario)")
-    p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a model parameter")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    add_scenario_options(p, "demo", seed=True)
     p.add_argument("--swarm", default="demo", help="swarm name: keys flockz/<swarm>/** (default demo)")
     p.add_argument("--clock", choices=CLOCKS, default="lockstep", help="lockstep (default) or realtime")
     p.add_argument("--rate", type=float, default=1.0,
@@ -1116,14 +1126,10 @@ def main(args: argparse.Namespace) -> int:
     except (ScenarioError, FileNotFoundError, keys.KeyExprError) as exc:
         log_line("sim", str(exc))
         return EXIT_USAGE
-    stop = threading.Event()
-    install_stop_signals(stop)
-    watch_parent(stop)
-    try:
-        session = transport.open_session(**transport.session_kwargs(args))
-    except zenoh.ZError as exc:
-        log_line("sim", f"cannot open a Zenoh session: {exc}")
+    opened = open_process_session("sim", args)
+    if opened is None:
         return EXIT_FAILED
+    stop, session = opened
     try:
         node = SimNode(scenario, args.seed, args.swarm, session, clock=args.clock, rate=args.rate,
                        wait_timeout=args.wait, cmd_timeout=args.cmd_timeout,

@@ -288,6 +288,14 @@ def is_connected(session: zenoh.Session) -> bool:
     return bool(list(info.routers_zid())) or bool(list(info.peers_zid()))
 
 
+def listen_endpoints(config_file: str | Path) -> list[str]:
+    """The endpoints a Zenoh config file makes a router listen on (``listen/endpoints``)."""
+    endpoints = json.loads(zenoh.Config.from_file(str(config_file)).get_json("listen/endpoints"))
+    if isinstance(endpoints, dict):  # per-mode form: {"router": [...], "peer": [...]}
+        endpoints = endpoints.get("router", [])
+    return [str(e) for e in endpoints]
+
+
 def payload_bytes(sample: zenoh.Sample) -> bytes:
     """The sample's payload as ``bytes``."""
     return sample.payload.to_bytes()
