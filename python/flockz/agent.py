@@ -43,7 +43,9 @@ the same values; anything else takes the strict decoder, which names the reason.
 Latency (realtime): the broadcast callback runs on Zenoh's network thread, the process runs Zenoh
 on one runtime thread (:func:`flockz.transport.use_one_runtime_thread`), its start-up heap is
 frozen out of the garbage collector (:func:`flockz.transport.freeze_heap`), and no thread holds
-the agent's lock across a Zenoh call, so a callback never waits for the network. When the sim goes away (its token gone for ``sim_grace`` seconds, or no clock for
+the agent's lock across a Zenoh call, so a callback never waits for the network.
+
+When the sim goes away (its token gone for ``sim_grace`` seconds, or no clock for
 ``clock_timeout``) the agent stops commanding and exits with :data:`flockz.simnode.EXIT_SIM_LOST`.
 """
 
@@ -627,8 +629,8 @@ class AgentNode:
 
     # -- the watchdog (main thread) --
 
-    def _watch(self, now: float) -> None:
-        if (self._peer_gone or self._sim_gone_since is not None) and not transport.is_connected(self.session):
+    def _watch(self, now: float, connected: bool) -> None:
+        if (self._peer_gone or self._sim_gone_since is not None) and not connected:
             # Cut off (the router restarting, say): every token looks gone. Wait for the link, and
             # then give the others time to find the router again too.
             self._peer_gone = dict.fromkeys(self._peer_gone, now + RECONNECT_GRACE)
@@ -676,7 +678,12 @@ class AgentNode:
                         self._finish(EXIT_INTERRUPTED, "interrupted")
                     break
                 with self._lock:
-                    self._watch(time.monotonic())
+                    suspect = bool(self._peer_gone) or self._sim_gone_since is not None
+                # Asked without the lock: the callback on Zenoh's network thread may be waiting
+                # for it, and a session query may need that thread.
+                connected = transport.is_connected(self.session) if suspect else True
+                with self._lock:
+                    self._watch(time.monotonic(), connected)
         finally:
             self._done.set()
             with self._lock:
