@@ -498,3 +498,80 @@ def test_a_recorder_far_behind_makes_zenoh_wait_and_loses_nothing(
 def test_the_recorder_refuses_an_empty_queue(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="max_queue must be at least 1, not 0"):
         flockz.recorder.run_recorder(tmp_path / "x.mcap", "q", stop_event=threading.Event(), max_queue=0)
+
+
+def test_a_split_recording_is_complete_files_that_read_as_one(
+    router: transport.EmbeddedRouter, tmp_path: Path
+) -> None:
+    """split_after: several complete MCAP files, each readable alone by the plain reader, that
+    flockz's readers (given the first) read as one recording, nothing lost or doubled."""
+    out = tmp_path / "split.mcap"
+    stop = threading.Event()
+    ready = threading.Event()
+    results: list[flockz.recorder.RecorderStats] = []
+    thread = threading.Thread(target=lambda: results.append(flockz.recorder.run_recorder(
+        out, "splittest", connect=[router.endpoint], stop_event=stop, ready_event=ready,
+        split_after=0.4, linger=0.5)))
+    thread.start()
+    sent = 0
+    try:
+        assert ready.wait(TIMEOUT)
+        session = transport.open_session("client", connect=[router.endpoint])
+        try:
+            pub = transport.declare_publisher(session, keys.telemetry_key("splittest", 0))
+            assert transport.wait_matching(pub, TIMEOUT)
+            example = wire.example("Telemetry")
+            # Published until the recorder has opened its third file: the split happened twice.
+            deadline = time.monotonic() + TIMEOUT
+            while not mcaplog.part_path(out, 2).exists() and time.monotonic() < deadline:
+                pub.put(wire.encode("Telemetry", {**example, "id": 0, "tick": sent, "t": 0.05 * sent}))
+                sent += 1
+                time.sleep(0.005)
+        finally:
+            session.close()
+    finally:
+        stop.set()
+        thread.join(TIMEOUT)
+    assert not thread.is_alive() and results
+    parts = mcaplog.log_parts(out)
+    assert parts[:3] == [out, mcaplog.part_path(out, 1), mcaplog.part_path(out, 2)]
+    ticks: list[int] = []
+    for index, part in enumerate(parts):
+        with open(part, "rb") as stream:
+            reader = make_reader(stream)
+            summary = reader.get_summary()
+            assert summary is not None  # a complete file: summary and footer
+            meta = {m.name: m.metadata for m in reader.iter_metadata()}
+            ticks += [json.loads(m.data)["tick"] for _, _, m in reader.iter_messages(
+                topics=[keys.telemetry_key("splittest", 0)])]
+        assert meta["flockz.run"]["part"] == str(index)
+        assert meta["flockz.recorder"]["part"] == str(index)
+        if index + 1 < len(parts):
+            assert meta["flockz.recorder"]["next"] == parts[index + 1].name
+    assert ticks == list(range(sent))  # every message once, in order, across the files
+    whole = mcaplog.summarize_log(out)
+    assert not whole.truncated and whole.parts == [str(p) for p in parts]
+    assert whole.topics[keys.telemetry_key("splittest", 0)] == sent == results[0].topics[
+        keys.telemetry_key("splittest", 0)]
+    # The last record speaks for the whole recording.
+    assert json.loads(whole.metadata["flockz.recorder"]["topics"])[keys.telemetry_key("splittest", 0)] == sent
+    assert [t for t, *_ in mcaplog.read_log(out) if t.endswith("telemetry")] == (
+        [keys.telemetry_key("splittest", 0)] * sent)
+
+
+def test_a_stale_file_of_another_recording_is_not_taken_for_a_part(tmp_path: Path) -> None:
+    out = tmp_path / "run.mcap"
+    for part, recording in ((0, "aaaa"), (1, "bbbb")):
+        meta = {"swarm": SWARM, "recording": recording, "part": str(part)}
+        with mcaplog.McapLogger(mcaplog.part_path(out, part), meta) as log:
+            log.log(keys.telemetry_key(SWARM, 0), {**wire.example("Telemetry"), "id": 0}, 1, 1)
+    assert mcaplog.log_parts(out) == [out]
+    assert mcaplog.summarize_log(out).topics == {keys.telemetry_key(SWARM, 0): 1}
+
+
+def test_record_refuses_a_split_that_is_not_positive(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "flockz", "record", str(tmp_path / "x.mcap"),
+                           "--split-minutes", "0"], env=subprocess_env(), capture_output=True, text=True,
+                          timeout=TIMEOUT)
+    assert proc.returncode == 2
+    assert "--split-minutes must be a positive number of minutes, not 0" in proc.stderr

@@ -60,6 +60,9 @@ def _record(args: argparse.Namespace) -> int:
     except keys.KeyExprError as exc:
         log_line("record", str(exc))
         return 2
+    if args.split_minutes is not None and not args.split_minutes > 0:
+        log_line("record", f"--split-minutes must be a positive number of minutes, not {args.split_minutes}")
+        return 2
     stop = threading.Event()
     install_stop_signals(stop)
     watch_parent(stop)
@@ -97,6 +100,7 @@ def _record(args: argparse.Namespace) -> int:
         metadata=mcaplog.run_metadata(args.swarm, name, args.seed), attachments=attachments,
         n_agents=args.n_agents, n_intruders=args.n_intruders, ready_event=ready, linger=args.linger,
         max_queue=args.max_queue,
+        split_after=None if args.split_minutes is None else 60.0 * args.split_minutes,
     )
     figures: dict[str, Any] = {"role": "recorder", **asdict(stats), "messages": stats.messages,
                                "max_rss_kb": max_rss_kb(), "cpu_s": cpu_seconds()}
@@ -202,6 +206,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--max-queue", type=int, default=DEFAULT_MAX_QUEUE,
                    help="samples that may wait to be written; when full, Zenoh waits for the writer "
                         f"(default {DEFAULT_MAX_QUEUE})")
+    p.add_argument("--split-minutes", type=float, metavar="M",
+                   help="start a new file every M minutes (OUT.mcap, OUT.001.mcap, ...; for flights of "
+                        "hours, so that no file's index grows without bound); analyze and replay "
+                        "given OUT.mcap read them all")
     p.add_argument("--stats", metavar="JSON", help="write the recorder's figures here at exit")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     transport.add_session_args(p)

@@ -568,6 +568,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, default=1.0, help="realtime: sim seconds per wall second")
     p.add_argument("--record", nargs="?", const="auto", metavar="OUT.mcap",
                    help="record everything to this MCAP file (no value: <out>/<scenario>-seed<seed>.mcap)")
+    p.add_argument("--record-split-minutes", type=float, metavar="M",
+                   help="the recorder starts a new file every M minutes (OUT.001.mcap, ...)")
     p.add_argument("--out", default="out/up",
                    help="directory for the result, figures and logs (default out/up)")
     p.add_argument("--swarm", help="swarm name (default: unique to this run)")
@@ -611,6 +613,8 @@ def main(args: argparse.Namespace) -> int:
     spec = SwarmSpec(scenario=scenario, workdir=out, seed=args.seed, clock=args.clock, rate=args.rate,
                      swarm=args.swarm, record=record, connect=args.connect, listen=args.listen,
                      router_config=args.router_config,
+                     recorder_args=[] if args.record_split_minutes is None else
+                     ["--split-minutes", repr(args.record_split_minutes)],
                      child_mode=args.child_mode, tolerate_lost_agents=args.tolerate_lost_agents,
                      timeout=args.timeout, status=not args.no_status, secure=args.secure)
     interrupt = threading.Event()

@@ -18,7 +18,13 @@ Frequent crash-safety flushes make many small chunks, and the ``mcap`` writer ke
 index in memory until the file closes; with per-message indexes that was about 5 kB per chunk at
 80 channels (a recorder grew 19 MB over 3600 flushes), without them about 0.7 kB. Readers lose
 nothing they need: a chunk is small, so seeking by time reads at most 64 kB more than required.
-For flights of hours, :class:`flockz.recorder` also splits the log into several files.
+
+Parts: for flights of hours the recorder can split a recording into several complete files,
+``run.mcap``, ``run.001.mcap``, ``run.002.mcap``, ... (:func:`part_path`), each with the run
+metadata, the scenario and its own summary, so that one file's indexes never grow without bound.
+Every part's ``flockz.run`` record carries the recording's id and the part's number; the readers
+here (:func:`iter_raw`, :func:`read_log`, :func:`summarize_log`) given the first part read the
+whole recording (:func:`log_parts`), and any single part stays a valid MCAP file on its own.
 """
 
 from __future__ import annotations
@@ -334,16 +340,56 @@ def _scan(path: str | Path, state: _ScanState) -> Iterator[RawMessage]:
             state.error = f"{type(exc).__name__}: {exc}"[:300]
 
 
+def part_path(path: str | Path, part: int) -> Path:
+    """The file of part ``part`` of the recording whose first part is ``path``."""
+    path = Path(path)
+    return path if part == 0 else path.with_name(f"{path.stem}.{part:03d}{path.suffix}")
+
+
+def _recording_id(path: Path) -> tuple[str, str] | None:
+    """(recording id, part) from a part's ``flockz.run`` record, read from the file's start."""
+    try:
+        with open(path, "rb") as stream:
+            size = os.fstat(stream.fileno()).st_size
+            for record in StreamReader(stream, record_size_limit=max(size, 1)).records:
+                if isinstance(record, Metadata) and record.name == RUN_METADATA:
+                    meta = record.metadata
+                    return (meta["recording"], meta.get("part", "0")) if "recording" in meta else None
+                if isinstance(record, (Message, Footer)):
+                    return None  # the run record comes before any message
+    except _READ_ERRORS:
+        return None
+    return None
+
+
+def log_parts(path: str | Path) -> list[Path]:
+    """The files of the recording whose first part is ``path``, in order: ``path`` alone unless
+    the recorder split it; a later part counts only if it carries the same recording id."""
+    first = Path(path)
+    ident = _recording_id(first)
+    parts = [first]
+    if ident is None:
+        return parts
+    while True:
+        candidate = part_path(first, len(parts))
+        if not candidate.exists() or _recording_id(candidate) != (ident[0], str(len(parts))):
+            return parts
+        parts.append(candidate)
+
+
 def iter_raw(path: str | Path, *, strict: bool = True) -> Iterator[RawMessage]:
-    """Every message of the log in file order, undecoded.
+    """Every message of the log (all its parts) in file order, undecoded.
 
     A truncated file yields what is readable, then raises :class:`TruncatedLogError` if
     ``strict``, or just stops.
     """
-    state = _ScanState()
-    yield from _scan(path, state)
-    if state.truncated and strict:
-        raise TruncatedLogError(f"{path}: {state.error or 'no footer'}")
+    for part in log_parts(path):
+        state = _ScanState()
+        yield from _scan(part, state)
+        if state.truncated:
+            if strict:
+                raise TruncatedLogError(f"{part}: {state.error or 'no footer'}")
+            return
 
 
 def read_log(path: str | Path, *, strict: bool = True) -> Iterator[tuple[str, int, int, dict[str, Any]]]:
@@ -370,37 +416,53 @@ class LogSummary:
     attachments: dict[str, int]
     start_ns: int | None
     end_ns: int | None
+    #: The files read: the recording's parts (see :func:`log_parts`).
+    parts: list[str] = field(default_factory=list)
 
 
 def summarize_log(path: str | Path) -> LogSummary:
-    """Per-topic message counts, metadata, attachment sizes, time range and truncation.
+    """Per-topic message counts, metadata, attachment sizes, time range and truncation of a
+    recording, all its parts together (a later part's metadata record replaces an earlier one's
+    of the same name: the recorder's last one holds the whole recording's figures).
 
     Reads sequentially (never seeks to a summary section), so a file cut short, or one still
     being written, is summarised up to its last complete record with ``truncated=True``.
     """
-    state = _ScanState()
     topics: dict[str, int] = {}
     start: int | None = None
     end: int | None = None
-    for raw in _scan(path, state):
-        topics[raw.topic] = topics.get(raw.topic, 0) + 1
-        start = raw.log_time if start is None else min(start, raw.log_time)
-        end = raw.log_time if end is None else max(end, raw.log_time)
-    schemas = {
-        ch.topic: state.schemas[ch.schema_id].name if ch.schema_id in state.schemas else ""
-        for ch in state.channels.values()
-    }
+    schemas: dict[str, str] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: dict[str, int] = {}
+    truncated, error = False, None
+    parts = log_parts(path)
+    for part in parts:
+        state = _ScanState()
+        for raw in _scan(part, state):
+            topics[raw.topic] = topics.get(raw.topic, 0) + 1
+            start = raw.log_time if start is None else min(start, raw.log_time)
+            end = raw.log_time if end is None else max(end, raw.log_time)
+        schemas.update({
+            ch.topic: state.schemas[ch.schema_id].name if ch.schema_id in state.schemas else ""
+            for ch in state.channels.values()
+        })
+        metadata.update(state.metadata)
+        attachments.update({name: len(data) for name, data in state.attachments.items()})
+        if state.truncated:
+            truncated, error = True, state.error
+            break
     return LogSummary(
         path=str(path),
-        truncated=state.truncated,
-        error=state.error,
+        truncated=truncated,
+        error=error,
         message_count=sum(topics.values()),
         topics=topics,
         schemas=schemas,
-        metadata=state.metadata,
-        attachments={name: len(data) for name, data in state.attachments.items()},
+        metadata=metadata,
+        attachments=attachments,
         start_ns=start,
         end_ns=end,
+        parts=[str(p) for p in parts],
     )
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import queue
+import secrets
 import signal
 import sys
 import threading
@@ -87,13 +88,71 @@ class RecorderStats:
         }
 
 
+class _Parts:
+    """The files of one recording: one :class:`flockz.mcaplog.McapLogger` at a time, and with
+    ``split_after`` a new part (:func:`flockz.mcaplog.part_path`) every that many seconds.
+
+    Each part is a complete MCAP file: the run metadata (with the recording's id and the part's
+    number, by which the readers chain the parts), the attachments, its messages, and a
+    ``flockz.recorder`` record with the figures of the whole recording so far and the next
+    part's file name.
+    """
+
+    def __init__(self, first: str | Path, metadata: Mapping[str, Any],
+                 attachments: Mapping[str, bytes] | None, flush_interval: float,
+                 split_after: float | None) -> None:
+        self.first = Path(first)
+        self.metadata = dict(metadata)
+        self.attachments = attachments
+        self.flush_interval = flush_interval
+        self.split_after = split_after
+        self.recording_id = secrets.token_hex(8)
+        self.part = 0
+        self._closed_counts: dict[str, int] = {}
+        self.logger = self._open()
+
+    def _open(self) -> mcaplog.McapLogger:
+        self._started = time.monotonic()
+        return mcaplog.McapLogger(
+            mcaplog.part_path(self.first, self.part),
+            {**self.metadata, "recording": self.recording_id, "part": str(self.part)},
+            self.attachments,
+            flush_interval=self.flush_interval,
+        )
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages per topic in the whole recording so far."""
+        out = dict(self._closed_counts)
+        for topic, n in self.logger.counts.items():
+            out[topic] = out.get(topic, 0) + n
+        return out
+
+    def due(self) -> bool:
+        return self.split_after is not None and time.monotonic() - self._started >= self.split_after
+
+    def rotate(self, record: Mapping[str, Any]) -> None:
+        """Close the current part with ``record`` (the figures so far) and open the next one."""
+        nxt = mcaplog.part_path(self.first, self.part + 1)
+        self.logger.add_metadata(RECORDER_METADATA, {**record, "part": str(self.part), "next": nxt.name})
+        for topic, n in self.logger.counts.items():
+            self._closed_counts[topic] = self._closed_counts.get(topic, 0) + n
+        self.logger.close()
+        self.part += 1
+        self.logger = self._open()
+
+    def close(self, record: Mapping[str, Any]) -> None:
+        """Close the last part with the whole recording's figures."""
+        self.logger.add_metadata(RECORDER_METADATA, {**record, "part": str(self.part),
+                                                     "parts": str(self.part + 1)})
+        self.logger.close()
+
+
 class _Recording:
     """The per-sample logic, separate from the session so that it runs on one thread."""
 
-    def __init__(
-        self, logger: mcaplog.McapLogger, swarm: str, n_agents: int | None, n_intruders: int | None
-    ) -> None:
-        self.logger = logger
+    def __init__(self, parts: _Parts, swarm: str, n_agents: int | None, n_intruders: int | None) -> None:
+        self.parts = parts
         self.swarm = swarm
         self.n_agents = n_agents
         self.n_intruders = n_intruders
@@ -134,7 +193,7 @@ class _Recording:
         except wire.WireError as exc:
             self.rejections.add(kind, exc.reason)
             return
-        self.logger.log_bytes(
+        self.parts.logger.log_bytes(
             item.key,
             item.payload,
             item.recv_ns,
@@ -171,7 +230,7 @@ class _Recording:
             "key": item.key,
             "wall_ns": item.recv_ns,
         }
-        self.logger.log(self._events_key, event, item.recv_ns, item.recv_ns, "Event")
+        self.parts.logger.log(self._events_key, event, item.recv_ns, item.recv_ns, "Event")
         self.events += 1
 
     def stats(self) -> RecorderStats:
@@ -188,7 +247,7 @@ class _Recording:
                 lost.add(ident)
             notes.append(f"{who} lost (token {key} went away at {recv_ns} ns)")
         return RecorderStats(
-            topics=dict(self.logger.counts),
+            topics=self.parts.counts,
             rejections=self.rejections.as_dict(),
             events=self.events,
             lost_agents=sorted(lost),
@@ -220,6 +279,7 @@ def run_recorder(
     flush_interval: float = mcaplog.DEFAULT_FLUSH_INTERVAL,
     linger: float = 0.0,
     max_queue: int = DEFAULT_MAX_QUEUE,
+    split_after: float | None = None,
 ) -> RecorderStats:
     """Record swarm ``swarm`` to ``out_path`` until ``stop_event`` is set.
 
@@ -231,6 +291,8 @@ def run_recorder(
     that), so that what was still on its way when the run ended is kept. The file is complete
     (summary, footer, the ``flockz.recorder`` record) when this returns, also if it returns by an
     exception. ``max_queue`` bounds the samples waiting to be written (see the module docstring).
+    With ``split_after`` (seconds) the recording goes into a new file that often (:class:`_Parts`);
+    the readers of :mod:`flockz.mcaplog` given ``out_path`` read them all.
     """
     keys.check_swarm(swarm)
     if max_queue < 1:
@@ -266,15 +328,21 @@ def run_recorder(
     def on_presence(sample: zenoh.Sample) -> None:
         enqueue(_Item(True, str(sample.key_expr), sample.kind, b"", time.time_ns(), None))
 
+    def figures() -> RecorderStats:
+        stats = recording.stats()
+        stats.queue_stalls = stalls[0]
+        if stalls[0]:
+            stats.notes.append(f"the writer fell {max_queue} samples behind {stalls[0]} times; "
+                               "Zenoh waited for it (nothing was dropped)")
+        return stats
+
+    if split_after is not None and not split_after > 0:
+        raise ValueError(f"split_after must be a positive number of seconds, not {split_after}")
     session = transport.open_session(mode, connect, listen, config_file)
     try:
-        logger = mcaplog.McapLogger(
-            out_path,
-            metadata if metadata is not None else mcaplog.run_metadata(swarm),
-            attachments,
-            flush_interval=flush_interval,
-        )
-        recording = _Recording(logger, swarm, n_agents, n_intruders)
+        parts = _Parts(out_path, metadata if metadata is not None else mcaplog.run_metadata(swarm),
+                       attachments, flush_interval, split_after)
+        recording = _Recording(parts, swarm, n_agents, n_intruders)
         try:
             data_sub = transport.declare_subscriber(session, keys.all_keys(swarm), on_sample)
             alive_sub = transport.declare_liveliness_subscriber(
@@ -293,13 +361,15 @@ def run_recorder(
                         stop_by = now + 20 * linger
                     if linger <= 0 or now - last_arrival[0] >= linger or now >= stop_by:
                         break
+                if parts.due():
+                    parts.rotate(figures().as_metadata())
                 try:
                     item = items.get(timeout=0.1)
                 except queue.Empty:
-                    logger.maybe_flush()
+                    parts.logger.maybe_flush()
                     continue
                 recording.handle(item)
-                logger.maybe_flush()
+                parts.logger.maybe_flush()
             data_sub.undeclare()
             alive_sub.undeclare()
             # What Zenoh handed over before the undeclare is still queued: keep it.
@@ -313,13 +383,8 @@ def run_recorder(
             recording.notes.append(f"recorder stopped by {type(exc).__name__}: {exc}"[:300])
             raise
         finally:
-            stats = recording.stats()
-            stats.queue_stalls = stalls[0]
-            if stalls[0]:
-                stats.notes.append(f"the writer fell {max_queue} samples behind {stalls[0]} times; "
-                                   "Zenoh waited for it (nothing was dropped)")
-            logger.add_metadata(RECORDER_METADATA, stats.as_metadata())
-            logger.close()
+            stats = figures()
+            parts.close(stats.as_metadata())
     finally:
         session.close()
     return stats

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from flockz.launcher import Swarm, SwarmSpec, check_recording
+from flockz.mcaplog import log_parts
 
 #: Seconds of flight before the memory baseline is taken: imports, Zenoh buffers and the first
 #: peers' slots settle first.
@@ -38,7 +39,8 @@ def _sample(swarm: Swarm) -> dict[str, float]:
 
 
 def soak(agents: int, minutes: float, loss: float, latency: float, workdir: Path, seed: int = 0,
-         max_growth: float = 0.20, scenario: str = "demo") -> dict[str, Any]:
+         max_growth: float = 0.20, scenario: str = "demo",
+         split_minutes: float | None = 10.0) -> dict[str, Any]:
     """Fly and measure; returns the report (see the module docstring)."""
     from flockz.commands import load_scenario
 
@@ -48,7 +50,8 @@ def soak(agents: int, minutes: float, loss: float, latency: float, workdir: Path
     record = workdir / f"{sc.name}.mcap"
     spec = SwarmSpec(scenario=sc, workdir=workdir, seed=seed, clock="realtime", record=record,
                      status=True, timeout=duration + 900.0, sim_args=["--wait", "600"],
-                     agent_args=["--wait", "600"])
+                     agent_args=["--wait", "600"],
+                     recorder_args=[] if split_minutes is None else ["--split-minutes", repr(split_minutes)])
     samples: list[tuple[float, dict[str, float]]] = []
     stop = threading.Event()
     with Swarm(spec) as swarm:
@@ -98,6 +101,7 @@ def soak(agents: int, minutes: float, loss: float, latency: float, workdir: Path
         "collisions": outcome.result.summary["collisions"],
         "mean_p": outcome.result.summary["mean_p"],
         "min_dmin": outcome.result.summary["min_dmin"],
+        "record_files": [str(part) for part in log_parts(record)],
     }
     report["passed"] = bool(check.lossless and worst[1] <= max_growth)
     return report
@@ -115,7 +119,8 @@ def format_report(r: dict[str, Any]) -> str:
         f"  memory growth, worst process  {100 * w['fraction']:+.1f} % ({w['process']}), "
         f"{r['memory_samples']} samples",
         f"  messages recorded / sent      {r['recorded']} / {r['published']}"
-        + ("" if not r["missing"] else f"  MISSING {r['missing']}"),
+        + ("" if not r["missing"] else f"  MISSING {r['missing']}")
+        + f" in {len(r.get('record_files', [])) or 1} file(s)",
         f"  collisions (ticks d_min<d_col) {r['collisions']}, mean P {r['mean_p']:.3f}, "
         f"smallest d_min {r['min_dmin']:.2f} m",
         f"  verdict                       {'passed' if r['passed'] else 'FAILED'}",
@@ -131,6 +136,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-growth", type=float, default=0.20,
                    help="largest allowed memory growth of any process, as a fraction (default 0.20)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--split-minutes", type=float, default=10.0,
+                   help="the recorder starts a new MCAP file this often (default 10; 0: one file)")
     p.add_argument("--out", default="out/soak", help="directory for logs, the MCAP file and soak.json")
 
 
@@ -138,7 +145,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report = soak(args.agents, args.minutes, args.loss, args.latency, out, seed=args.seed,
-                  max_growth=args.max_growth)
+                  max_growth=args.max_growth, split_minutes=args.split_minutes or None)
     (out / "soak.json").write_text(json.dumps(report, indent=1, default=str) + "\n")
     print(format_report(report))
     print(f"wrote {out / 'soak.json'}")
