@@ -55,9 +55,10 @@ def use_one_runtime_thread() -> bool:
 
     By default Zenoh keeps five runtime pools (rx with two workers), and a sample read on one
     thread wakes others; on a machine shared by dozens of processes, each wake-up is a context
-    switch that delays everyone. With one thread, a fan-out probe (one publisher, 49 subscriber
-    processes, 600 samples) measured half the context switches per sample and p99 latency down
-    from 5.2 ms to 3.6 ms. Call it before the first session opens; True if it took effect.
+    switch that delays everyone. In a probe of one publisher and 49 subscriber processes on this
+    project's 2-core machine (``perf stat`` on one subscriber over 600 samples), one thread made
+    1343 context switches where the default made 2737, and the latency's tail shrank with them.
+    Call it before the first session opens; True if it took effect.
     """
     if "ZENOH_RUNTIME" in os.environ:
         return False
@@ -72,9 +73,10 @@ def freeze_heap() -> None:
     CPython's full collections walk every tracked object, about 28 000 once numpy, zenoh and
     flockz are imported: 6 ms each on this machine, holding the GIL, and more when the process is
     preempted midway, as it is among fifty others on two cores. A process that allocates a few
-    dicts per message reaches a full collection every few seconds, and each one stalls every
-    callback of the process: the tail of the delivery latency. Frozen objects are never walked
-    again; the messages of the flight are still collected as usual.
+    dicts per message reaches full collections over and over, and each one stalls every callback
+    of the process: part of the tail of the delivery latency (a sampling profile of an agent found
+    its main thread inside the collector). Frozen objects are never walked again; the messages of
+    the flight are still collected as usual.
     """
     gc.collect()
     gc.freeze()
