@@ -75,7 +75,7 @@ def crash_recorder(router: transport.EmbeddedRouter, tmp_path: Path, run_for: fl
     stderr_path = tmp_path / "recorder.stderr"
     with open(stderr_path, "wb") as stderr:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "flockz.recorder", "--out", str(out), "--swarm", SWARM]
+            [sys.executable, "-m", "flockz.recorder", str(out), "--swarm", SWARM]
             + ["--connect", router.endpoint, "--n-agents", "2"],
             env=child_env(),
             stdout=subprocess.DEVNULL,

@@ -16,23 +16,20 @@ rather than dropping, which pushes back through the transport's blocking congest
 a flood slows the senders instead of growing the recorder without bound or losing messages. Each
 such wait is counted and written in the final record.
 
-Run as ``python -m flockz.recorder --out run.mcap --swarm S --connect tcp/127.0.0.1:7447``.
+Run as ``flockz record run.mcap --swarm S --connect tcp/127.0.0.1:7447`` (or
+``python -m flockz.recorder`` with the same options).
 """
 
 from __future__ import annotations
 
-import argparse
 import queue
 import secrets
-import signal
 import sys
 import threading
 import time
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import FrameType
 from typing import Any, NamedTuple
 
 import zenoh
@@ -390,66 +387,11 @@ def run_recorder(
     return stats
 
 
-def _scenario_attachment(path: str | None) -> tuple[str | None, dict[str, bytes]]:
-    if path is None:
-        return None, {}
-    data = Path(path).read_bytes()
-    name = Path(path).stem
-    try:
-        parsed = tomllib.loads(data.decode("utf-8"))
-        if isinstance(parsed.get("name"), str):
-            name = parsed["name"]
-    except (ValueError, UnicodeDecodeError):
-        pass  # the file is attached as it is; naming it is a courtesy
-    return name, {mcaplog.SCENARIO_ATTACHMENT: data}
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: record until SIGINT or SIGTERM, then write the summary and exit 0."""
-    parser = argparse.ArgumentParser(prog="python -m flockz.recorder", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", required=True, help="MCAP file to write")
-    parser.add_argument("--swarm", required=True, help="swarm name (keys flockz/<swarm>/**)")
-    parser.add_argument("--scenario", default=None, help="scenario TOML to attach")
-    parser.add_argument("--seed", type=int, default=None, help="seed, for the run metadata")
-    parser.add_argument("--n-agents", type=int, default=None, help="swarm size (checks ids)")
-    parser.add_argument("--n-intruders", type=int, default=None, help="intruder count")
-    transport.add_session_args(parser)
-    args = parser.parse_args(argv)
+    """``python -m flockz.recorder`` is ``flockz record``, with the same options."""
+    from flockz.cli import main as cli_main
 
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    scenario_name, attachments = _scenario_attachment(args.scenario)
-    ready = threading.Event()
-
-    def announce() -> None:
-        # Tells a person at the terminal when recording has begun; tests watch the token.
-        if ready.wait():
-            print(
-                f"flockz.recorder: recording {keys.all_keys(args.swarm)} to {args.out}",
-                file=sys.stderr,
-                flush=True,
-            )
-
-    threading.Thread(target=announce, daemon=True).start()
-    stats = run_recorder(
-        args.out,
-        args.swarm,
-        **transport.session_kwargs(args),
-        stop_event=stop,
-        metadata=mcaplog.run_metadata(args.swarm, scenario_name, args.seed),
-        attachments=attachments,
-        n_agents=args.n_agents,
-        n_intruders=args.n_intruders,
-        ready_event=ready,
-    )
-    rejected = sum(sum(r.values()) for r in stats.rejections.values())
-    print(f"flockz.recorder: {stats.messages} messages to {args.out}, {rejected} rejected", file=sys.stderr)
-    return 0
+    return cli_main(["record", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":
