@@ -222,3 +222,28 @@ def test_analyze_resamples_a_1_hz_log_as_the_paper_did(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "resampled at 10 Hz" in proc.stdout
     assert (tmp_path / "field.png").exists()
+
+
+def test_a_split_recording_of_a_real_run_loses_nothing_and_analyzes_whole(tmp_path: Path) -> None:
+    """flockz up --record-split-minutes: a realtime run recorded as several files; every message
+    every process published is in one of them, and analyze given the first reads them all."""
+    record = tmp_path / "split.mcap"
+    duration = 16.0
+    proc = cli(["up", "demo", "--agents", "3", "--duration", str(duration), "--clock", "realtime",
+                "--set", "t_skip=2", "--out", str(tmp_path / "up"), "--record", str(record),
+                "--record-split-minutes", "0.05", "--no-status", "--no-figures"], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "nothing lost" in proc.stdout
+    parts = mcaplog.log_parts(record)
+    assert len(parts) >= 3, parts  # 3 s per file over a flight of 16 s
+    stats = [json.loads(p.read_text()) for p in (tmp_path / "up" / "stats").glob("*.json")]
+    check = check_recording(record, [s for s in stats if s["role"] in ("sim", "agent")])
+    assert check.lossless, (check.missing, check.recorded)
+    telemetry = keys.telemetry_key(mcaplog.summarize_log(record).metadata["flockz.run"]["swarm"], 0)
+    per_part = [mcaplog.summarize_log(p).topics.get(telemetry, 0) for p in parts[1:]]
+    assert all(n > 0 for n in per_part[:-1])  # every full part holds telemetry of its stretch
+    an = cli(["analyze", str(record), "--out", str(tmp_path / "an")], cwd=tmp_path)
+    assert an.returncode == 0, an.stderr[-3000:]
+    truth = RunResult.load(next((tmp_path / "up").glob("*.npz")))
+    summary = json.loads((tmp_path / "an.summary.json").read_text())["summary"]
+    assert summary["samples"] == truth.summary["samples"]
