@@ -567,9 +567,14 @@ def test_a_stale_file_of_another_recording_is_not_taken_for_a_part(tmp_path: Pat
     assert mcaplog.summarize_log(out).topics == {keys.telemetry_key(SWARM, 0): 1}
 
 
-def test_record_refuses_a_split_that_is_not_positive(tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "flockz", "record", str(tmp_path / "x.mcap"),
-                           "--split-minutes", "0"], env=subprocess_env(), capture_output=True, text=True,
-                          timeout=TIMEOUT)
+@pytest.mark.parametrize(("option", "value", "says"), [
+    ("--split-minutes", "0", "--split-minutes must be a positive number of minutes, not 0.0"),
+    ("--split-minutes", "-2", "--split-minutes must be a positive number of minutes, not -2.0"),
+    ("--max-queue", "0", "--max-queue must be at least 1, not 0"),
+])
+def test_record_names_a_bad_option_and_its_value(tmp_path: Path, option: str, value: str, says: str) -> None:
+    proc = subprocess.run([sys.executable, "-m", "flockz", "record", str(tmp_path / "x.mcap"), option, value],
+                          env=subprocess_env(), capture_output=True, text=True, timeout=TIMEOUT)
     assert proc.returncode == 2
-    assert "--split-minutes must be a positive number of minutes, not 0" in proc.stderr
+    assert says in proc.stderr
+    assert not (tmp_path / "x.mcap").exists()

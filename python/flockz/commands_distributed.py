@@ -63,6 +63,9 @@ def _record(args: argparse.Namespace) -> int:
     if args.split_minutes is not None and not args.split_minutes > 0:
         log_line("record", f"--split-minutes must be a positive number of minutes, not {args.split_minutes}")
         return 2
+    if args.max_queue < 1:
+        log_line("record", f"--max-queue must be at least 1, not {args.max_queue}")
+        return 2
     stop = threading.Event()
     install_stop_signals(stop)
     watch_parent(stop)
