@@ -367,8 +367,23 @@ def run_recorder(
                     continue
                 recording.handle(item)
                 parts.logger.maybe_flush()
-            data_sub.undeclare()
-            alive_sub.undeclare()
+            # Undeclared on a helper thread while this one keeps writing: a Zenoh thread waiting
+            # for room in a full queue must get it, or undeclaring could wait for it forever.
+            undeclared = threading.Event()
+
+            def undeclare() -> None:
+                try:
+                    data_sub.undeclare()
+                    alive_sub.undeclare()
+                finally:
+                    undeclared.set()
+
+            threading.Thread(target=undeclare, name="recorder-undeclare", daemon=True).start()
+            while not undeclared.is_set():
+                try:
+                    recording.handle(items.get(timeout=0.05))
+                except queue.Empty:
+                    pass
             # What Zenoh handed over before the undeclare is still queued: keep it.
             while True:
                 try:
