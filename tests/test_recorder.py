@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -14,6 +13,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 import zenoh
@@ -21,6 +21,9 @@ from mcap.reader import make_reader
 
 import flockz.recorder
 from flockz import keys, mcaplog, replay, transport, wire
+from flockz.launcher import child_env
+from test_distributed_harness import needs_processes
+from test_distributed_harness import wait_for as harness_wait_for
 
 SWARM = "rectest"
 N_AGENTS = 3
@@ -28,44 +31,13 @@ TIMEOUT = 60.0  # generous: the recorder is a fresh interpreter on a small, busy
 
 
 def wait_for(condition: Callable[[], bool], timeout: float = TIMEOUT) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
+    """The harness's poller, bounded by this file's timeout unless told otherwise."""
+    return harness_wait_for(condition, timeout)
 
 
 def subprocess_env() -> dict[str, str]:
-    # The child must import this same flockz, wherever it is on the test's path.
-    package_root = str(Path(flockz.recorder.__file__).absolute().parents[1])
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
-    return env
-
-
-def _child_imports_flockz() -> str | None:
-    """None if ``python -m flockz.…`` can run here, else why not (the native core not built)."""
-    probe = subprocess.run(
-        [sys.executable, "-c", "import flockz"],
-        env=subprocess_env(),
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT,
-        check=False,
-    )
-    if probe.returncode == 0:
-        return None
-    lines = probe.stderr.strip().splitlines()
-    return lines[-1] if lines else f"exit code {probe.returncode}"
-
-
-_CHILD_PROBLEM = _child_imports_flockz()
-if _CHILD_PROBLEM is not None and os.environ.get("CI"):
-    raise RuntimeError(f"python -m flockz.recorder cannot run: {_CHILD_PROBLEM}")
-needs_child = pytest.mark.skipif(
-    _CHILD_PROBLEM is not None, reason=f"flockz not importable in a child process: {_CHILD_PROBLEM}"
-)
+    """A child's environment: this same flockz importable, no launcher's pipe to watch."""
+    return child_env({"FLOCKZ_PARENT_PIPE": "0"})
 
 
 @dataclass
@@ -234,14 +206,14 @@ def recording(
     yield Recording(out, valid, returncode, stderr_path.read_text())
 
 
-@needs_child
+@needs_processes
 def test_recorder_stops_cleanly_on_sigint(recording: Recording) -> None:
     assert recording.returncode == 0, recording.stderr
     summary = mcaplog.summarize_log(recording.path)
     assert not summary.truncated and summary.error is None
 
 
-@needs_child
+@needs_processes
 def test_recorded_file_holds_exactly_what_was_sent(recording: Recording) -> None:
     with open(recording.path, "rb") as stream:
         data_messages = [
@@ -253,7 +225,7 @@ def test_recorded_file_holds_exactly_what_was_sent(recording: Recording) -> None
     assert all(log_time > 0 and publish_time > 0 for _, _, log_time, publish_time in data_messages)
 
 
-@needs_child
+@needs_processes
 def test_invalid_messages_are_counted_not_recorded(recording: Recording) -> None:
     meta = mcaplog.summarize_log(recording.path).metadata["flockz.recorder"]
     expected: dict[str, dict[str, int]] = {}
@@ -266,7 +238,7 @@ def test_invalid_messages_are_counted_not_recorded(recording: Recording) -> None
     assert sum(n for t, n in topics.items() if t != keys.events_key(SWARM)) == len(recording.sent)
 
 
-@needs_child
+@needs_processes
 def test_presence_changes_are_recorded_as_events(recording: Recording) -> None:
     events = [m for t, _, _, m in mcaplog.read_log(recording.path) if t == keys.events_key(SWARM)]
     seen = [(e["kind"], e["role"], e["id"]) for e in events]
@@ -277,7 +249,7 @@ def test_presence_changes_are_recorded_as_events(recording: Recording) -> None:
     assert any("agent 2 lost" in note for note in json.loads(meta["notes"]))
 
 
-@needs_child
+@needs_processes
 def test_run_metadata_and_scenario_attachment(recording: Recording) -> None:
     summary = mcaplog.summarize_log(recording.path)
     run = summary.metadata["flockz.run"]
@@ -303,7 +275,7 @@ def collector(router: transport.EmbeddedRouter) -> Iterator[list[tuple[str, byte
         session.close()
 
 
-@needs_child
+@needs_processes
 @pytest.mark.parametrize("rate", [0.0, math.inf, 50.0])
 def test_replay_republishes_every_message_in_order(
     recording: Recording, router: transport.EmbeddedRouter, rate: float
@@ -318,7 +290,7 @@ def test_replay_republishes_every_message_in_order(
     assert received == expected
 
 
-@needs_child
+@needs_processes
 def test_replay_can_include_the_events_topic(recording: Recording, router: transport.EmbeddedRouter) -> None:
     with collector(router) as received:
         count = replay.replay(
@@ -340,7 +312,7 @@ def test_replay_refuses_a_negative_rate(tmp_path: Path) -> None:
         replay.replay(tmp_path / "never-opened.mcap", -1.0)
 
 
-@needs_child
+@needs_processes
 def test_replay_runs_as_a_module(recording: Recording, router: transport.EmbeddedRouter) -> None:
     expected = recording.sent
     with collector(router) as received:
@@ -368,7 +340,7 @@ def test_replay_runs_as_a_module(recording: Recording, router: transport.Embedde
     assert received == expected
 
 
-@needs_child
+@needs_processes
 def test_recorder_writes_its_summary_on_sigterm_too(router: transport.EmbeddedRouter, tmp_path: Path) -> None:
     out = tmp_path / "term.mcap"
     proc = subprocess.Popen(
@@ -408,10 +380,13 @@ def test_recorder_writes_its_summary_on_sigterm_too(router: transport.EmbeddedRo
     assert "flockz.recorder" in summary.metadata
 
 
-def test_run_recorder_in_a_thread_stops_on_its_event(
-    router: transport.EmbeddedRouter, tmp_path: Path
-) -> None:
-    out = tmp_path / "thread.mcap"
+@contextlib.contextmanager
+def recorder_thread(
+    router: transport.EmbeddedRouter, out: Path, swarm: str, key: str, **options: Any
+) -> Iterator[tuple[zenoh.Publisher, list[flockz.recorder.RecorderStats]]]:
+    """``run_recorder`` on a thread of this process and a publisher on ``key`` it hears: yields
+    both once the recorder is ready; on leaving, stops the recorder and checks it returned its
+    figures (in the list, for after the block) without raising."""
     stop = threading.Event()
     ready = threading.Event()
     results: list[flockz.recorder.RecorderStats] = []
@@ -419,16 +394,8 @@ def test_run_recorder_in_a_thread_stops_on_its_event(
 
     def target() -> None:
         try:
-            results.append(
-                flockz.recorder.run_recorder(
-                    out,
-                    "threadtest",
-                    connect=[router.endpoint],
-                    stop_event=stop,
-                    ready_event=ready,
-                    n_agents=2,
-                )
-            )
+            results.append(flockz.recorder.run_recorder(
+                out, swarm, connect=[router.endpoint], stop_event=stop, ready_event=ready, **options))
         except BaseException as exc:  # surfaced by the assertion below
             errors.append(exc)
 
@@ -438,22 +405,28 @@ def test_run_recorder_in_a_thread_stops_on_its_event(
         assert ready.wait(TIMEOUT)
         session = transport.open_session("client", connect=[router.endpoint])
         try:
-            pub = transport.declare_publisher(session, keys.state_key("threadtest", 1))
+            pub = transport.declare_publisher(session, key)
             assert transport.wait_matching(pub, TIMEOUT)
-            for seq in (1, 2, 2, 3):  # the second 2 is a replay
-                msg = {**wire.example("State"), "id": 1, "seq": seq}
-                pub.put(wire.encode("State", msg))
-            assert wait_for(
-                lambda: mcaplog.summarize_log(out).topics.get(keys.state_key("threadtest", 1), 0) >= 3
-            )
+            yield pub, results
         finally:
             session.close()
     finally:
         stop.set()
         thread.join(TIMEOUT)
-    assert not errors and not thread.is_alive()
+    assert not errors and not thread.is_alive() and results
+
+
+def test_run_recorder_in_a_thread_stops_on_its_event(
+    router: transport.EmbeddedRouter, tmp_path: Path
+) -> None:
+    out = tmp_path / "thread.mcap"
+    key = keys.state_key("threadtest", 1)
+    with recorder_thread(router, out, "threadtest", key, n_agents=2) as (pub, results):
+        for seq in (1, 2, 2, 3):  # the second 2 is a replay
+            pub.put(wire.encode("State", {**wire.example("State"), "id": 1, "seq": seq}))
+        assert wait_for(lambda: mcaplog.summarize_log(out).topics.get(key, 0) >= 3)
     stats = results[0]
-    assert stats.topics[keys.state_key("threadtest", 1)] == 3
+    assert stats.topics[key] == 3
     assert stats.rejections == {"state": {"replayed_seq": 1}}
 
 
@@ -462,29 +435,12 @@ def test_a_recorder_far_behind_makes_zenoh_wait_and_loses_nothing(
 ) -> None:
     """A queue of one sample: a burst of thousands must stall Zenoh's thread, never drop."""
     out = tmp_path / "tiny-queue.mcap"
-    stop = threading.Event()
-    ready = threading.Event()
-    results: list[flockz.recorder.RecorderStats] = []
-    thread = threading.Thread(target=lambda: results.append(flockz.recorder.run_recorder(
-        out, "stalltest", connect=[router.endpoint], stop_event=stop, ready_event=ready, max_queue=1,
-        linger=1.0)))
-    thread.start()
     sent = 3000
-    try:
-        assert ready.wait(TIMEOUT)
-        session = transport.open_session("client", connect=[router.endpoint])
-        try:
-            pub = transport.declare_publisher(session, keys.telemetry_key("stalltest", 0))
-            assert transport.wait_matching(pub, TIMEOUT)
-            example = wire.example("Telemetry")
-            for tick in range(sent):
-                pub.put(wire.encode("Telemetry", {**example, "id": 0, "tick": tick, "t": 0.05 * tick}))
-        finally:
-            session.close()
-    finally:
-        stop.set()
-        thread.join(TIMEOUT)
-    assert not thread.is_alive() and results
+    with recorder_thread(router, out, "stalltest", keys.telemetry_key("stalltest", 0), max_queue=1,
+                         linger=1.0) as (pub, results):
+        example = wire.example("Telemetry")
+        for tick in range(sent):
+            pub.put(wire.encode("Telemetry", {**example, "id": 0, "tick": tick, "t": 0.05 * tick}))
     stats = results[0]
     assert stats.topics[keys.telemetry_key("stalltest", 0)] == sent
     assert stats.queue_stalls > 0
@@ -504,33 +460,16 @@ def test_a_split_recording_is_complete_files_that_read_as_one(
     """split_after: several complete MCAP files, each readable alone by the plain reader, that
     flockz's readers (given the first) read as one recording, nothing lost or doubled."""
     out = tmp_path / "split.mcap"
-    stop = threading.Event()
-    ready = threading.Event()
-    results: list[flockz.recorder.RecorderStats] = []
-    thread = threading.Thread(target=lambda: results.append(flockz.recorder.run_recorder(
-        out, "splittest", connect=[router.endpoint], stop_event=stop, ready_event=ready,
-        split_after=0.4, linger=0.5)))
-    thread.start()
     sent = 0
-    try:
-        assert ready.wait(TIMEOUT)
-        session = transport.open_session("client", connect=[router.endpoint])
-        try:
-            pub = transport.declare_publisher(session, keys.telemetry_key("splittest", 0))
-            assert transport.wait_matching(pub, TIMEOUT)
-            example = wire.example("Telemetry")
-            # Published until the recorder has opened its third file: the split happened twice.
-            deadline = time.monotonic() + TIMEOUT
-            while not mcaplog.part_path(out, 2).exists() and time.monotonic() < deadline:
-                pub.put(wire.encode("Telemetry", {**example, "id": 0, "tick": sent, "t": 0.05 * sent}))
-                sent += 1
-                time.sleep(0.005)
-        finally:
-            session.close()
-    finally:
-        stop.set()
-        thread.join(TIMEOUT)
-    assert not thread.is_alive() and results
+    with recorder_thread(router, out, "splittest", keys.telemetry_key("splittest", 0), split_after=0.4,
+                         linger=0.5) as (pub, results):
+        example = wire.example("Telemetry")
+        # Published until the recorder has opened its third file: the split happened twice.
+        deadline = time.monotonic() + TIMEOUT
+        while not mcaplog.part_path(out, 2).exists() and time.monotonic() < deadline:
+            pub.put(wire.encode("Telemetry", {**example, "id": 0, "tick": sent, "t": 0.05 * sent}))
+            sent += 1
+            time.sleep(0.005)
     parts = mcaplog.log_parts(out)
     assert parts[:3] == [out, mcaplog.part_path(out, 1), mcaplog.part_path(out, 2)]
     ticks: list[int] = []

@@ -30,6 +30,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 import flockz.router
 from flockz import certs, commands_fleet, keys, mcaplog, secure, transport, wire
 from test_distributed_harness import cli, needs_processes
+from test_distributed_harness import wait_for as harness_wait_for
 
 SWARM = "sectest"
 N_AGENTS = 5
@@ -41,12 +42,8 @@ DEPLOY_ZENOH = REPO / "deploy" / "zenoh"
 
 
 def wait_for(condition: Callable[[], bool], timeout: float = TIMEOUT) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
+    """The harness's poller, bounded by this file's timeout unless told otherwise."""
+    return harness_wait_for(condition, timeout)
 
 
 class Collector:

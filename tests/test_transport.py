@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import socket
 import threading
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -13,17 +12,14 @@ import pytest
 import zenoh
 
 from flockz import keys, transport, wire
+from test_distributed_harness import wait_for as harness_wait_for
 
 TIMEOUT = 30.0  # generous: CI machines are small and busy
 
 
 def wait_for(condition: Callable[[], bool], timeout: float = TIMEOUT) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
+    """The harness's poller, bounded by this file's timeout unless told otherwise."""
+    return harness_wait_for(condition, timeout)
 
 
 @pytest.fixture
