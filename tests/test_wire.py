@@ -473,6 +473,17 @@ def test_rejections_count_per_kind_and_reason() -> None:
     assert rejections.count(reason="replayed_seq") == 1
 
 
+def test_rejections_decode_on_key_counts_what_the_key_refuses() -> None:
+    rejections = wire.Rejections()
+    state = wire.encode("State", {**wire.example("State"), "id": 1})
+    assert rejections.decode_on_key("state", "flockz/demo/agent/1/state", state, n_agents=4) == wire.decode(
+        "State", state)
+    assert rejections.decode_on_key("state", "flockz/demo/agent/2/state", state) is None
+    assert rejections.decode_on_key("state", "flockz/demo/agent/1/state", state, n_agents=1) is None
+    assert rejections.decode_on_key("state", "not/a/flockz/key", state) is None
+    assert rejections.as_dict() == {"state": {"bad_key": 1, "id_mismatch": 1, "range": 1}}
+
+
 # --- key expressions ---------------------------------------------------------------------
 
 

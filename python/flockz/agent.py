@@ -296,12 +296,8 @@ class AgentNode:
         return self._decode_payload(kind, str(sample.key_expr), sample.payload.to_bytes(), **limits)
 
     def _decode_payload(self, kind: str, key: str, data: bytes, **limits: int) -> dict[str, Any] | None:
-        try:
-            _, msg = wire.decode_on_key(key, data, **limits)
-        except wire.WireError as exc:
-            self.rejections.add(kind, exc.reason)
-            return None
-        return msg if self._timely(kind, msg["tick"], msg["t"]) else None
+        msg = self.rejections.decode_on_key(kind, key, data, **limits)
+        return msg if msg is not None and self._timely(kind, msg["tick"], msg["t"]) else None
 
     def _timely(self, kind: str, tick: int, t: float) -> bool:
         """Whether a valid message's tick and time belong to this run (counted either way)."""
@@ -438,10 +434,8 @@ class AgentNode:
             self._progress()
 
     def _on_status(self, sample: zenoh.Sample) -> None:
-        try:
-            msg = wire.decode("SimStatus", sample.payload.to_bytes(), n_agents=self.n)
-        except wire.WireError as exc:
-            self.rejections.add(keys.SIM_STATUS, exc.reason)
+        msg = self.rejections.decode(keys.SIM_STATUS, "SimStatus", sample.payload.to_bytes(), n_agents=self.n)
+        if msg is None:
             return
         self._count(keys.SIM_STATUS)
         if msg["state"] in ("done", "failed"):

@@ -616,10 +616,9 @@ class SimNode:
             self._cond.notify_all()
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
-        try:
-            _, msg = wire.decode_on_key(str(sample.key_expr), sample.payload.to_bytes(), n_agents=self.n)
-        except wire.WireError as exc:
-            self.rejections.add("cmd", exc.reason)
+        msg = self.rejections.decode_on_key("cmd", str(sample.key_expr), sample.payload.to_bytes(),
+                                            n_agents=self.n)
+        if msg is None:
             return
         ident, tick = msg["id"], msg["tick"]
         if msg["t"] != tick * self.dt_c:

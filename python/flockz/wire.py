@@ -699,6 +699,22 @@ class Rejections:
             self.add(kind, exc.reason)
             return None
 
+    def decode_on_key(
+        self,
+        kind: str,
+        key: str,
+        data: bytes | bytearray | memoryview,
+        *,
+        n_agents: int | None = None,
+        n_intruders: int | None = None,
+    ) -> dict[str, Any] | None:
+        """:func:`decode_on_key`'s message, or count the rejection under ``kind`` and return None."""
+        try:
+            return decode_on_key(key, data, n_agents=n_agents, n_intruders=n_intruders)[1]
+        except WireError as exc:
+            self.add(kind, exc.reason)
+            return None
+
     def __repr__(self) -> str:
         return f"Rejections({self.as_dict()})"
 
