@@ -55,7 +55,8 @@ def reaper() -> Iterator[list[str]]:
 
 def test_killed_agent_is_forgotten_reported_lost_and_the_run_completes(tmp_path: Path) -> None:
     record = tmp_path / "run.mcap"
-    sc = scenario(duration=40.0, agents=6)
+    # 800 ticks, so that the kill lands mid-flight however fast lockstep flies (see below).
+    sc = scenario(duration=400.0, agents=6)
     victim = 2
 
     def kill(swarm: Swarm) -> None:
@@ -99,7 +100,9 @@ def test_agents_stop_commanding_and_exit_when_the_sim_disappears(tmp_path: Path)
 def test_router_restart_mid_run_clients_reconnect_and_the_run_goes_on(tmp_path: Path) -> None:
     port = transport.free_port()
     router = transport.EmbeddedRouter(port=port).start()
-    sc = scenario(duration=40.0, agents=5)
+    # 800 ticks: far more than lockstep flies while the status of tick 20 reaches the test, so
+    # that the router goes away mid-flight and not after a fast run has already ended.
+    sc = scenario(duration=400.0, agents=5)
     try:
         def restart(swarm: Swarm) -> None:
             nonlocal router
@@ -116,6 +119,7 @@ def test_router_restart_mid_run_clients_reconnect_and_the_run_goes_on(tmp_path: 
     assert outcome.result is not None and len(outcome.result.t) == sc.tick_count() + 1
     assert outcome.sim_stats is not None
     assert outcome.sim_stats["lost"] == []
+    assert outcome.sim_stats["flight_wall_s"] > 1.5  # the router's 1.5 s outage was inside the flight
     assert outcome.sim_stats["resends"] >= 1  # the tick in flight when the router went was asked again
     assert all(s["code"] == 0 for s in outcome.agent_stats.values())
 
