@@ -150,9 +150,9 @@ def test_diagnostics_written_in_rust_are_what_the_wire_defines(
     agent's own accessors say: chosen neighbours, influences and link counters."""
     params = json.loads(_core.default_params_json())
     params.update(loss_model="bernoulli", p_loss=loss)
-    brain = _core.Agent(0, seed, json.dumps(params))
-    rng = np.random.default_rng(seed)
     dt = params["dt_c"]
+    brain = _core.Agent(0, seed, json.dumps(params), n, ticks, dt)
+    rng = np.random.default_rng(seed)
     for k in range(ticks):
         me = rng.normal(size=7)
         for peer in range(1, n):

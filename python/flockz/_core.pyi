@@ -14,6 +14,7 @@ __version__: str
 
 Float = NDArray[np.float64]
 Verdict = Literal["delivered", "pending", "lost", "out_of_range", "ignored"]
+Heard = Verdict | Literal["tick_range", "inconsistent_time", "own", "replayed_seq", "not_flying"]
 
 def default_params_json() -> str:
     """The default parameters (preset ``paper-sim``) as a JSON object."""
@@ -84,9 +85,10 @@ class Sim:
         """Integrate to the next tick with (N, 3) [omega, v_cmd, vz_cmd]."""
 
 class Agent:
-    """One agent's brain: link-model receiver and decision."""
+    """One agent's brain: its inbox, link-model receiver and decision."""
 
-    def __init__(self, id: int, seed: int, params_json: str) -> None: ...
+    def __init__(self, id: int, seed: int, params_json: str, n_agents: int, ticks: int, dt_c: float) -> None:
+        """Agent ``id`` of a run of ``n_agents`` agents and ``ticks`` control ticks of ``dt_c`` s."""
     @property
     def id(self) -> int: ...
     def params_json(self) -> str: ...
@@ -95,6 +97,14 @@ class Agent:
         """The sequence number of this tick's state broadcast, or None off-period."""
     def receive(self, id: int, seq: int, tick: int, t: float, state: Float, my_pos: Float,
                 now: float) -> Verdict: ...
+    def timely(self, tick: int, t: float) -> Literal["tick_range", "inconsistent_time"] | None:
+        """None if a message stamped ``tick``, ``t`` belongs to the run, else why not."""
+    def accept_seq(self, sender: int, seq: int) -> bool:
+        """The replay guard: whether ``seq`` is new from ``sender`` (then noted)."""
+    def hear_state(self, key: str, payload: bytes, my_pos: tuple[float, float, float] | None,
+                   now: float) -> Heard | None:
+        """Read, admit and offer a peer's broadcast in one call; None if the fast reader does
+        not vouch for the payload (decode it strictly, then ``timely``, ``accept_seq``, ``receive``)."""
     def decide(self, tick: int, t: float, telemetry: Float, intruders: Float) -> tuple[float, float, float]:
         """(omega, v_cmd, vz_cmd) for this tick."""
     def chosen(self) -> tuple[list[int], list[float]]: ...

@@ -206,14 +206,14 @@ class AgentNode:
         self.phase = phase if phase is not None else 0.05 + 0.75 * ((ident * 0.6180339887498949) % 1.0)
         self.stop = stop or threading.Event()
         self.quiet = quiet
-        self.brain = _core.Agent(ident, config.seed, config.params_json)
+        self.brain = _core.Agent(ident, config.seed, config.params_json,
+                                 config.agents, config.ticks, config.dt_c)
 
         self._lock = threading.Lock()
         self._done = threading.Event()
         self._code = EXIT_OK
         self._reason = ""
         self.rejections = wire.Rejections()
-        self._dedupe = wire.Deduper()
         # Lockstep: inputs by tick, the tick being answered, the last tick answered.
         self._clocks: dict[int, dict[str, Any]] = {}
         self._tels: dict[int, tuple[float, np.ndarray]] = {}
@@ -232,6 +232,7 @@ class AgentNode:
         self._sent_cmd: bytes | None = None
         # Realtime: the newest telemetry (tick, t, row, arrival), intruders and the timer.
         self._rt_tel: tuple[int, float, np.ndarray, float] | None = None
+        self._rt_pos: tuple[float, float, float] | None = None  # _rt_tel's position, as the brain takes it
         self._rt_intr: dict[int, dict[str, Any]] = {}
         self._rt_params_tick = -1
         self._rt_wake = threading.Condition(self._lock)
@@ -301,12 +302,9 @@ class AgentNode:
 
     def _timely(self, kind: str, tick: int, t: float) -> bool:
         """Whether a valid message's tick and time belong to this run (counted either way)."""
-        if tick > self.config.ticks:
-            self.rejections.add(kind, "tick_range")
-            return False
-        if t != tick * self.dt_c:
-            # The sim's times are tick * dt_c exactly; anything else was not sent by it.
-            self.rejections.add(kind, "inconsistent_time")
+        refusal = self.brain.timely(tick, t)  # the inbox's rule (inbox.rs), for every kind
+        if refusal is not None:
+            self.rejections.add(kind, refusal)
             return False
         self._count(kind)
         return True
@@ -333,6 +331,7 @@ class AgentNode:
                 return
             arrival = time.monotonic()
             self._rt_tel = (tick, t, row, arrival)
+            self._rt_pos = tuple(msg["pos"])
             if tick < self.config.ticks:
                 self._rt_next = arrival + self.phase * self.period
                 self._rt_wake.notify_all()
@@ -402,7 +401,10 @@ class AgentNode:
         # thread holds across a Zenoh call there.
         recv_ns = time.time_ns()
         key, data = str(sample.key_expr), sample.payload.to_bytes()
-        fast = _core.decode_state(key, data, self.n)
+        sent_ns = transport.sample_time_ns(sample)
+        if not self.lockstep and self._hear_realtime(key, data, recv_ns, sent_ns):
+            return
+        fast = None if not self.lockstep else _core.decode_state(key, data, self.n)
         if fast is not None:
             peer = _Peer(*fast)
             if not self._timely(keys.STATE, peer.tick, peer.t):
@@ -415,11 +417,10 @@ class AgentNode:
             peer = _Peer.from_message(msg)
         if peer.id == self.id:
             return  # another session speaking for this agent; its own are filtered by Zenoh
-        if not self._dedupe.accept(peer.id, peer.seq):
-            self.rejections.add(keys.STATE, "replayed_seq")
-            return
-        sent_ns = transport.sample_time_ns(sample)
         with self._lock:
+            if not self.brain.accept_seq(peer.id, peer.seq):
+                self.rejections.add(keys.STATE, "replayed_seq")
+                return
             if sent_ns is not None:
                 self._latency.add(recv_ns - sent_ns)
             if not self.lockstep:
@@ -432,6 +433,29 @@ class AgentNode:
                 self._late_states += 1
             self._offer(peer)
             self._progress()
+
+    def _hear_realtime(self, key: str, data: bytes, recv_ns: int, sent_ns: int | None) -> bool:
+        """The realtime receive path in one call into the brain (read, admit, offer: the steps
+        of the path below, without building a message in Python); False if its fast reader did
+        not vouch for the payload."""
+        with self._lock:
+            tel = self._rt_tel
+            now = 0.0 if tel is None else tel[1] + (time.monotonic() - tel[3]) * self.config.rate
+            outcome = self.brain.hear_state(key, data, self._rt_pos, now)
+            if outcome is None:
+                return False
+            admitted = outcome in _VERDICTS or outcome == "not_flying"
+            if outcome in _VERDICTS:
+                self._verdicts[outcome] += 1
+            if admitted and sent_ns is not None:
+                self._latency.add(recv_ns - sent_ns)
+        if outcome in ("tick_range", "inconsistent_time"):
+            self.rejections.add(keys.STATE, outcome)
+            return True
+        self._count(keys.STATE)
+        if outcome == "replayed_seq":
+            self.rejections.add(keys.STATE, outcome)
+        return True
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         msg = self.rejections.decode(keys.SIM_STATUS, "SimStatus", sample.payload.to_bytes(), n_agents=self.n)

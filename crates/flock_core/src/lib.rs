@@ -4,7 +4,8 @@
 //! (influence and the k most influential), [`arena`], [`navigation`], [`intruder`],
 //! [`decision`] (the one decision function), [`dynamics`], [`link`], [`rng`], [`metrics`];
 //! [`world`] and [`agent`] are the simulator's and an agent's sides, [`engine`] the batch engine,
-//! [`wire`] the fast reader of the state broadcasts agents exchange.
+//! [`wire`] the fast reader of the state broadcasts agents exchange, [`inbox`] which of them an
+//! agent admits.
 //! The Python bindings live in `python.rs`, behind the `python` feature.
 
 pub mod agent;
@@ -14,6 +15,7 @@ pub mod decision;
 pub mod dynamics;
 pub mod engine;
 pub mod geometry;
+pub mod inbox;
 pub mod interaction;
 pub mod intruder;
 pub mod link;

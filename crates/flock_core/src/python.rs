@@ -15,6 +15,7 @@ use crate::agent::AgentBrain;
 use crate::decision::{decide, Decision};
 use crate::engine::{simulate as run_one, simulate_many, Run, RunOptions};
 use crate::geometry::{relative_geometry, Kinematics};
+use crate::inbox::Inbox;
 use crate::interaction::pair_terms;
 use crate::link::{Fate, StateMsg};
 use crate::metrics;
@@ -558,20 +559,53 @@ impl Sim {
     }
 }
 
-/// One agent's brain (the `agent` process): link-model receiver and decision.
+/// One agent's brain (the `agent` process): its inbox, link-model receiver and decision.
 #[pyclass(module = "flockz._core")]
 struct Agent {
     brain: AgentBrain,
     params: Params,
+    inbox: Inbox,
+    n_agents: u32,
+}
+
+/// The link model's verdict on a message offered at `now`, by the name the agent counts it under.
+fn verdict(fate: Option<Fate>, now: f64) -> &'static str {
+    match fate {
+        None => "ignored",
+        Some(Fate::Delivered { at }) if at <= now + crate::link::TIME_EPS => "delivered",
+        Some(Fate::Delivered { .. }) => "pending",
+        Some(Fate::Lost) => "lost",
+        Some(Fate::OutOfRange) => "out_of_range",
+    }
 }
 
 #[pymethods]
 impl Agent {
+    /// Agent `id` of a run of `n_agents` agents and `ticks` control ticks of `dt_c` s.
     #[new]
-    fn new(id: u32, seed: u64, params_json: &str) -> PyResult<Self> {
+    fn new(
+        id: u32,
+        seed: u64,
+        params_json: &str,
+        n_agents: u32,
+        ticks: u64,
+        dt_c: f64,
+    ) -> PyResult<Self> {
+        if id >= n_agents {
+            return Err(PyValueError::new_err(format!(
+                "agent id {id} is not in [0, {n_agents})"
+            )));
+        }
+        if !(dt_c.is_finite() && dt_c > 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "dt_c must be > 0, not {dt_c}"
+            )));
+        }
         Ok(Agent {
             brain: AgentBrain::new(id, seed),
             params: Params::from_json(params_json).map_err(value_error)?,
+            inbox: Inbox::new(id, ticks, dt_c),
+            n_agents,
         })
     }
 
@@ -628,13 +662,54 @@ impl Agent {
             vel: k.vel,
             phi_r: k.phi_r,
         };
-        Ok(match self.brain.receive(&msg, &me, now, &self.params) {
-            None => "ignored",
-            Some(Fate::Delivered { at }) if at <= now + crate::link::TIME_EPS => "delivered",
-            Some(Fate::Delivered { .. }) => "pending",
-            Some(Fate::Lost) => "lost",
-            Some(Fate::OutOfRange) => "out_of_range",
-        })
+        Ok(verdict(
+            self.brain.receive(&msg, &me, now, &self.params),
+            now,
+        ))
+    }
+
+    /// None if a message stamped `tick`, `t` belongs to this run, else why not: "tick_range"
+    /// or "inconsistent_time" (see `inbox.rs`).
+    fn timely(&self, tick: u64, t: f64) -> Option<&'static str> {
+        self.inbox.timely(tick, t).err().map(|r| r.reason())
+    }
+
+    /// The replay guard of state broadcasts: whether `seq` from `sender` is new (then noted).
+    fn accept_seq(&mut self, sender: u32, seq: u64) -> bool {
+        self.inbox.accept_seq(sender, seq)
+    }
+
+    /// The whole receive path of a peer's state broadcast heard on `key`, in one call: read it
+    /// (`wire.rs`), admit it (`inbox.rs`) and, when `my_pos` is known, offer it to the link model
+    /// at `now`. Returns None when the fast reader does not vouch for the payload (the caller
+    /// decodes it strictly, then calls `timely`, `accept_seq` and `receive`); else a refusal
+    /// ("tick_range", "inconsistent_time", "own", "replayed_seq"), "not_flying" (admitted, but
+    /// no own position to judge the range yet) or the link model's verdict, as `receive` names it.
+    fn hear_state(
+        &mut self,
+        key: &str,
+        payload: &[u8],
+        my_pos: Option<(f64, f64, f64)>,
+        now: f64,
+    ) -> PyResult<Option<&'static str>> {
+        let Some(msg) = crate::wire::decode_state(key, payload, Some(self.n_agents)) else {
+            return Ok(None);
+        };
+        if let Err(refusal) = self.inbox.admit(&msg) {
+            return Ok(Some(refusal.reason()));
+        }
+        let Some((x, y, z)) = my_pos else {
+            return Ok(Some("not_flying"));
+        };
+        let me = Vector3::new(x, y, z);
+        finite(me.as_slice(), "my_pos")?;
+        if !now.is_finite() {
+            return Err(PyValueError::new_err("times must be finite"));
+        }
+        Ok(Some(verdict(
+            self.brain.receive(&msg, &me, now, &self.params),
+            now,
+        )))
     }
 
     /// Decide for telemetry (7,) at `tick`, `t` with intruders (K, 3): (omega, v_cmd, vz_cmd).
