@@ -484,6 +484,15 @@ def test_rejections_decode_on_key_counts_what_the_key_refuses() -> None:
     assert rejections.as_dict() == {"state": {"bad_key": 1, "id_mismatch": 1, "range": 1}}
 
 
+def test_rejections_parse_key_counts_what_is_not_a_flockz_key() -> None:
+    rejections = wire.Rejections()
+    key = "flockz/demo/alive/agent/3"
+    assert rejections.parse_key("alive", key) == keys.parse_key(key)
+    for bad in ("flockz/demo/alive/agent/007", "flockz/demo/alive/agent/*", "other/demo/alive/sim"):
+        assert rejections.parse_key("alive", bad) is None
+    assert rejections.as_dict() == {"alive": {"bad_key": 3}}
+
+
 # --- key expressions ---------------------------------------------------------------------
 
 

@@ -467,10 +467,8 @@ class AgentNode:
                 self._finish(EXIT_OK if msg["state"] == "done" else EXIT_SIM_LOST, f"sim {msg['state']}")
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        try:
-            parsed = keys.parse_key(str(sample.key_expr))
-        except keys.KeyExprError:
-            self.rejections.add("alive", "bad_key")
+        parsed = self.rejections.parse_key("alive", str(sample.key_expr))
+        if parsed is None:
             return
         put = sample.kind == zenoh.SampleKind.PUT
         now = time.monotonic()

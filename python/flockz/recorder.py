@@ -199,11 +199,10 @@ class _Recording:
         )
 
     def _presence(self, item: _Item) -> None:
-        try:
-            parsed = keys.parse_key(item.key)
-        except keys.KeyExprError:
-            parsed = None
-        if parsed is None or parsed.kind not in _ROLES:
+        parsed = self.rejections.parse_key("alive", item.key)
+        if parsed is None:
+            return
+        if parsed.kind not in _ROLES:
             self.rejections.add("alive", "bad_key")
             return
         role = _ROLES[parsed.kind]

@@ -591,10 +591,8 @@ class SimNode:
         query.reply(keys.config_key(self.swarm), self.config.to_bytes())
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        try:
-            parsed = keys.parse_key(str(sample.key_expr))
-        except keys.KeyExprError:
-            self.rejections.add("alive", "bad_key")
+        parsed = self.rejections.parse_key("alive", str(sample.key_expr))
+        if parsed is None:
             return
         ident = parsed.id
         if parsed.kind != keys.ALIVE_AGENT or ident is None or ident >= self.n:

@@ -683,6 +683,15 @@ class Rejections:
                 result.setdefault(kind, {})[reason] = n
             return result
 
+    def parse_key(self, kind: str, key: str) -> keys.ParsedKey | None:
+        """:func:`keys.parse_key`'s reading of ``key``, or count ``bad_key`` under ``kind`` and
+        return None (a liveliness token's key is all there is to check of it)."""
+        try:
+            return keys.parse_key(key)
+        except keys.KeyExprError:
+            self.add(kind, "bad_key")
+            return None
+
     def decode(
         self,
         kind: str,
