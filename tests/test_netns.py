@@ -88,6 +88,8 @@ class NsProcess:
     proc: subprocess.Popen[str] = field(init=False)
     lines: list[str] = field(default_factory=list)
     _ready: threading.Event = field(default_factory=threading.Event)
+    _out: list[str] = field(default_factory=list)
+    _readers: list[threading.Thread] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.proc = subprocess.Popen(
@@ -97,7 +99,11 @@ class NsProcess:
             stderr=subprocess.PIPE,
             text=True,
         )
-        threading.Thread(target=self._read_stderr, daemon=True).start()
+        # Each pipe has one reader, which ends at its EOF: nothing else reads or closes them.
+        self._readers = [threading.Thread(target=self._read_stderr, daemon=True),
+                         threading.Thread(target=self._read_stdout, daemon=True)]
+        for reader in self._readers:
+            reader.start()
 
     def _read_stderr(self) -> None:
         assert self.proc.stderr is not None
@@ -106,6 +112,10 @@ class NsProcess:
             if self.ready_text in line:
                 self._ready.set()
         self._ready.set()  # EOF: it died; wait_ready() tells which
+
+    def _read_stdout(self) -> None:
+        assert self.proc.stdout is not None
+        self._out.append(self.proc.stdout.read())
 
     def wait_ready(self, timeout: float = TIMEOUT) -> None:
         assert self._ready.wait(timeout), f"{self.argv}: not ready in {timeout} s: {self.lines}"
@@ -116,11 +126,13 @@ class NsProcess:
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
         try:
-            out, _ = self.proc.communicate(timeout=TIMEOUT)
+            self.proc.wait(timeout=TIMEOUT)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            out, _ = self.proc.communicate()
-        return out or ""
+            self.proc.wait()
+        for reader in self._readers:
+            reader.join(TIMEOUT)
+        return "".join(self._out)
 
 
 @pytest.fixture(scope="module")
