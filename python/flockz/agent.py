@@ -100,6 +100,13 @@ def latency_summary(samples_ns: list[int]) -> dict[str, Any]:
             "max_ms": float(arr.max()), "mean_ms": float(arr.mean()), "histogram": counts.tolist()}
 
 
+def default_phase(ident: int) -> float:
+    """The fraction of a control period after its telemetry at which realtime agent ``ident``
+    ticks: the golden-ratio sequence spreads any number of ids evenly over [0.05, 0.8) of a
+    period, which leaves a command time to reach the sim before it integrates."""
+    return 0.05 + 0.75 * ((ident * 0.6180339887498949) % 1.0)
+
+
 class LatencyStats:
     """Delivery latencies of a long run in bounded memory: samples are folded into the
     histogram of :data:`LATENCY_EDGES_MS` in batches; count, mean and max stay exact."""
@@ -201,9 +208,7 @@ class AgentNode:
         self.sim_grace = sim_grace
         self.clock_timeout = clock_timeout
         self.diag_every = max(1, diag_every)
-        # The golden-ratio sequence spreads any number of ids evenly over [0.05, 0.8) of a period,
-        # which leaves a command time to reach the sim before it integrates.
-        self.phase = phase if phase is not None else 0.05 + 0.75 * ((ident * 0.6180339887498949) % 1.0)
+        self.phase = phase if phase is not None else default_phase(ident)
         self.stop = stop or threading.Event()
         self.quiet = quiet
         self.brain = _core.Agent(ident, config.seed, config.params_json,

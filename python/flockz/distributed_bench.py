@@ -13,6 +13,10 @@ Four measurements, each a real swarm of OS processes on an embedded router (loop
 - **fan-out floor**: one publisher and 49 subscriber processes that only stamp each sample's
   arrival, set up as agents are (one Zenoh runtime thread, callback on the network thread): the
   delivery latency that any agent process on this machine starts from.
+- **mesh floor**: the realtime run's traffic without its work: 50 processes, each broadcasting a
+  state-sized payload at its agent's phase of every 0.5 s period and stamping the arrival of
+  everyone else's, as agents do and nothing more. The difference to the realtime figure is what
+  the agents' own work (telemetry, decisions, commands, the sim) adds to the tail.
 
 Figures are measurements of this run, never constants; nothing here asserts a speed.
 """
@@ -34,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from flockz import keys, mcaplog, transport, wire
-from flockz.agent import pooled_percentile
+from flockz.agent import default_phase, pooled_percentile
 from flockz.batch import simulate
 from flockz.launcher import Swarm, SwarmSpec, check_recording, child_env, flockz_command
 from flockz.scenario import Scenario
@@ -268,6 +272,99 @@ def fanout_floor_figures(subscribers: int = 49, samples: int = 600, gap: float =
             "p50_ms": float(p50), "p99_ms": float(p99), "max_ms": float(ms.max())}
 
 
+_MESH_SWARM = "benchmesh"
+
+
+def _mesh_member() -> None:
+    """Child of :func:`mesh_floor_figures`: ``argv = [endpoint, id, period, periods, out.json]``.
+    Broadcasts at its agent's phase once a period from the start time the parent publishes, and
+    stamps every other member's broadcast as an agent does; nothing else."""
+    import json
+    import threading
+
+    endpoint, ident, period, periods, out = (sys.argv[1], int(sys.argv[2]), float(sys.argv[3]),
+                                             int(sys.argv[4]), sys.argv[5])
+    transport.use_one_runtime_thread()
+    session = transport.open_session("client", [endpoint])
+    latencies: list[int] = []
+    start: list[float] = []
+    go = threading.Event()
+
+    def on_state(sample: Any) -> None:
+        arrival = time.time_ns()
+        _ = str(sample.key_expr), sample.payload.to_bytes()  # what an agent reads of each sample
+        sent = transport.sample_time_ns(sample)
+        if sent is not None:
+            latencies.append(arrival - sent)
+
+    def on_go(sample: Any) -> None:
+        start.append(float(sample.payload.to_bytes()))
+        go.set()
+
+    subs = [transport.declare_subscriber(session, keys.all_states_key(_MESH_SWARM), on_state,
+                                         remote_only=True, direct=True),
+            transport.declare_subscriber(session, keys.clock_key(_MESH_SWARM), on_go)]
+    pub = transport.declare_publisher(session, keys.state_key(_MESH_SWARM, ident))
+    token = transport.declare_token(session, keys.alive_agent_key(_MESH_SWARM, ident))
+    payload = wire.encode("State", {**wire.example("State"), "id": ident})
+    transport.freeze_heap()
+    if go.wait(600.0):
+        phase = default_phase(ident)
+        for k in range(periods):
+            delay = start[0] + (k + phase) * period - time.time()
+            if delay > 0:
+                time.sleep(delay)
+            pub.put(payload)
+        time.sleep(2.0)  # the last broadcasts of the others are still on their way
+    Path(out).write_text(json.dumps(latencies))
+    del subs, token
+    session.close()
+
+
+def mesh_floor_figures(members: int = 50, periods: int = 80, period: float = 0.5) -> dict[str, Any]:
+    """Latency of ``members`` processes broadcasting to each other at their agents' phases."""
+    import json
+
+    code = "from flockz.distributed_bench import _mesh_member; _mesh_member()"
+    with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp, transport.EmbeddedRouter() as router:
+        outs = [Path(tmp) / f"member{i}.json" for i in range(members)]
+        procs = [subprocess.Popen([sys.executable, "-c", code, router.endpoint, str(i), str(period),
+                                   str(periods), str(out)],
+                                  env=child_env({"FLOCKZ_PARENT_PIPE": "0"}), stdin=subprocess.DEVNULL,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+                 for i, out in enumerate(outs)]
+        session = transport.open_session("client", [router.endpoint])
+        try:
+            deadline = time.monotonic() + 300.0
+            alive = keys.alive_agent_keys(_MESH_SWARM)
+            while sum(1 for _ in session.liveliness().get(alive, timeout=2.0)) < members:
+                if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
+                    return {"ok": False, "reason": "the member processes did not all come up"}
+                time.sleep(0.2)
+            go = transport.declare_publisher(session, keys.clock_key(_MESH_SWARM))
+            transport.wait_matching(go, 10.0)
+            time.sleep(1.0)  # let every member's subscriptions settle before the first broadcast
+            go.put(repr(time.time() + 1.0).encode())
+            for proc in procs:
+                try:
+                    proc.wait(periods * period + 120.0)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+        finally:
+            for proc in procs:
+                if proc.poll() is None:
+                    proc.kill()
+            session.close()
+        lat = [np.asarray(json.loads(o.read_text()), dtype=float) for o in outs if o.exists()]
+    if not lat or sum(x.size for x in lat) == 0:
+        return {"ok": False, "reason": "no broadcast arrived"}
+    ms = np.concatenate(lat) / 1e6
+    p50, p99 = np.percentile(ms, [50, 99])
+    return {"ok": True, "members": members, "periods": periods, "received": int(ms.size),
+            "expected": members * (members - 1) * periods,
+            "p50_ms": float(p50), "p99_ms": float(p99), "max_ms": float(ms.max())}
+
+
 def _wait_token(session: Any, key: str, timeout: float) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -280,13 +377,13 @@ def _wait_token(session: Any, key: str, timeout: float) -> bool:
 def run_distributed_bench(quick: bool = False, *, lockstep_agents: int = 10, lockstep_duration: float = 300.0,
                           realtime_agents: int = 50, realtime_duration: float = 120.0,
                           recorder_messages: int = 50_000, fanout_subscribers: int = 49,
-                          progress: bool = True) -> dict[str, Any]:
+                          mesh_periods: int = 80, progress: bool = True) -> dict[str, Any]:
     """Measure the distributed runtime; ``quick`` shrinks every run (a smoke test, not figures)."""
     from flockz.bench import machine
 
     if quick:
         lockstep_duration, realtime_agents, realtime_duration, recorder_messages = 60.0, 10, 20.0, 10_000
-        fanout_subscribers = 10
+        fanout_subscribers, mesh_periods = 10, 20
 
     def say(text: str) -> None:
         if progress:
@@ -305,6 +402,8 @@ def run_distributed_bench(quick: bool = False, *, lockstep_agents: int = 10, loc
     result["recorder"] = recorder_figures(recorder_messages)
     say(f"fan-out floor, 1 publisher to {fanout_subscribers} do-nothing subscriber processes")
     result["fanout"] = fanout_floor_figures(fanout_subscribers)
+    say(f"mesh floor, {realtime_agents} processes broadcasting to each other at their agents' phases")
+    result["mesh"] = mesh_floor_figures(realtime_agents, mesh_periods)
     result["load_after"] = os.getloadavg()
     return result
 
@@ -351,6 +450,12 @@ def format_report(result: dict[str, Any]) -> str:
              f"p50 {r['p50_ms']:.2f} ms, max {r['max_ms']:.1f} ms, {r['received']} samples")
     else:
         lines.append(f"  fan-out floor: failed: {r.get('reason', 'not run')}")
+    r = result.get("mesh", {})
+    if r.get("ok"):
+        line(f"mesh floor, {r['members']} do-nothing processes at 2 Hz, all to all: p99", r["p99_ms"], "ms",
+             f"p50 {r['p50_ms']:.2f} ms, max {r['max_ms']:.1f} ms, {r['received']}/{r['expected']} samples")
+    else:
+        lines.append(f"  mesh floor: failed: {r.get('reason', 'not run')}")
     if "load_before" in result:
         before, after = result["load_before"], result.get("load_after", (math.nan,) * 3)
         lines.append(f"  load average (1 min) before / after: {before[0]:.2f} / {after[0]:.2f} "
