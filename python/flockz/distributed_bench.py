@@ -1,6 +1,6 @@
 """``flockz bench --distributed``: the distributed runtime's speed, measured on this machine.
 
-Four measurements, each a real swarm of OS processes on an embedded router (loopback):
+Its measurements, each of real OS processes on an embedded router (loopback):
 
 - **lockstep**: N = 10 agent processes fly 300 s of the demo scenario as fast as lockstep allows;
   wall time of the flight, real-time factor, and whether the trajectories are bit-identical to
