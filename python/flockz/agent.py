@@ -37,8 +37,11 @@ a real wait before a message becomes usable. Nothing waits for anyone.
 Every sample is decoded strictly (:mod:`flockz.wire`); garbage, wrong schemas, non-finite
 numbers, ids that do not match their key, replayed sequence numbers and stale ticks are counted
 and dropped. Peers' broadcasts, N - 1 per period and the bulk of an agent's work, first meet the
-Rust reader ``_core.decode_state``, which vouches only for payloads ``flockz.wire`` accepts with
-the same values; anything else takes the strict decoder, which names the reason.
+Rust reader (``wire.rs``), which vouches only for payloads ``flockz.wire`` accepts with the same
+values; anything else takes the strict decoder, which names the reason. What is admitted of them
+(a tick and time of this run, not this agent's own echo, a new sequence number) is one rule set,
+``inbox.rs``, on every path; in realtime, reading, admitting and offering a broadcast to the link
+model is one call into the brain (``Agent.hear_state``).
 
 Latency (realtime): the broadcast callback runs on Zenoh's network thread, the process runs Zenoh
 on one runtime thread (:func:`flockz.transport.use_one_runtime_thread`), its start-up heap is
