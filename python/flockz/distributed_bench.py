@@ -276,19 +276,21 @@ _MESH_SWARM = "benchmesh"
 
 
 def _mesh_member() -> None:
-    """Child of :func:`mesh_floor_figures`: ``argv = [endpoint, id, period, periods, out.json]``.
-    Broadcasts at its agent's phase once a period from the start time the parent publishes, and
-    stamps every other member's broadcast as an agent does; nothing else."""
+    """Child of :func:`mesh_floor_figures`: ``argv = [endpoint, id, members, period, periods,
+    out.json]``. Broadcasts at its agent's phase once a period from the start time the parent
+    publishes, and stamps every other member's broadcast as an agent does; nothing else. It stays
+    until it has heard every broadcast of the others (or a minute more), however late they come."""
     import json
     import threading
 
-    endpoint, ident, period, periods, out = (sys.argv[1], int(sys.argv[2]), float(sys.argv[3]),
-                                             int(sys.argv[4]), sys.argv[5])
+    endpoint, ident, members = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+    period, periods, out = float(sys.argv[4]), int(sys.argv[5]), sys.argv[6]
+    expected = periods * (members - 1)
     transport.use_one_runtime_thread()
     session = transport.open_session("client", [endpoint])
     latencies: list[int] = []
     start: list[float] = []
-    go = threading.Event()
+    go, heard_all = threading.Event(), threading.Event()
 
     def on_state(sample: Any) -> None:
         arrival = time.time_ns()
@@ -296,6 +298,8 @@ def _mesh_member() -> None:
         sent = transport.sample_time_ns(sample)
         if sent is not None:
             latencies.append(arrival - sent)
+            if len(latencies) >= expected:
+                heard_all.set()
 
     def on_go(sample: Any) -> None:
         start.append(float(sample.payload.to_bytes()))
@@ -315,7 +319,7 @@ def _mesh_member() -> None:
             if delay > 0:
                 time.sleep(delay)
             pub.put(payload)
-        time.sleep(2.0)  # the last broadcasts of the others are still on their way
+        heard_all.wait(60.0)
     Path(out).write_text(json.dumps(latencies))
     del subs, token
     session.close()
@@ -328,8 +332,8 @@ def mesh_floor_figures(members: int = 50, periods: int = 80, period: float = 0.5
     code = "from flockz.distributed_bench import _mesh_member; _mesh_member()"
     with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp, transport.EmbeddedRouter() as router:
         outs = [Path(tmp) / f"member{i}.json" for i in range(members)]
-        procs = [subprocess.Popen([sys.executable, "-c", code, router.endpoint, str(i), str(period),
-                                   str(periods), str(out)],
+        procs = [subprocess.Popen([sys.executable, "-c", code, router.endpoint, str(i), str(members),
+                                   str(period), str(periods), str(out)],
                                   env=child_env({"FLOCKZ_PARENT_PIPE": "0"}), stdin=subprocess.DEVNULL,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
                  for i, out in enumerate(outs)]
