@@ -32,6 +32,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -224,38 +225,35 @@ def _fanout_subscriber() -> None:
     session.close()
 
 
-def fanout_floor_figures(subscribers: int = 49, samples: int = 600, gap: float = 0.01) -> dict[str, Any]:
-    """Latency of one publisher's samples, ``gap`` s apart, to ``subscribers`` do-nothing processes."""
+def _floor_latencies(code: str, children: int, argv: Callable[[int, str, str], list[str]],
+                     alive_key: str, pub_key: str, drive: Callable[[Any], None], wait_s: float,
+                     what: str) -> np.ndarray | str:
+    """Run a floor: ``children`` processes (``python -c code`` with ``argv(i, endpoint, out)``) on
+    an embedded router; once all their ``alive_key`` tokens are up and a publisher on ``pub_key``
+    matches them, ``drive(publisher)``; then wait up to ``wait_s`` s for each to exit. Returns
+    the latencies (ms) they wrote, pooled, or the reason there are none."""
     import json
 
-    code = "from flockz.distributed_bench import _fanout_subscriber; _fanout_subscriber()"
     with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp, transport.EmbeddedRouter() as router:
-        outs = [Path(tmp) / f"sub{i}.json" for i in range(subscribers)]
-        procs = [subprocess.Popen([sys.executable, "-c", code, router.endpoint, str(out)],
+        outs = [Path(tmp) / f"child{i}.json" for i in range(children)]
+        procs = [subprocess.Popen([sys.executable, "-c", code, *argv(i, router.endpoint, str(out))],
                                   env=child_env({"FLOCKZ_PARENT_PIPE": "0"}), stdin=subprocess.DEVNULL,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-                 for out in outs]
+                 for i, out in enumerate(outs)]
         session = transport.open_session("client", [router.endpoint])
         try:
             deadline = time.monotonic() + 300.0
-            while (sum(1 for _ in session.liveliness().get("flockz/benchfanout/alive/*", timeout=2.0))
-                   < subscribers):
+            while sum(1 for _ in session.liveliness().get(alive_key, timeout=2.0)) < children:
                 if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
-                    return {"ok": False, "reason": "the subscriber processes did not all come up"}
+                    return f"the {what} processes did not all come up"
                 time.sleep(0.2)
-            pub = transport.declare_publisher(session, _FANOUT_KEY)
+            pub = transport.declare_publisher(session, pub_key)
             transport.wait_matching(pub, 10.0)
-            time.sleep(1.0)  # let every subscriber's declaration settle before the first sample
-            payload = wire.encode("State", wire.example("State"))  # an agent broadcast's size
-            for _ in range(samples):
-                pub.put(payload)
-                time.sleep(gap)
-            for _ in range(3):
-                pub.put(_FANOUT_STOP)
-                time.sleep(0.2)
+            time.sleep(1.0)  # let every child's subscriptions settle before the first sample
+            drive(pub)
             for proc in procs:
                 try:
-                    proc.wait(60.0)
+                    proc.wait(wait_s)
                 except subprocess.TimeoutExpired:
                     proc.kill()
         finally:
@@ -263,13 +261,35 @@ def fanout_floor_figures(subscribers: int = 49, samples: int = 600, gap: float =
                 if proc.poll() is None:
                     proc.kill()
             session.close()
-        lat = np.concatenate([np.asarray(json.loads(o.read_text()), dtype=float) for o in outs if o.exists()])
-    if lat.size == 0:
-        return {"ok": False, "reason": "no sample arrived"}
-    ms = lat / 1e6
+        lat = [np.asarray(json.loads(o.read_text()), dtype=float) for o in outs if o.exists()]
+    if not lat or sum(x.size for x in lat) == 0:
+        return "no sample arrived"
+    return np.concatenate(lat) / 1e6
+
+
+def _latency_figures(ms: np.ndarray) -> dict[str, Any]:
     p50, p99 = np.percentile(ms, [50, 99])
-    return {"ok": True, "subscribers": subscribers, "samples": samples, "received": int(ms.size),
-            "p50_ms": float(p50), "p99_ms": float(p99), "max_ms": float(ms.max())}
+    return {"received": int(ms.size), "p50_ms": float(p50), "p99_ms": float(p99), "max_ms": float(ms.max())}
+
+
+def fanout_floor_figures(subscribers: int = 49, samples: int = 600, gap: float = 0.01) -> dict[str, Any]:
+    """Latency of one publisher's samples, ``gap`` s apart, to ``subscribers`` do-nothing processes."""
+
+    def drive(pub: Any) -> None:
+        payload = wire.encode("State", wire.example("State"))  # an agent broadcast's size
+        for _ in range(samples):
+            pub.put(payload)
+            time.sleep(gap)
+        for _ in range(3):
+            pub.put(_FANOUT_STOP)
+            time.sleep(0.2)
+
+    ms = _floor_latencies("from flockz.distributed_bench import _fanout_subscriber; _fanout_subscriber()",
+                          subscribers, lambda _i, endpoint, out: [endpoint, out],
+                          "flockz/benchfanout/alive/*", _FANOUT_KEY, drive, 60.0, "subscriber")
+    if isinstance(ms, str):
+        return {"ok": False, "reason": ms}
+    return {"ok": True, "subscribers": subscribers, "samples": samples, **_latency_figures(ms)}
 
 
 _MESH_SWARM = "benchmesh"
@@ -327,46 +347,19 @@ def _mesh_member() -> None:
 
 def mesh_floor_figures(members: int = 50, periods: int = 80, period: float = 0.5) -> dict[str, Any]:
     """Latency of ``members`` processes broadcasting to each other at their agents' phases."""
-    import json
 
-    code = "from flockz.distributed_bench import _mesh_member; _mesh_member()"
-    with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp, transport.EmbeddedRouter() as router:
-        outs = [Path(tmp) / f"member{i}.json" for i in range(members)]
-        procs = [subprocess.Popen([sys.executable, "-c", code, router.endpoint, str(i), str(members),
-                                   str(period), str(periods), str(out)],
-                                  env=child_env({"FLOCKZ_PARENT_PIPE": "0"}), stdin=subprocess.DEVNULL,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-                 for i, out in enumerate(outs)]
-        session = transport.open_session("client", [router.endpoint])
-        try:
-            deadline = time.monotonic() + 300.0
-            alive = keys.alive_agent_keys(_MESH_SWARM)
-            while sum(1 for _ in session.liveliness().get(alive, timeout=2.0)) < members:
-                if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
-                    return {"ok": False, "reason": "the member processes did not all come up"}
-                time.sleep(0.2)
-            go = transport.declare_publisher(session, keys.clock_key(_MESH_SWARM))
-            transport.wait_matching(go, 10.0)
-            time.sleep(1.0)  # let every member's subscriptions settle before the first broadcast
-            go.put(repr(time.time() + 1.0).encode())
-            for proc in procs:
-                try:
-                    proc.wait(periods * period + 120.0)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-        finally:
-            for proc in procs:
-                if proc.poll() is None:
-                    proc.kill()
-            session.close()
-        lat = [np.asarray(json.loads(o.read_text()), dtype=float) for o in outs if o.exists()]
-    if not lat or sum(x.size for x in lat) == 0:
-        return {"ok": False, "reason": "no broadcast arrived"}
-    ms = np.concatenate(lat) / 1e6
-    p50, p99 = np.percentile(ms, [50, 99])
-    return {"ok": True, "members": members, "periods": periods, "received": int(ms.size),
-            "expected": members * (members - 1) * periods,
-            "p50_ms": float(p50), "p99_ms": float(p99), "max_ms": float(ms.max())}
+    def drive(go: Any) -> None:
+        go.put(repr(time.time() + 1.0).encode())  # the start time, a second from now
+
+    ms = _floor_latencies("from flockz.distributed_bench import _mesh_member; _mesh_member()", members,
+                          lambda i, endpoint, out: [endpoint, str(i), str(members), str(period),
+                                                    str(periods), out],
+                          keys.alive_agent_keys(_MESH_SWARM), keys.clock_key(_MESH_SWARM), drive,
+                          periods * period + 120.0, "member")
+    if isinstance(ms, str):
+        return {"ok": False, "reason": ms}
+    return {"ok": True, "members": members, "periods": periods,
+            "expected": members * (members - 1) * periods, **_latency_figures(ms)}
 
 
 def _wait_token(session: Any, key: str, timeout: float) -> bool:
