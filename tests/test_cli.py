@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
+from flockz import keys, mcaplog
 from flockz.cli import build_parser, main
+from flockz.runlog import result_from_mcap
 
 
 def test_every_subcommand_explains_every_option() -> None:
@@ -30,6 +32,21 @@ def test_sim_prints_summary_and_writes_files(tmp_path: Path, capsys: pytest.Capt
     assert 0.0 <= summary["mean_p"] <= 1.0
     assert (tmp_path / "demo-seed3.png").stat().st_size > 10_000
     assert (tmp_path / "demo-seed3.npz").exists()
+
+
+def test_sim_records_the_run_as_its_distributed_recording(tmp_path: Path) -> None:
+    log = tmp_path / "logs" / "run.mcap"
+    assert main(["sim", "demo", "--agents", "4", "--duration", "20", "--set", "t_skip=5", "--seed", "2",
+                 "--out", str(tmp_path), "--record", str(log)]) == 0
+    topics = mcaplog.summarize_log(log).topics
+    # Every process's channels: the sim's (telemetry, clock, status) and each agent's.
+    expected = ((keys.telemetry_key, 41), (keys.state_key, 40), (keys.cmd_key, 40), (keys.diag_key, 40))
+    for key, count in expected:
+        assert [topics[key("batch", i)] for i in range(4)] == [count] * 4, key
+    assert topics[keys.clock_key("batch")] == 40
+    result, _ = result_from_mcap(log)
+    assert result.summary["mean_p"] == pytest.approx(json.loads(
+        (tmp_path / "demo-seed2.summary.json").read_text())["mean_p"], abs=1e-12)
 
 
 def test_sim_reports_a_bad_field_with_its_range(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

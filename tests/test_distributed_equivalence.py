@@ -4,15 +4,24 @@ N = 10 agent processes, 60 s of sim time (120 control ticks), the same scenario 
 ``flockz.simulate``: every trajectory array and the summary must be equal bit for bit, without
 and with injected latency and loss, and with a gain schedule, an intruder, a finite range and a
 slower broadcast period (which exercise the params-before-decision ordering, the intruder tracks,
-range drops and off-period ticks).
+range drops and off-period ticks); that run is also recorded, and its log must hold the messages
+the batch engine writes for it (``batch_to_mcap``).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from flockz.runlog import batch_to_mcap
 from flockz.scenario import Scenario
-from test_distributed_harness import assert_bit_identical, batch_of, fly, needs_processes, scenario
+from test_distributed_harness import (
+    assert_bit_identical,
+    assert_same_messages,
+    batch_of,
+    fly,
+    needs_processes,
+    scenario,
+)
 
 pytestmark = needs_processes
 
@@ -20,12 +29,17 @@ N = 10
 DURATION = 60.0
 
 
-def _check(tmp_path: Path, sc: Scenario, seed: int) -> dict[int, dict[str, int]]:
-    outcome = fly(tmp_path, sc, seed)
+def _check(tmp_path: Path, sc: Scenario, seed: int, record: bool = False) -> dict[int, dict[str, int]]:
+    outcome = fly(tmp_path, sc, seed, record=tmp_path / "run.mcap" if record else None)
     assert outcome.code == 0, outcome.reason
     assert outcome.result is not None
     assert outcome.sim_stats is not None and outcome.sim_stats["missed_total"] == 0
     assert_bit_identical(batch_of(outcome, seed), outcome.result)
+    if record:
+        # And the batch engine writes the messages the processes sent: commands, broadcasts, and
+        # diagnostics with every link's counters, through latency, bursty loss and range drops.
+        batch = batch_of(outcome, seed, messages=True)
+        assert assert_same_messages(tmp_path / "run.mcap", batch_to_mcap(batch, tmp_path / "batch.mcap")) > 0
     return {i: s["verdicts"] for i, s in outcome.agent_stats.items()}
 
 
@@ -53,4 +67,4 @@ def test_lockstep_with_schedule_intruder_range_and_bursty_loss_is_bit_identical(
                        {"t": 41.3, "param": "g_ali", "value": 0.3}]
     doc["intruder"] = {"enabled": True, "start": 15.0, "attack_angles": [30.0], "approaches": 0}
     sc = Scenario.from_dict(doc)
-    _check(tmp_path, sc, seed=11)
+    _check(tmp_path, sc, seed=11, record=True)

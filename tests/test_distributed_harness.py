@@ -22,6 +22,7 @@ import psutil
 import pytest
 
 import flockz
+from flockz import keys, mcaplog
 from flockz.batch import RunResult
 from flockz.launcher import Swarm, SwarmOutcome, SwarmSpec, child_env
 from flockz.scenario import Scenario
@@ -78,11 +79,11 @@ def assert_all_exited(swarm: Swarm) -> None:
         assert child.poll() is not None, f"{name} (pid {child.pid}) still running"
 
 
-def batch_of(outcome: SwarmOutcome, seed: int) -> RunResult:
+def batch_of(outcome: SwarmOutcome, seed: int, messages: bool = False) -> RunResult:
     """The batch engine's run of exactly the scenario the swarm flew (the file it read)."""
     files = [p for p in outcome.workdir.glob("*.toml")]
     assert len(files) == 1, files
-    return flockz.simulate(Scenario.load(files[0]), seed)
+    return flockz.simulate(Scenario.load(files[0]), seed, messages=messages)
 
 
 def assert_bit_identical(batch: RunResult, distributed: RunResult) -> None:
@@ -96,6 +97,45 @@ def assert_bit_identical(batch: RunResult, distributed: RunResult) -> None:
         else:
             assert np.array_equal(a, b), f"{name} differs"
     assert batch.summary == distributed.summary
+
+
+def _messages_by_topic(path: Path) -> dict[str, dict[int, dict[str, Any]]]:
+    """``{topic without the swarm: {tick: first message of that tick}}`` of a log's data."""
+    out: dict[str, dict[int, dict[str, Any]]] = {}
+    for topic, _log_ns, _pub_ns, msg in mcaplog.read_log(path):
+        key = keys.parse_key(topic)
+        if key.kind in keys.LIVELINESS_KINDS or key.kind == keys.EVENTS:
+            continue
+        # Copies (a tick published again for an agent that missed it) are kept once, as a
+        # reader of the log does.
+        out.setdefault(topic.removeprefix(f"{keys.PREFIX}/{key.swarm}/"), {}).setdefault(msg["tick"], msg)
+    return out
+
+
+def assert_same_messages(recording: Path, batch_log: Path) -> int:
+    """The recording of a lockstep run holds the messages of ``batch_to_mcap`` of its batch run.
+
+    Every topic the same, every message of every tick equal field for field, except the sim's
+    status: the sim publishes it on a wall-clock cadence, with a real-time factor, and (while
+    waiting for the agents) before the run; the ticks it was published at must carry the batch
+    run's metrics. Returns the number of messages compared.
+    """
+    rec, batch = _messages_by_topic(recording), _messages_by_topic(batch_log)
+    assert sorted(rec) == sorted(batch)
+    compared = 0
+    for topic, by_tick in rec.items():
+        if topic == "sim/status":
+            for tick, msg in by_tick.items():
+                if msg["state"] == "waiting":
+                    continue
+                assert {**msg, "rtf": 0.0} == batch[topic][tick], (topic, tick)
+                compared += 1
+            continue
+        assert sorted(by_tick) == sorted(batch[topic]), topic
+        for tick, msg in by_tick.items():
+            assert msg == batch[topic][tick], (topic, tick)
+        compared += len(by_tick)
+    return compared
 
 
 def processes_with(marker: str) -> list[psutil.Process]:

@@ -4,7 +4,8 @@ One real ``flockz up`` run (10 agent processes, the embedded router, the recorde
 the tests of this file: the run summary and figures, nothing lost between what every process
 published and what the file holds, every channel decodable by a reader that never imports flockz,
 ``flockz analyze`` on the log, and ``flockz replay`` republishing it. The batch engine writes the
-same layout (``batch_to_mcap``), which ``analyze`` reads back, resampling 1 Hz logs.
+recording of the same run (``batch_to_mcap``: the same messages on the same channels), which
+``analyze`` reads back, resampling 1 Hz logs.
 """
 
 from __future__ import annotations
@@ -27,9 +28,9 @@ import flockz
 from flockz import keys, mcaplog, transport
 from flockz.batch import RunResult
 from flockz.launcher import check_recording
+from flockz.runlog import batch_to_mcap, result_from_mcap
 from flockz.scenario import Scenario
-from flockz.simnode import batch_to_mcap, result_from_mcap
-from test_distributed_harness import cli, needs_processes
+from test_distributed_harness import assert_same_messages, cli, needs_processes
 
 pytestmark = needs_processes
 
@@ -170,40 +171,44 @@ def test_replay_republishes_every_recorded_message(up_run: UpRun) -> None:
 
 def test_replay_keeps_the_relative_timing_divided_by_the_rate(tmp_path: Path) -> None:
     sc = Scenario.builtin("demo").replace(agents=3, duration=4.0)
-    log = batch_to_mcap(flockz.simulate(sc, 1), tmp_path / "short.mcap", swarm="timing")
+    log = batch_to_mcap(flockz.simulate(sc, 1, messages=True), tmp_path / "short.mcap", swarm="timing")
     arrivals: list[float] = []
     with transport.EmbeddedRouter() as router:
         assert router.session is not None
-        sub = transport.declare_subscriber(router.session, keys.clock_key("timing"),
+        sub = transport.declare_subscriber(router.session, keys.telemetry_key("timing", 0),
                                            lambda s: arrivals.append(time.monotonic()))
         proc = cli(["replay", str(log), "--rate", "4", "--connect", router.endpoint], cwd=tmp_path)
         assert proc.returncode == 0, proc.stderr
         time.sleep(0.5)
         sub.undeclare()
     assert len(arrivals) == 9
-    # 4 s of sim time at rate 4: the clocks come about a second apart in all (no upper bound asserted).
+    # 4 s of sim time at rate 4: vehicle 0's telemetry of ticks 0 to 8 comes about a second apart
+    # in all (no upper bound asserted).
     assert arrivals[-1] - arrivals[0] >= 0.9
 
 
-def test_batch_runs_are_written_in_the_layout_of_a_recording(up_run: UpRun, tmp_path: Path) -> None:
+def test_the_batch_engine_writes_the_recording_of_the_same_run(up_run: UpRun, tmp_path: Path) -> None:
     sc = Scenario.load(up_run.out / "demo.toml")
-    doc = sc.to_dict()
+    path = batch_to_mcap(flockz.simulate(sc, 4, messages=True), tmp_path / "batch.mcap")
+    # Message for message: telemetry, clocks, broadcasts, commands and diagnostics of 60 ticks.
+    assert assert_same_messages(up_run.record, path) > AGENTS * 4 * round(DURATION / 0.5)
+    batch_log, up_log = mcaplog.summarize_log(path), mcaplog.summarize_log(up_run.record)
+    swarm = up_log.metadata["flockz.run"]["swarm"]
+    # The same channels with the same schemas; only presence events need processes.
+    assert {t.replace(f"/{swarm}/", "/batch/"): s for t, s in up_log.schemas.items()
+            if keys.parse_key(t).kind != keys.EVENTS} == batch_log.schemas
+    assert batch_log.attachments.get(mcaplog.SCENARIO_ATTACHMENT, 0) > 0
+
+
+def test_a_batch_log_with_intruder_and_schedule_reads_back_into_the_run(tmp_path: Path) -> None:
+    doc = Scenario.builtin("demo").replace(agents=6, duration=20.0).to_dict()
     doc["intruder"] = {"enabled": True, "start": 5.0, "attack_angles": [0.0], "approaches": 0}
     doc["schedule"] = [{"t": 10.0, "param": "g_ali", "value": 0.1}]
     sc = Scenario.from_dict(doc)
-    batch = flockz.simulate(sc, 4)
+    batch = flockz.simulate(sc, 4, messages=True)
     path = batch_to_mcap(batch, tmp_path / "batch.mcap")
-    batch_log = mcaplog.summarize_log(path)
-    up_log = mcaplog.summarize_log(up_run.record)
-    up_schemas = {keys.parse_key(t).kind: s for t, s in up_log.schemas.items()}
-    for topic, schema in batch_log.schemas.items():
-        kind = keys.parse_key(topic).kind
-        assert schema == f"flockz.{keys.MESSAGE_TYPE[kind]}"
-        if kind in up_schemas:
-            assert up_schemas[kind] == schema
-    assert {keys.parse_key(t).kind for t in batch_log.topics} == {
-        "telemetry", "intruder", "params", "clock", "sim_status"}
-    assert batch_log.attachments.get(mcaplog.SCENARIO_ATTACHMENT, 0) > 0
+    kinds = {keys.parse_key(t).kind for t in mcaplog.summarize_log(path).topics}
+    assert kinds == {"telemetry", "intruder", "params", "clock", "sim_status", "state", "cmd", "diag"}
     back, info = result_from_mcap(path)
     assert not info["resampled"]
     assert np.array_equal(back.pos, batch.pos) and np.array_equal(back.vel, batch.vel)
@@ -214,7 +219,7 @@ def test_batch_runs_are_written_in_the_layout_of_a_recording(up_run: UpRun, tmp_
 
 def test_analyze_resamples_a_1_hz_log_as_the_paper_did(tmp_path: Path) -> None:
     sc = Scenario.builtin("field").replace(agents=5, duration=60.0, record_every=2)
-    path = batch_to_mcap(flockz.simulate(sc, 2), tmp_path / "field.mcap")
+    path = batch_to_mcap(flockz.simulate(sc, 2, messages=True), tmp_path / "field.mcap")
     result, info = result_from_mcap(path, rate=10.0)
     assert info["resampled"] and info["raw_rate_hz"] == pytest.approx(1.0)
     assert np.allclose(np.diff(result.t), 0.1)

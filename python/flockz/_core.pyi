@@ -32,8 +32,11 @@ def check_scenario_json(scenario_json: str) -> str:
 def pair_interaction_ns(n: int, reps: int, seed: int = 1) -> float:
     """Nanoseconds per pair interaction with ``n`` agents all considering each other."""
 
-def simulate(scenario_json: str, seed: int, states: bool = True, metrics: bool = True) -> dict[str, Any]:
-    """Run one scenario; returns ``summary`` (dict) and the time series arrays."""
+def simulate(
+    scenario_json: str, seed: int, states: bool = True, metrics: bool = True, messages: bool = False
+) -> dict[str, Any]:
+    """Run one scenario; returns ``summary`` (dict) and the time series arrays (``messages``: also
+    what the distributed run's processes would publish)."""
 
 def sweep(
     scenario_jsons: list[str],

@@ -65,6 +65,7 @@ import numpy as np
 import zenoh
 
 from flockz import _core, keys, transport, wire
+from flockz.messages import command_message, state_message
 from flockz.simnode import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -513,11 +514,7 @@ class AgentNode:
         if seq is None:
             self._sent_state = None
             return None
-        values = row.tolist()
-        self._sent_state = wire.encode_own({
-            "v": wire.VERSION, "id": self.id, "seq": seq, "tick": tick, "t": t,
-            "pos": values[:3], "vel": values[3:6], "phi_r": values[6],
-        })
+        self._sent_state = wire.encode_own(state_message(self.id, seq, tick, t, row.tolist()))
         return self._sent_state
 
     def _offer(self, peer: _Peer) -> None:
@@ -587,16 +584,8 @@ class AgentNode:
         active = [intruders[j]["pos"] for j in sorted(intruders) if intruders[j]["active"]]
         intr = np.array(active, dtype=float).reshape(len(active), 3)
         omega, v_cmd, vz_cmd = self.brain.decide(k, t if model_t is None else model_t, row, intr)
-        # The set-point the command steers to within one control period (for autopilots that take
-        # positions rather than rates).
-        heading = float(row[6]) + omega * self.dt_c
-        setpoint = [float(row[0]) + v_cmd * self.dt_c * math.cos(heading),
-                    float(row[1]) + v_cmd * self.dt_c * math.sin(heading),
-                    float(row[2]) + vz_cmd * self.dt_c]
-        self._sent_cmd = wire.encode_own({
-            "v": wire.VERSION, "id": self.id, "tick": k, "t": t, "omega": omega, "v_cmd": v_cmd,
-            "vz_cmd": vz_cmd, "setpoint": setpoint, "time_to_target": self.dt_c,
-        })
+        self._sent_cmd = wire.encode_own(command_message(self.id, k, t, row.tolist(), omega, v_cmd, vz_cmd,
+                                                         self.dt_c))
         self._answers += 1
         # The diagnostics (about 2 kB at N = 50, every tick) are written by the Rust side.
         return self._sent_cmd, None if k % self.diag_every else self.brain.diagnostics(k, t)

@@ -34,6 +34,14 @@ SERIES: dict[str, str] = {
     "intruder_approach": "(T,) index of the approach in flight, -1 when none",
     "g_ali": "(T,) alignment gain in force",
     "g_att": "(T,) attraction gain in force",
+    # With simulate(..., messages=True): what the processes of the distributed run would publish
+    # (see flockz.runlog.batch_to_mcap); the last row, which nobody answers, has no answers.
+    "telemetry": "(T, N, 7) telemetry [x, y, z, vx, vy, vz, phi_r] the agents read (GPS positions)",
+    "intruder_tracks": "(T, K, 7) intruder tracks [x, y, z, vx, vy, vz, active] as the sim publishes them",
+    "commands": "(T, N, 3) commands [omega, v_cmd, vz_cmd], NaN on the last row",
+    "broadcast_seq": "(T,) sequence number of the tick's state broadcasts, -1 when none",
+    "influences": "(T, N, k) influence of each chosen neighbour, NaN = none",
+    "links": "(T, N, N, 3) [delivered, dropped, late] of the link from j into i, -1 = no link",
 }
 
 
@@ -84,10 +92,15 @@ def _result(scenario: Scenario, seed: int, raw: Mapping[str, Any]) -> RunResult:
 
 
 def simulate(scenario: Scenario | str, seed: int = 0, *, states: bool = True,
-             metrics: bool = True) -> RunResult:
-    """Run one scenario (a :class:`Scenario` or the name of a bundled one) with one seed."""
+             metrics: bool = True, messages: bool = False) -> RunResult:
+    """Run one scenario (a :class:`Scenario` or the name of a bundled one) with one seed.
+
+    ``messages`` also keeps what the processes of the distributed run would publish (the
+    telemetry, intruder tracks, commands, broadcasts, influences and link counters of
+    :data:`SERIES`), for :func:`flockz.runlog.batch_to_mcap`; the trajectories are the same.
+    """
     sc = Scenario.builtin(scenario) if isinstance(scenario, str) else scenario
-    raw = _core.simulate(sc.to_json(), int(seed), states=states, metrics=metrics)
+    raw = _core.simulate(sc.to_json(), int(seed), states=states, metrics=metrics, messages=messages)
     return _result(sc, int(seed), raw)
 
 

@@ -122,7 +122,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     except (ScenarioError, FileNotFoundError) as e:
         print(f"flockz sim: {e}", file=sys.stderr)
         return 2
-    result = simulate(sc, args.seed)
+    result = simulate(sc, args.seed, messages=args.record is not None)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"{sc.name}-seed{args.seed}"
@@ -134,6 +134,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
           f"g_att = {p['g_att']:g}, preset {sc.preset}, seed {args.seed}")
     print(format_summary(result.summary))
     print(f"wrote {npz}, {png}")
+    if args.record is not None:
+        from flockz.runlog import batch_to_mcap
+
+        Path(args.record).parent.mkdir(parents=True, exist_ok=True)
+        print(f"wrote {batch_to_mcap(result, args.record)} (the recording of the lockstep run)")
     return 0
 
 
@@ -201,6 +206,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                        "summary (.json).")
     add_scenario_options(p, seed=True)
     p.add_argument("--out", default="out/sim", help="output directory (default out/sim)")
+    p.add_argument("--record", metavar="OUT.mcap",
+                   help="also write the run as the MCAP recording of its lockstep distributed run: "
+                        "the channels and messages of `flockz up --record` (for analyze, replay)")
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("sweep", help="a grid over g_ali x g_att x seeds",

@@ -128,7 +128,7 @@ def _analyze(args: argparse.Namespace) -> int:
     from flockz import mcaplog
     from flockz.commands import format_summary
     from flockz.figures import plot_run
-    from flockz.simnode import result_from_mcap
+    from flockz.runlog import result_from_mcap
 
     resample = {"auto": None, "yes": True, "no": False}[args.resample]
     try:

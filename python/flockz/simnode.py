@@ -49,8 +49,9 @@ from typing import Any, Final, Literal
 import numpy as np
 import zenoh
 
-from flockz import _core, keys, mcaplog, transport, wire
+from flockz import _core, keys, transport, wire
 from flockz.batch import RunResult
+from flockz.messages import clock_message, intruder_message, params_message, status_message, telemetry_message
 from flockz.scenario import Scenario
 
 ClockMode = Literal["lockstep", "realtime"]
@@ -262,57 +263,7 @@ def log_line(role: str, text: str) -> None:
     print(f"flockz.{role}: {text}", file=sys.stderr, flush=True)
 
 
-# --- the sim's messages (also written by batch_to_mcap) ---------------------------------------
-
-
-def telemetry_message(ident: int, tick: int, t: float, row: Sequence[float]) -> dict[str, Any]:
-    """The ``Telemetry`` of vehicle ``ident``: ``row`` is ``[x, y, z, vx, vy, vz, phi_r]``."""
-    return {
-        "v": wire.VERSION,
-        "id": ident,
-        "tick": tick,
-        "t": t,
-        "pos": [row[0], row[1], row[2]],
-        "vel": [row[3], row[4], row[5]],
-        "phi_r": row[6],
-    }
-
-
-def intruder_message(k: int, tick: int, t: float, row: Sequence[float]) -> dict[str, Any]:
-    """The ``Intruder`` track ``k``: ``row`` is ``[x, y, z, vx, vy, vz, active]``."""
-    return {
-        "v": wire.VERSION,
-        "k": k,
-        "tick": tick,
-        "t": t,
-        "pos": [row[0], row[1], row[2]],
-        "vel": [row[3], row[4], row[5]],
-        "active": bool(row[6]),
-    }
-
-
-def status_message(
-    tick: int,
-    t: float,
-    alive: Sequence[int],
-    lost: Sequence[int],
-    metrics: Sequence[float],
-    rtf: float,
-    state: str,
-) -> dict[str, Any]:
-    """A ``SimStatus``; ``metrics`` is ``(P, D, dmin, ...)``."""
-    return {
-        "v": wire.VERSION,
-        "tick": tick,
-        "t": t,
-        "alive": sorted(alive),
-        "lost": sorted(lost),
-        "P": float(metrics[0]),
-        "D": float(metrics[1]),
-        "dmin": float(metrics[2]) if math.isfinite(metrics[2]) else 0.0,
-        "rtf": float(rtf) if math.isfinite(rtf) else 0.0,
-        "state": state,
-    }
+# --- the schedule ----------------------------------------------------------------------------
 
 
 def schedule_ticks(scenario: Scenario) -> dict[int, dict[str, float]]:
@@ -703,25 +654,14 @@ class SimNode:
                            for j, row in enumerate(rows.tolist())]
         else:
             out["intr"] = []
-        out["params"] = (wire.encode("Params", {"tick": k, "t": t, "values": dict(changes)})
-                         if changes else None)
+        out["params"] = wire.encode("Params", params_message(k, t, changes)) if changes else None
         return out
 
     def _clock_bytes(self, k: int, t: float) -> bytes:
         with self._cond:
             alive = sorted(self._members)
-        return wire.encode_own(
-            {
-                "v": wire.VERSION,
-                "tick": k,
-                "t": t,
-                "mode": self.clock,
-                "dt_c": self.dt_c,
-                "alive": alive,
-                "params": dict(self._scheduled),
-                "intruders": self.k_intruders,
-            },
-        )
+        return wire.encode_own(clock_message(k, t, self.clock, self.dt_c, alive, self._scheduled,
+                                             self.k_intruders))
 
     def _publish_tick(self, k: int, t: float, msgs: Mapping[str, Any], clock: bytes,
                       only: set[int] | None = None) -> None:
@@ -922,169 +862,6 @@ def _tick_profile(start: float, walls: Sequence[float]) -> dict[str, float]:
 
 
 # --- batch runs in the same log layout ---------------------------------------------------------
-
-
-def batch_to_mcap(result: RunResult, path: str | Path, *, swarm: str = "batch",
-                  start_ns: int | None = None) -> Path:
-    """Write a batch :class:`~flockz.batch.RunResult` as a flockz MCAP log.
-
-    The layout of a distributed run's recording: one ``Telemetry`` per vehicle per recorded tick
-    (true positions: the batch engine keeps no GPS readings), the intruder's track, the schedule's
-    ``Params`` at the ticks the engine applied them, the ``Clock`` and a ``SimStatus`` (P, D,
-    d_min) per recorded tick, the ``flockz.run`` metadata and the scenario as an attachment. Log
-    and publish times are ``start_ns`` (default: now) plus the sim time, so a replay keeps the
-    run's timing. Commands, broadcasts and diagnostics are not kept by the batch engine and are
-    not written. Needs the run's states and metrics (``simulate(..., states=True, metrics=True)``).
-    """
-    series = result.series
-    for name in ("t", "pos", "vel", "phi_r", "P", "D", "dmin"):
-        if name not in series:
-            raise ValueError(f"batch_to_mcap needs the series {name!r}: simulate with states and metrics")
-    sc = result.scenario
-    dt_c = float(sc.params["dt_c"])
-    t = series["t"]
-    pos, vel, phi = series["pos"], series["vel"], series["phi_r"]
-    n = pos.shape[1]
-    k_intr = 1 if sc.intruder is not None else 0
-    ipos = series.get("intruder_pos")
-    base = time.time_ns() if start_ns is None else int(start_ns)
-    changes = schedule_ticks(sc)
-    scheduled: dict[str, float] = {}
-    metadata = mcaplog.run_metadata(swarm, sc.name, result.seed, {"source": "batch", "clock": "batch"})
-    with mcaplog.McapLogger(path, metadata, {mcaplog.SCENARIO_ATTACHMENT: sc.to_toml().encode()}) as log:
-        prev_tick = -1
-        for row, now in enumerate(t.tolist()):
-            tick = int(round(now / dt_c))
-            stamp = base + int(round(now * 1e9))
-            for k in range(prev_tick + 1, tick + 1):
-                if k in changes:
-                    scheduled.update(changes[k])
-                    log.log(keys.params_key(swarm), {"v": wire.VERSION, "tick": k, "t": k * dt_c,
-                                                     "values": changes[k]}, stamp, stamp, "Params")
-            prev_tick = tick
-            for i in range(n):
-                tel = telemetry_message(i, tick, now, [*pos[row, i].tolist(), *vel[row, i].tolist(),
-                                                      float(phi[row, i])])
-                log.log(keys.telemetry_key(swarm, i), tel, stamp, stamp, "Telemetry")
-            if k_intr and ipos is not None:
-                here = ipos[row]
-                active = bool(np.isfinite(here).all())
-                ivel = [0.0, 0.0, 0.0]
-                if active and row > 0 and np.isfinite(ipos[row - 1]).all() and now > t[row - 1]:
-                    ivel = ((here - ipos[row - 1]) / (now - t[row - 1])).tolist()
-                irow = [*(here.tolist() if active else [0.0, 0.0, 0.0]), *ivel, 1.0 if active else 0.0]
-                log.log(keys.intruder_key(swarm, 0), intruder_message(0, tick, now, irow), stamp, stamp,
-                        "Intruder")
-            clock = {"v": wire.VERSION, "tick": tick, "t": now, "mode": "lockstep", "dt_c": dt_c,
-                     "alive": list(range(n)), "params": dict(scheduled), "intruders": k_intr}
-            log.log(keys.clock_key(swarm), clock, stamp, stamp, "Clock")
-            metrics = (float(series["P"][row]), float(series["D"][row]), float(series["dmin"][row]))
-            last = row == len(t) - 1
-            log.log(keys.sim_status_key(swarm),
-                    status_message(tick, now, range(n), [], metrics, 0.0, "done" if last else "running"),
-                    stamp, stamp, "SimStatus")
-    return Path(path)
-
-
-def result_from_mcap(path: str | Path, *, resample: bool | None = None, rate: float = 10.0
-                     ) -> tuple[RunResult, dict[str, Any]]:
-    """A :class:`~flockz.batch.RunResult` rebuilt from a flockz MCAP log, metrics computed anew.
-
-    Reads the vehicles' telemetry (the first copy of each (vehicle, tick)), the intruder's track,
-    the schedule (clocks and params) and the scenario attachment; computes P, D, d_min, milling and
-    the summary with :mod:`flockz.metrics` from the logged positions and velocities (GPS readings in
-    a distributed recording). ``resample`` (None: when telemetry comes at 1 Hz or slower, as in the
-    field) resamples the tracks at ``rate`` Hz with :func:`flockz.analysis.resample_log` (Akima +
-    Savitzky-Golay, the paper's preprocessing) before the metrics. Returns the result and facts
-    about the log (rate, span, whether it was resampled).
-    """
-    from flockz import metrics
-
-    summary_log = mcaplog.summarize_log(path)
-    meta = summary_log.metadata.get(mcaplog.RUN_METADATA, {})
-    scenario_bytes = mcaplog.read_attachment(path, mcaplog.SCENARIO_ATTACHMENT)
-    tel: dict[int, dict[int, tuple[float, list[float], list[float], float]]] = {}
-    intr: dict[int, list[float]] = {}
-    gains: dict[int, dict[str, float]] = {}
-    for topic, _log_ns, _pub_ns, msg in mcaplog.read_log(path, strict=False):
-        try:
-            kind = keys.parse_key(topic).kind
-        except keys.KeyExprError:
-            continue
-        if not isinstance(msg, dict):
-            continue
-        try:
-            if kind == keys.TELEMETRY:
-                m = wire.validate("Telemetry", msg)
-                tel.setdefault(m["tick"], {}).setdefault(m["id"], (m["t"], m["pos"], m["vel"], m["phi_r"]))
-            elif kind == keys.INTRUDER:
-                m = wire.validate("Intruder", msg)
-                if m["active"]:
-                    intr.setdefault(m["tick"], m["pos"])
-            elif kind == keys.PARAMS:
-                m = wire.validate("Params", msg)
-                gains.setdefault(m["tick"], {}).update(m["values"])
-        except wire.WireError:
-            continue
-    if not tel:
-        raise ValueError(f"{path}: no telemetry in the log")
-    n = max(max(row) for row in tel.values()) + 1
-    ticks = sorted(k for k, row in tel.items() if len(row) == n)
-    if len(ticks) < 2:
-        raise ValueError(f"{path}: fewer than two ticks with the telemetry of every vehicle")
-    if scenario_bytes is not None:
-        scenario = Scenario.from_toml(scenario_bytes, source=f"{path}:{mcaplog.SCENARIO_ATTACHMENT}")
-    else:
-        scenario = Scenario.preset("paper-sim", agents=n)
-    if scenario.agents != n:
-        scenario = scenario.replace(agents=n)
-    t = np.array([tel[k][0][0] for k in ticks])
-    pos = np.array([[tel[k][i][1] for i in range(n)] for k in ticks])
-    vel = np.array([[tel[k][i][2] for i in range(n)] for k in ticks])
-    phi = np.array([[tel[k][i][3] for i in range(n)] for k in ticks])
-    raw_dt = float(np.median(np.diff(t)))
-    do_resample = raw_dt >= 1.0 - 1e-9 if resample is None else resample
-    ipos = np.array([intr.get(k, [math.nan] * 3) for k in ticks], dtype=float).reshape(len(ticks), 3)
-    if do_resample:
-        from flockz.analysis import resample_log
-
-        res = resample_log(t, pos, rate)
-        grid = res.t
-        pos, vel = res.pos, res.vel
-        # The course reference and intruder are not smoothed: the nearest logged tick stands in.
-        nearest = np.clip(np.searchsorted(t, grid), 0, len(t) - 1)
-        phi, ipos = phi[nearest], ipos[nearest]
-        t = grid
-    gali, gatt = float(scenario.params["g_ali"]), float(scenario.params["g_att"])
-    first = {k: v for k, v in gains.items()}
-    g_ali, g_att = [], []
-    tick_of = [round(x / float(scenario.params["dt_c"])) for x in t]
-    changes = sorted(first.items())
-    j = 0
-    for k in tick_of:
-        while j < len(changes) and changes[j][0] <= k:
-            gali = changes[j][1].get("g_ali", gali)
-            gatt = changes[j][1].get("g_att", gatt)
-            j += 1
-        g_ali.append(gali)
-        g_att.append(gatt)
-    p_series = metrics.polarization(vel)
-    series = {
-        "t": t, "pos": pos, "vel": vel, "phi_r": phi,
-        "P": p_series, "D": metrics.dispersion(pos), "dmin": metrics.min_distance(pos),
-        "milling": metrics.milling(pos, vel), "intruder_pos": ipos,
-        "intruder_approach": np.where(np.isfinite(ipos).all(axis=1), 0, -1).astype(np.int64),
-        "g_ali": np.array(g_ali), "g_att": np.array(g_att),
-    }
-    summary: dict[str, Any] = metrics.summarize(t - t[0], pos, vel, t_skip=float(scenario.params["t_skip"]),
-                                                d_col=float(scenario.params["d_col"]))
-    summary.update(duration=float(t[-1] - t[0]), final_g_ali=gali, final_g_att=gatt)
-    seed_text = meta.get("seed", "")
-    seed = int(seed_text) if seed_text.isdigit() else 0
-    info = {"raw_rate_hz": 1.0 / raw_dt if raw_dt > 0 else math.nan, "span_s": float(t[-1] - t[0]),
-            "resampled": bool(do_resample), "ticks": len(ticks), "agents": n,
-            "swarm": meta.get("swarm", ""), "truncated": summary_log.truncated}
-    return RunResult(scenario=scenario, seed=seed, summary=summary, series=series), info
 
 
 # --- command line -------------------------------------------------------------------------------

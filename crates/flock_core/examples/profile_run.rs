@@ -39,7 +39,7 @@ fn main() {
     let opts = RunOptions {
         states: false,
         metrics: false,
-        full_links: false,
+        ..RunOptions::default()
     };
     let run = simulate(&sc, 1, opts).expect("valid scenario");
     let dt = start.elapsed().as_secs_f64();

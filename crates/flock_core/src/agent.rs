@@ -12,6 +12,7 @@ use crate::geometry::Kinematics;
 use crate::link::{Fate, LinkCounters, Receiver, StateMsg};
 use crate::neighbors::{Chosen, TopK};
 use crate::params::Params;
+use crate::wire::{encode_diagnostics, NonFinite};
 use crate::world::Telemetry;
 
 #[derive(Clone, Debug)]
@@ -75,6 +76,14 @@ impl AgentBrain {
 
     pub fn link_counters(&self) -> Vec<(u32, LinkCounters)> {
         self.receiver.counters()
+    }
+
+    /// This agent's diagnostics (`Diag`) of tick `tick` as JSON (see `wire.rs`): the neighbours
+    /// chosen at its last decision, their influences and every link's counters.
+    pub fn diagnostics(&self, tick: u64, t: f64) -> Result<String, NonFinite> {
+        let (ids, influences): (Vec<u32>, Vec<f64>) =
+            self.chosen().iter().map(|c| (c.id, c.influence())).unzip();
+        encode_diagnostics(self.id, tick, t, &ids, &influences, &self.link_counters())
     }
 
     pub fn known_ids(&self) -> Vec<u32> {

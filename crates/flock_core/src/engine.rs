@@ -30,6 +30,11 @@ pub struct RunOptions {
     /// Run every message through the link model even when it is perfect (see
     /// [`crate::link::is_perfect`]); only tests that check the shortcut need this.
     pub full_links: bool,
+    /// Keep, for recorded rows, what the processes of a distributed run would publish: the
+    /// telemetry the agents read, the intruder tracks, the commands, the broadcasts' sequence
+    /// numbers, the influences and every link's counters (see [`Recording`]). Implies
+    /// `full_links`: an agent process runs every message through its link model, and counts it.
+    pub messages: bool,
 }
 
 impl Default for RunOptions {
@@ -38,6 +43,7 @@ impl Default for RunOptions {
             states: true,
             metrics: true,
             full_links: false,
+            messages: false,
         }
     }
 }
@@ -88,6 +94,26 @@ pub struct Recording {
     pub intruder_approach: Vec<i64>,
     pub g_ali: Vec<f64>,
     pub g_att: Vec<f64>,
+    /// The messages of recorded rows, with [`RunOptions::messages`] only; row r is tick
+    /// `r * record_every`, and the last row, which no agent answers, has no command, broadcast or
+    /// diagnostics. Intruder tracks per row (0 or 1, the scenario's plan).
+    pub intruders: usize,
+    /// (rows, N, 7) each vehicle's telemetry `[x, y, z, vx, vy, vz, phi_r]`, GPS position
+    /// included: what the sim publishes and the agent decides on.
+    pub telemetry: Vec<f64>,
+    /// (rows, K, 7) intruder tracks `[x, y, z, vx, vy, vz, active]`, as the sim publishes them.
+    pub intruder_tracks: Vec<f64>,
+    /// (rows, N, 3) commands `[omega, v_cmd, vz_cmd]`; NaN on the last row.
+    pub commands: Vec<f64>,
+    /// (rows,) sequence number of the row's state broadcasts (every agent's is the same), -1 on
+    /// ticks without a broadcast and on the last row.
+    pub broadcast_seq: Vec<i64>,
+    /// (rows, N, k) influence `I_ij` of each chosen neighbour, NaN where fewer than k were chosen.
+    pub influences: Vec<f64>,
+    /// (rows, N, N, 3) counters `[delivered, dropped, late]` of the link from j into i after i's
+    /// decision, -1 where i keeps no link from j (never heard, or forgotten and retired): the
+    /// `links` of agent i's `Diag`.
+    pub links: Vec<i64>,
 }
 
 /// A finished run.
@@ -100,6 +126,11 @@ pub struct Run {
 /// Offers broadcasts to receivers: all-to-all, or through a grid when the range is finite.
 struct Broadcaster {
     cells: Vec<((i64, i64), usize)>,
+    /// Offer every broadcast to every receiver even with a finite range. The grid skips receivers
+    /// out of range, which the link model would drop without a draw, so trajectories are the
+    /// same; but an agent process hears every broadcast and counts each of those drops on a link
+    /// it keeps, and the diagnostics' counters must count them too.
+    everyone: bool,
 }
 
 impl Broadcaster {
@@ -112,7 +143,7 @@ impl Broadcaster {
         world: &World,
     ) {
         let p = &world.params;
-        match p.r_comm {
+        match p.r_comm.filter(|_| !self.everyone) {
             None => {
                 for (brain, own) in brains.iter_mut().zip(tel) {
                     for m in msgs {
@@ -141,6 +172,33 @@ impl Broadcaster {
     }
 }
 
+/// What the agents of a distributed run publish after deciding a tick: commands, the tick's
+/// broadcast sequence number, influences and link counters (see [`Recording`]).
+fn log_answers(rec: &mut Recording, brains: &[AgentBrain], cmds: &[Decision], msgs: &[StateMsg]) {
+    let (n, k) = (brains.len(), rec.k);
+    for c in cmds {
+        rec.commands
+            .extend_from_slice(&[c.omega, c.v_cmd, c.vz_cmd]);
+    }
+    rec.broadcast_seq
+        .push(msgs.first().map_or(-1, |m| m.seq as i64));
+    for brain in brains {
+        let chosen = brain.chosen();
+        rec.influences
+            .extend((0..k).map(|c| chosen.get(c).map_or(f64::NAN, |x| x.influence())));
+        let start = rec.links.len();
+        rec.links.extend(std::iter::repeat_n(-1, n * 3));
+        for (peer, c) in brain.link_counters() {
+            let at = start + peer as usize * 3;
+            rec.links[at..at + 3].copy_from_slice(&[
+                c.delivered as i64,
+                c.dropped as i64,
+                c.late as i64,
+            ]);
+        }
+    }
+}
+
 /// Run one scenario with one seed.
 pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run, ParamError> {
     let mut world = World::new(scenario, seed)?;
@@ -153,7 +211,10 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
         k,
         ..Recording::default()
     };
-    let mut broadcaster = Broadcaster { cells: Vec::new() };
+    let mut broadcaster = Broadcaster {
+        cells: Vec::new(),
+        everyone: opts.messages,
+    };
     let mut tel: Vec<Telemetry> = Vec::with_capacity(n);
     let mut msgs: Vec<StateMsg> = Vec::with_capacity(n);
     let mut known: Vec<Kinematics> = Vec::with_capacity(n);
@@ -161,6 +222,8 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
     let mut tops: Vec<TopK> = vec![TopK::new(k); n];
     let mut cmds: Vec<Decision> = vec![Decision::default(); n];
     let mut series_p: Vec<f64> = Vec::new();
+    let log = opts.messages;
+    rec.intruders = world.intruder_tracks().len();
     let (mut sum_d, mut sum_dmin, mut min_dmin, mut sum_mill, mut collisions) =
         (0.0, 0.0, f64::INFINITY, 0.0, 0usize);
 
@@ -214,16 +277,27 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
                     rec.phi_r.push(v.phi_r);
                 }
             }
+            if log {
+                rec.telemetry.extend(tel.iter().flat_map(|t| t.row()));
+                rec.intruder_tracks
+                    .extend(world.intruder_tracks().iter().flat_map(|x| x.row));
+            }
         }
         if tick == ticks {
             if recorded && opts.states {
                 rec.neighbours.extend(std::iter::repeat_n(-1, n * k));
             }
+            if recorded && log {
+                rec.commands.extend(std::iter::repeat_n(f64::NAN, n * 3));
+                rec.broadcast_seq.push(-1);
+                rec.influences.extend(std::iter::repeat_n(f64::NAN, n * k));
+                rec.links.extend(std::iter::repeat_n(-1, n * n * 3));
+            }
             break;
         }
 
         let intruders = world.intruder_positions();
-        let perfect = !opts.full_links && link::is_perfect(&world.params);
+        let perfect = !opts.full_links && !log && link::is_perfect(&world.params);
         if perfect {
             known.clear();
             known.extend(
@@ -268,6 +342,9 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
                 rec.neighbours
                     .extend((0..k).map(|c| chosen.get(c).map_or(-1, |x| x.id as i64)));
             }
+        }
+        if recorded && log {
+            log_answers(&mut rec, &brains, &cmds, &msgs);
         }
         world.step(&cmds);
     }
@@ -383,6 +460,25 @@ mod tests {
     }
 
     #[test]
+    fn finite_range_grid_gives_the_same_trajectories_as_offering_to_everyone() {
+        // A range that cuts the swarm: the messages run offers every broadcast to every agent.
+        let p = Params {
+            r_comm: Some(6.0),
+            l0: 0.2,
+            ..Params::default()
+        };
+        let sc = short(12, 60.0, p);
+        let grid = simulate(&sc, 8, RunOptions::default()).unwrap();
+        let everyone = simulate(&sc, 8, with_messages()).unwrap();
+        assert_eq!(grid.recording.pos, everyone.recording.pos);
+        assert_eq!(grid.recording.neighbours, everyone.recording.neighbours);
+        // The range really cut links: some out-of-range broadcasts were counted dropped.
+        let r = &everyone.recording;
+        let dropped: i64 = r.links.chunks(3).filter(|c| c[1] > 0).map(|c| c[1]).sum();
+        assert!(dropped > 0);
+    }
+
+    #[test]
     fn finite_range_grid_gives_the_same_trajectories_as_all_to_all() {
         // A range larger than the swarm: the grid path and the plain path must agree exactly.
         let mut p = Params {
@@ -415,6 +511,136 @@ mod tests {
         )
         .unwrap();
         assert_eq!(format!("{fast:?}"), format!("{full:?}"));
+    }
+
+    fn with_messages() -> RunOptions {
+        RunOptions {
+            messages: true,
+            ..RunOptions::default()
+        }
+    }
+
+    #[test]
+    fn keeping_the_messages_changes_no_trajectory() {
+        let p = Params {
+            loss_model: LossModel::Bernoulli,
+            p_loss: 0.2,
+            l0: 0.3,
+            sigma_gps: 0.1,
+            ..Params::default()
+        };
+        for sc in [short(7, 30.0, Params::default()), short(7, 30.0, p)] {
+            let plain = simulate(&sc, 3, RunOptions::default()).unwrap();
+            let logged = simulate(&sc, 3, with_messages()).unwrap();
+            assert_eq!(
+                format!("{:?}", plain.summary),
+                format!("{:?}", logged.summary)
+            );
+            let r = &logged.recording;
+            let trajectory = |x: &Recording| format!("{:?}", (&x.pos, &x.vel, &x.neighbours, &x.p));
+            assert_eq!(trajectory(&plain.recording), trajectory(r));
+            assert!(plain.recording.telemetry.is_empty() && plain.recording.links.is_empty());
+        }
+    }
+
+    #[test]
+    fn messages_of_a_perfect_link_count_every_broadcast_delivered() {
+        let (n, duration) = (5, 10.0);
+        let sc = short(n, duration, Params::default());
+        let r = simulate(&sc, 2, with_messages()).unwrap().recording;
+        let rows = r.t.len();
+        assert_eq!(rows, 21);
+        assert_eq!(
+            (r.telemetry.len(), r.commands.len(), r.influences.len()),
+            (rows * n * 7, rows * n * 3, rows * n * 2)
+        );
+        assert_eq!((r.intruders, r.intruder_tracks.len()), (0, 0));
+        // No GPS noise: the telemetry is the true state.
+        for row in 0..rows {
+            for i in 0..n {
+                let tel = &r.telemetry[(row * n + i) * 7..][..7];
+                assert_eq!(&tel[..3], &r.pos[(row * n + i) * 3..][..3]);
+                assert_eq!(tel[6], r.phi_r[row * n + i]);
+            }
+        }
+        for row in 0..rows - 1 {
+            // T_share = dt_c: a broadcast every tick, numbered by its tick.
+            assert_eq!(r.broadcast_seq[row], row as i64);
+            for i in 0..n {
+                for j in 0..n {
+                    let c = &r.links[((row * n + i) * n + j) * 3..][..3];
+                    let expected = if i == j {
+                        [-1, -1, -1]
+                    } else {
+                        [row as i64 + 1, 0, 0]
+                    };
+                    assert_eq!(c, expected, "row {row}, link {j} -> {i}");
+                }
+                let inf = &r.influences[(row * n + i) * 2..][..2];
+                assert!(inf[0] >= inf[1] && inf[1] > 0.0, "{inf:?}");
+                assert!(r.commands[(row * n + i) * 3..][..3]
+                    .iter()
+                    .all(|x| x.is_finite()));
+            }
+        }
+        // The last row is nobody's decision.
+        assert_eq!(r.broadcast_seq[rows - 1], -1);
+        assert!(r.commands[(rows - 1) * n * 3..].iter().all(|x| x.is_nan()));
+        assert!(r.links[(rows - 1) * n * n * 3..].iter().all(|&x| x == -1));
+    }
+
+    #[test]
+    fn messages_keep_lost_links_and_intruder_tracks() {
+        let mut sc = short(
+            6,
+            20.0,
+            Params {
+                loss_model: LossModel::Bernoulli,
+                p_loss: 0.5,
+                t_share: 1.0,
+                ..Params::default()
+            },
+        );
+        sc.intruder = Some(crate::scenario::IntruderPlan {
+            start: 5.0,
+            attack_angles: vec![0.0],
+            approaches: 0,
+        });
+        let r = simulate(&sc, 9, with_messages()).unwrap().recording;
+        let (rows, n) = (r.t.len(), 6);
+        assert_eq!((r.intruders, r.intruder_tracks.len()), (1, rows * 7));
+        // The track is inactive (position zero) up to its start at tick 10, in flight from the
+        // physics step that starts there on.
+        let active: Vec<f64> = (0..rows)
+            .map(|row| r.intruder_tracks[row * 7 + 6])
+            .collect();
+        assert_eq!(active[..11], [0.0; 11]);
+        assert_eq!(active[11], 1.0);
+        assert_eq!(r.intruder_tracks[..3], [0.0; 3]);
+        assert!(r.intruder_tracks[11 * 7..][..3].iter().any(|&x| x != 0.0));
+        // A broadcast every other tick, 20 by the last decision, half of them lost. A link whose
+        // peer was forgotten is retired and starts counting afresh when heard again, so a link
+        // counts at most the 20; none is late without latency.
+        assert_eq!(&r.broadcast_seq[..5], &[0, -1, 1, -1, 2]);
+        let last = rows - 2;
+        let (mut delivered, mut dropped, mut whole) = (0, 0, 0);
+        for i in 0..n {
+            for j in (0..n).filter(|&j| j != i) {
+                let c = &r.links[((last * n + i) * n + j) * 3..][..3];
+                if c == [-1, -1, -1] {
+                    continue; // forgotten, nothing in flight: retired
+                }
+                assert!(
+                    c.iter().all(|&x| x >= 0) && c[0] + c[1] <= 20 && c[2] == 0,
+                    "{c:?}"
+                );
+                whole += (c[0] + c[1] == 20) as usize;
+                delivered += c[0];
+                dropped += c[1];
+            }
+        }
+        assert!(whole > 10, "most links never retired: {whole}");
+        assert!(delivered > 150 && dropped > 150, "{delivered} / {dropped}");
     }
 
     #[test]

@@ -292,24 +292,38 @@ fn run_dict<'py>(py: Python<'py>, run: Run, opts: RunOptions) -> PyResult<Bound<
         out.set_item("g_ali", array(py, r.g_ali, [rows])?)?;
         out.set_item("g_att", array(py, r.g_att, [rows])?)?;
     }
+    if opts.messages {
+        out.set_item("telemetry", array(py, r.telemetry, [rows, n, 7])?)?;
+        out.set_item(
+            "intruder_tracks",
+            array(py, r.intruder_tracks, [rows, r.intruders, 7])?,
+        )?;
+        out.set_item("commands", array(py, r.commands, [rows, n, 3])?)?;
+        out.set_item("broadcast_seq", array_i64(py, r.broadcast_seq, [rows])?)?;
+        out.set_item("influences", array(py, r.influences, [rows, n, k])?)?;
+        out.set_item("links", array_i64(py, r.links, [rows, n, n, 3])?)?;
+    }
     Ok(out)
 }
 
-/// Run one scenario (JSON) with one seed, the GIL released.
+/// Run one scenario (JSON) with one seed, the GIL released; `messages` keeps what a distributed
+/// run's processes would publish (`RunOptions::messages`).
 #[pyfunction]
-#[pyo3(signature = (scenario_json, seed, states=true, metrics=true))]
+#[pyo3(signature = (scenario_json, seed, states=true, metrics=true, messages=false))]
 fn simulate<'py>(
     py: Python<'py>,
     scenario_json: &str,
     seed: u64,
     states: bool,
     metrics: bool,
+    messages: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let sc = Scenario::from_json(scenario_json).map_err(value_error)?;
     let opts = RunOptions {
         states,
         metrics,
         full_links: false,
+        messages,
     };
     let run = py
         .allow_threads(|| run_one(&sc, seed, opts))
@@ -348,6 +362,7 @@ fn sweep<'py>(
         states,
         metrics,
         full_links: false,
+        messages: false,
     };
     let progress: Option<Py<PyAny>> = progress.map(|b| b.unbind());
     let done = AtomicUsize::new(0);
@@ -392,12 +407,6 @@ fn sweep<'py>(
         out.append(run_dict(py, r.map_err(value_error)?, opts)?)?;
     }
     Ok(out)
-}
-
-fn telemetry_row(t: &Telemetry) -> [f64; 7] {
-    [
-        t.pos.x, t.pos.y, t.pos.z, t.vel.x, t.vel.y, t.vel.z, t.phi_r,
-    ]
 }
 
 fn telemetry_from(id: u32, tick: u64, t: f64, row: &[f64]) -> PyResult<Telemetry> {
@@ -463,25 +472,16 @@ impl Sim {
     /// Telemetry of every vehicle at this tick, (N, 7) = [x, y, z, vx, vy, vz, phi_r].
     fn telemetry<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let n = self.world.n();
-        let flat: Vec<f64> = (0..n)
-            .flat_map(|i| telemetry_row(&self.world.telemetry(i)))
-            .collect();
+        let flat: Vec<f64> = (0..n).flat_map(|i| self.world.telemetry(i).row()).collect();
         array(py, flat, [n, 7])
     }
 
     /// Intruders as (K, 7) = [x, y, z, vx, vy, vz, active], with their approach indices.
     fn intruders<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, Vec<i64>)> {
-        let p = &self.world.params;
-        let mut flat = Vec::new();
-        let mut approach = Vec::new();
-        for k in self.world.intruder.iter() {
-            let v = k.velocity(p);
-            let pos = if k.active() { k.pos } else { Vector3::zeros() };
-            flat.extend_from_slice(&[pos.x, pos.y, pos.z, v.x, v.y, v.z, k.active() as u8 as f64]);
-            approach.push(k.approach);
-        }
-        let rows = approach.len();
-        Ok((array(py, flat, [rows, 7])?, approach))
+        let tracks = self.world.intruder_tracks();
+        let flat: Vec<f64> = tracks.iter().flat_map(|k| k.row).collect();
+        let approach: Vec<i64> = tracks.iter().map(|k| k.approach).collect();
+        Ok((array(py, flat, [tracks.len(), 7])?, approach))
     }
 
     /// Positions of the intruders in flight, (K, 3): what agents react to.
@@ -741,29 +741,17 @@ impl Agent {
             .unzip()
     }
 
-    /// This agent's diagnostics (`Diag`) of tick `tick` as JSON bytes (see `wire.rs`): the
-    /// neighbours chosen at its last decision and every link's counters.
+    /// This agent's diagnostics (`Diag`) of tick `tick` as JSON bytes (`AgentBrain::diagnostics`).
     fn diagnostics<'py>(
         &self,
         py: Python<'py>,
         tick: u64,
         t: f64,
     ) -> PyResult<Bound<'py, PyBytes>> {
-        let (ids, influences): (Vec<u32>, Vec<f64>) = self
+        let text = self
             .brain
-            .chosen()
-            .iter()
-            .map(|c| (c.id, c.influence()))
-            .unzip();
-        let text = crate::wire::encode_diagnostics(
-            self.brain.id,
-            tick,
-            t,
-            &ids,
-            &influences,
-            &self.brain.link_counters(),
-        )
-        .map_err(|e| PyValueError::new_err(format!("non-finite {} in diagnostics", e.0)))?;
+            .diagnostics(tick, t)
+            .map_err(|e| PyValueError::new_err(format!("non-finite {} in diagnostics", e.0)))?;
         Ok(PyBytes::new(py, text.as_bytes()))
     }
 

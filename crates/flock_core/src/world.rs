@@ -33,6 +33,23 @@ pub struct Telemetry {
     pub phi_r: f64,
 }
 
+impl Telemetry {
+    /// The wire row `[x, y, z, vx, vy, vz, phi_r]` the sim publishes.
+    pub fn row(&self) -> [f64; 7] {
+        [
+            self.pos.x, self.pos.y, self.pos.z, self.vel.x, self.vel.y, self.vel.z, self.phi_r,
+        ]
+    }
+}
+
+/// The sim's track of one intruder at a tick: the row `[x, y, z, vx, vy, vz, active]` it publishes
+/// (position zero while the intruder is not in flight) and the index of the approach in flight.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IntruderTrack {
+    pub row: [f64; 7],
+    pub approach: i64,
+}
+
 /// Initial conditions: uniform in a disc of radius `r_init` at `z_alt +- 1`, at least 1.5 m apart,
 /// courses uniform, speed `V0`.
 pub fn initial_states(n: usize, seed: u64, p: &Params) -> Vec<VehicleState> {
@@ -144,6 +161,22 @@ impl World {
             vel: s.ground_velocity(),
             phi_r: s.phi_r,
         }
+    }
+
+    /// The track of every planned intruder, in flight or not, as the sim publishes it.
+    pub fn intruder_tracks(&self) -> Vec<IntruderTrack> {
+        self.intruder
+            .iter()
+            .map(|k| {
+                let v = k.velocity(&self.params);
+                let pos = if k.active() { k.pos } else { Vector3::zeros() };
+                let active = if k.active() { 1.0 } else { 0.0 };
+                IntruderTrack {
+                    row: [pos.x, pos.y, pos.z, v.x, v.y, v.z, active],
+                    approach: k.approach,
+                }
+            })
+            .collect()
     }
 
     /// Positions of the intruders in flight.

@@ -1,0 +1,207 @@
+"""A run's log: a batch run written as a distributed run's recording, and any log read back.
+
+:func:`batch_to_mcap` writes what the processes of the lockstep distributed run of the same
+scenario and seed would have published, in the recorder's layout (ARCHITECTURE.md, "Wire and log
+format"), from ``flockz.simulate(..., messages=True)``; :func:`result_from_mcap` turns a log, from
+either source, back into a :class:`~flockz.batch.RunResult` for ``flockz analyze``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flockz import keys, mcaplog, wire
+from flockz.batch import RunResult
+from flockz.messages import (
+    clock_message,
+    command_message,
+    diag_message,
+    intruder_message,
+    params_message,
+    state_message,
+    status_message,
+    telemetry_message,
+)
+from flockz.scenario import Scenario
+from flockz.simnode import schedule_ticks
+
+#: The series :func:`batch_to_mcap` writes from: states, metrics and messages of the run.
+MESSAGE_SERIES = ("t", "P", "D", "dmin", "neighbours", "telemetry", "intruder_tracks", "commands",
+                  "broadcast_seq", "influences", "links")
+
+
+def batch_to_mcap(result: RunResult, path: str | Path, *, swarm: str = "batch",
+                  start_ns: int | None = None) -> Path:
+    """Write a batch :class:`~flockz.batch.RunResult` as the recording of its distributed run.
+
+    Per recorded tick, in the order the processes publish them: the schedule's changes of the tick
+    (``Params``), every vehicle's ``Telemetry`` (GPS readings, as the sim publishes them), every
+    intruder's track, the ``Clock`` (except on the last tick, which nobody answers), then every
+    agent's ``State`` broadcast (on broadcast ticks), ``Command`` and ``Diag``; and a ``SimStatus``
+    with P, D and d_min ("done" on the last tick). The messages are built by the processes' own
+    builders (:mod:`flockz.messages`) from the engine's numbers, so that they equal the recording
+    of a lockstep run of the same scenario and seed (a test compares them); what only a swarm of
+    processes has is not written: presence ``events``, a real-time factor (0 here) and the
+    recorder's wall-clock ``SimStatus`` cadence (here one per tick). Log and publish times are
+    ``start_ns`` (default: now) plus the sim time. Needs ``simulate(..., messages=True)``.
+    """
+    series = result.series
+    missing = [name for name in MESSAGE_SERIES if name not in series]
+    if missing:
+        raise ValueError(f"batch_to_mcap needs the series {missing}: simulate with messages=True "
+                         "(and states and metrics)")
+    sc = result.scenario
+    dt_c = float(sc.params["dt_c"])
+    t = series["t"]
+    rows, n = series["telemetry"].shape[:2]
+    telemetry = series["telemetry"].tolist()
+    tracks = series["intruder_tracks"].tolist()
+    commands = series["commands"].tolist()
+    seqs = series["broadcast_seq"].tolist()
+    neighbours, influences, links = series["neighbours"], series["influences"], series["links"]
+    last_tick = sc.tick_count()
+    base = time.time_ns() if start_ns is None else int(start_ns)
+    changes = schedule_ticks(sc)
+    scheduled: dict[str, float] = {}
+    metadata = mcaplog.run_metadata(swarm, sc.name, result.seed, {"source": "batch", "clock": "batch"})
+    with mcaplog.McapLogger(path, metadata, {mcaplog.SCENARIO_ATTACHMENT: sc.to_toml().encode()}) as log:
+
+        def put(topic: str, msg: dict[str, Any], stamp: int) -> None:
+            log.log(topic, msg, stamp, stamp)  # validated: no message leaves flockz unchecked
+
+        prev_tick = -1
+        for row, now in enumerate(t.tolist()):
+            tick = int(round(now / dt_c))
+            stamp = base + int(round(now * 1e9))
+            for k in range(prev_tick + 1, tick + 1):
+                if k in changes:
+                    scheduled.update(changes[k])
+                    put(keys.params_key(swarm), params_message(k, k * dt_c, changes[k]), stamp)
+            prev_tick = tick
+            for i in range(n):
+                put(keys.telemetry_key(swarm, i), telemetry_message(i, tick, now, telemetry[row][i]), stamp)
+            for j, track in enumerate(tracks[row]):
+                put(keys.intruder_key(swarm, j), intruder_message(j, tick, now, track), stamp)
+            if tick != last_tick:
+                put(keys.clock_key(swarm), clock_message(tick, now, "lockstep", dt_c, range(n), scheduled,
+                                                         len(tracks[row])), stamp)
+                for i in range(n):
+                    row_i = telemetry[row][i]
+                    if seqs[row] >= 0:
+                        put(keys.state_key(swarm, i), state_message(i, seqs[row], tick, now, row_i), stamp)
+                    put(keys.cmd_key(swarm, i), command_message(i, tick, now, row_i, *commands[row][i], dt_c),
+                        stamp)
+                    put(keys.diag_key(swarm, i), diag_message(i, tick, now, neighbours[row, i].tolist(),
+                                                              influences[row, i].tolist(),
+                                                              links[row, i].tolist()), stamp)
+            metrics = (float(series["P"][row]), float(series["D"][row]), float(series["dmin"][row]))
+            state = "done" if row == rows - 1 else "running"
+            status = status_message(tick, now, range(n), [], metrics, 0.0, state)
+            put(keys.sim_status_key(swarm), status, stamp)
+    return Path(path)
+
+
+def result_from_mcap(path: str | Path, *, resample: bool | None = None, rate: float = 10.0
+                     ) -> tuple[RunResult, dict[str, Any]]:
+    """A :class:`~flockz.batch.RunResult` rebuilt from a flockz MCAP log, metrics computed anew.
+
+    Reads the vehicles' telemetry (the first copy of each (vehicle, tick)), the intruder's track,
+    the schedule (clocks and params) and the scenario attachment; computes P, D, d_min, milling and
+    the summary with :mod:`flockz.metrics` from the logged positions and velocities (GPS readings in
+    a distributed recording). ``resample`` (None: when telemetry comes at 1 Hz or slower, as in the
+    field) resamples the tracks at ``rate`` Hz with :func:`flockz.analysis.resample_log` (Akima +
+    Savitzky-Golay, the paper's preprocessing) before the metrics. Returns the result and facts
+    about the log (rate, span, whether it was resampled).
+    """
+    from flockz import metrics
+
+    summary_log = mcaplog.summarize_log(path)
+    meta = summary_log.metadata.get(mcaplog.RUN_METADATA, {})
+    scenario_bytes = mcaplog.read_attachment(path, mcaplog.SCENARIO_ATTACHMENT)
+    tel: dict[int, dict[int, tuple[float, list[float], list[float], float]]] = {}
+    intr: dict[int, list[float]] = {}
+    gains: dict[int, dict[str, float]] = {}
+    for topic, _log_ns, _pub_ns, msg in mcaplog.read_log(path, strict=False):
+        try:
+            kind = keys.parse_key(topic).kind
+        except keys.KeyExprError:
+            continue
+        if not isinstance(msg, dict):
+            continue
+        try:
+            if kind == keys.TELEMETRY:
+                m = wire.validate("Telemetry", msg)
+                tel.setdefault(m["tick"], {}).setdefault(m["id"], (m["t"], m["pos"], m["vel"], m["phi_r"]))
+            elif kind == keys.INTRUDER:
+                m = wire.validate("Intruder", msg)
+                if m["active"]:
+                    intr.setdefault(m["tick"], m["pos"])
+            elif kind == keys.PARAMS:
+                m = wire.validate("Params", msg)
+                gains.setdefault(m["tick"], {}).update(m["values"])
+        except wire.WireError:
+            continue
+    if not tel:
+        raise ValueError(f"{path}: no telemetry in the log")
+    n = max(max(row) for row in tel.values()) + 1
+    ticks = sorted(k for k, row in tel.items() if len(row) == n)
+    if len(ticks) < 2:
+        raise ValueError(f"{path}: fewer than two ticks with the telemetry of every vehicle")
+    if scenario_bytes is not None:
+        scenario = Scenario.from_toml(scenario_bytes, source=f"{path}:{mcaplog.SCENARIO_ATTACHMENT}")
+    else:
+        scenario = Scenario.preset("paper-sim", agents=n)
+    if scenario.agents != n:
+        scenario = scenario.replace(agents=n)
+    t = np.array([tel[k][0][0] for k in ticks])
+    pos = np.array([[tel[k][i][1] for i in range(n)] for k in ticks])
+    vel = np.array([[tel[k][i][2] for i in range(n)] for k in ticks])
+    phi = np.array([[tel[k][i][3] for i in range(n)] for k in ticks])
+    raw_dt = float(np.median(np.diff(t)))
+    do_resample = raw_dt >= 1.0 - 1e-9 if resample is None else resample
+    ipos = np.array([intr.get(k, [math.nan] * 3) for k in ticks], dtype=float).reshape(len(ticks), 3)
+    if do_resample:
+        from flockz.analysis import resample_log
+
+        res = resample_log(t, pos, rate)
+        grid = res.t
+        pos, vel = res.pos, res.vel
+        # The course reference and intruder are not smoothed: the nearest logged tick stands in.
+        nearest = np.clip(np.searchsorted(t, grid), 0, len(t) - 1)
+        phi, ipos = phi[nearest], ipos[nearest]
+        t = grid
+    gali, gatt = float(scenario.params["g_ali"]), float(scenario.params["g_att"])
+    first = {k: v for k, v in gains.items()}
+    g_ali, g_att = [], []
+    tick_of = [round(x / float(scenario.params["dt_c"])) for x in t]
+    changes = sorted(first.items())
+    j = 0
+    for k in tick_of:
+        while j < len(changes) and changes[j][0] <= k:
+            gali = changes[j][1].get("g_ali", gali)
+            gatt = changes[j][1].get("g_att", gatt)
+            j += 1
+        g_ali.append(gali)
+        g_att.append(gatt)
+    p_series = metrics.polarization(vel)
+    series = {
+        "t": t, "pos": pos, "vel": vel, "phi_r": phi,
+        "P": p_series, "D": metrics.dispersion(pos), "dmin": metrics.min_distance(pos),
+        "milling": metrics.milling(pos, vel), "intruder_pos": ipos,
+        "intruder_approach": np.where(np.isfinite(ipos).all(axis=1), 0, -1).astype(np.int64),
+        "g_ali": np.array(g_ali), "g_att": np.array(g_att),
+    }
+    summary: dict[str, Any] = metrics.summarize(t - t[0], pos, vel, t_skip=float(scenario.params["t_skip"]),
+                                                d_col=float(scenario.params["d_col"]))
+    summary.update(duration=float(t[-1] - t[0]), final_g_ali=gali, final_g_att=gatt)
+    seed_text = meta.get("seed", "")
+    seed = int(seed_text) if seed_text.isdigit() else 0
+    info = {"raw_rate_hz": 1.0 / raw_dt if raw_dt > 0 else math.nan, "span_s": float(t[-1] - t[0]),
+            "resampled": bool(do_resample), "ticks": len(ticks), "agents": n,
+            "swarm": meta.get("swarm", ""), "truncated": summary_log.truncated}
+    return RunResult(scenario=scenario, seed=seed, summary=summary, series=series), info
