@@ -49,6 +49,16 @@ def test_sim_records_the_run_as_its_distributed_recording(tmp_path: Path) -> Non
         (tmp_path / "demo-seed2.summary.json").read_text())["mean_p"], abs=1e-12)
 
 
+def test_sim_says_why_it_cannot_write_the_recording(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "file").write_text("not a directory")
+    target = tmp_path / "file" / "run.mcap"
+    assert main(["sim", "demo", "--duration", "5", "--out", str(tmp_path), "--record", str(target)]) == 1
+    err = capsys.readouterr().err
+    assert "cannot write the recording" in err and str(target) in err
+    assert (tmp_path / "demo-seed0.npz").exists()  # what was done is kept
+
+
 def test_sim_reports_a_bad_field_with_its_range(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["sim", "demo", "--set", "tau=-1", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err

@@ -137,8 +137,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if args.record is not None:
         from flockz.runlog import batch_to_mcap
 
-        Path(args.record).parent.mkdir(parents=True, exist_ok=True)
-        print(f"wrote {batch_to_mcap(result, args.record)} (the recording of the lockstep run)")
+        try:
+            Path(args.record).parent.mkdir(parents=True, exist_ok=True)
+            log = batch_to_mcap(result, args.record)
+        except OSError as e:
+            print(f"flockz sim: cannot write the recording {args.record}: {e}", file=sys.stderr)
+            return 1
+        print(f"wrote {log} (the recording of the lockstep run)")
     return 0
 
 

@@ -112,8 +112,9 @@ def result_from_mcap(path: str | Path, *, resample: bool | None = None, rate: fl
 
     Reads the vehicles' telemetry (the first copy of each (vehicle, tick)), the intruder's track,
     the schedule (clocks and params) and the scenario attachment; computes P, D, d_min, milling and
-    the summary with :mod:`flockz.metrics` from the logged positions and velocities (GPS readings in
-    a distributed recording). ``resample`` (None: when telemetry comes at 1 Hz or slower, as in the
+    the summary with :mod:`flockz.metrics` from the logged positions and velocities (the GPS
+    readings the agents saw, in a recording as in a batch log: with GPS noise these differ from the
+    truth of the run's ``.npz``). ``resample`` (None: when telemetry comes at 1 Hz or slower, as in the
     field) resamples the tracks at ``rate`` Hz with :func:`flockz.analysis.resample_log` (Akima +
     Savitzky-Golay, the paper's preprocessing) before the metrics. Returns the result and facts
     about the log (rate, span, whether it was resampled).
