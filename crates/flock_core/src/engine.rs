@@ -94,9 +94,9 @@ pub struct Recording {
     pub intruder_approach: Vec<i64>,
     pub g_ali: Vec<f64>,
     pub g_att: Vec<f64>,
-    /// The messages of recorded rows, with [`RunOptions::messages`] only; row r is tick
-    /// `r * record_every`, and the last row, which no agent answers, has no command, broadcast or
-    /// diagnostics. Intruder tracks per row (0 or 1, the scenario's plan).
+    /// Intruder tracks K per row of `intruder_tracks` (the scenario's plan: 0 or 1). This field
+    /// and those below are the messages of recorded rows, kept with [`RunOptions::messages`]
+    /// only; the last row, which no agent answers, has no command, broadcast or diagnostics.
     pub intruders: usize,
     /// (rows, N, 7) each vehicle's telemetry `[x, y, z, vx, vy, vz, phi_r]`, GPS position
     /// included: what the sim publishes and the agent decides on.
