@@ -47,8 +47,10 @@ def batch_to_mcap(result: RunResult, path: str | Path, *, swarm: str = "batch",
     builders (:mod:`flockz.messages`) from the engine's numbers, so that they equal the recording
     of a lockstep run of the same scenario and seed (a test compares them); what only a swarm of
     processes has is not written: presence ``events``, a real-time factor (0 here) and the
-    recorder's wall-clock ``SimStatus`` cadence (here one per tick). Log and publish times are
-    ``start_ns`` (default: now) plus the sim time. Needs ``simulate(..., messages=True)``.
+    recorder's wall-clock ``SimStatus`` cadence (here one per tick). A scenario that records every
+    n-th tick (``record_every``) gives the log of every n-th tick, as a thinned recording would.
+    Log and publish times are ``start_ns`` (default: now) plus the sim time. Needs
+    ``simulate(..., messages=True)``.
     """
     series = result.series
     missing = [name for name in MESSAGE_SERIES if name not in series]
