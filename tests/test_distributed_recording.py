@@ -25,10 +25,10 @@ import pytest
 import zenoh
 
 import flockz
-from flockz import keys, mcaplog, transport
+from flockz import keys, mcaplog, transport, wire
 from flockz.batch import RunResult
 from flockz.launcher import check_recording
-from flockz.runlog import batch_to_mcap, result_from_mcap
+from flockz.runlog import batch_to_mcap, link_report, result_from_mcap
 from flockz.scenario import Scenario
 from test_distributed_harness import assert_same_messages, cli, needs_processes
 
@@ -138,6 +138,36 @@ def test_analyze_computes_the_metrics_and_draws_the_figure_from_the_log(up_run: 
     assert summary["mean_p"] == pytest.approx(truth.summary["mean_p"], rel=1e-9)
     assert summary["mean_d"] == pytest.approx(truth.summary["mean_d"], rel=1e-9)
     assert summary["collisions"] == truth.summary["collisions"]
+    # The agents' links, from their diagnostics: perfect links, every broadcast delivered (the
+    # last diagnostics are of tick 59, after 60 broadcasts on each of the 90 links).
+    assert "links (each agent's last diagnostics, tick 59): 10 agents, 90 links" in proc.stdout
+    links = json.loads((tmp_path / "an.summary.json").read_text())["links"]
+    assert (links["delivered"], links["dropped"], links["late"]) == (90 * 60, 0, 0)
+
+
+def test_link_report_counts_what_the_links_lost(tmp_path: Path) -> None:
+    sc = Scenario.builtin("demo").replace(agents=6, duration=60.0).with_params(
+        loss_model="bernoulli", p_loss=0.3, l0=0.2, jitter=0.6)
+    report = link_report(batch_to_mcap(flockz.simulate(sc, 5, messages=True), tmp_path / "lossy.mcap"))
+    assert report is not None and report["agents"] == 6 and report["tick"] == 119
+    # 120 broadcasts on each of 30 links, less those of retired links and those still in flight.
+    counted = report["delivered"] + report["dropped"] + report["late"]
+    assert 0.9 * 30 * 120 < counted <= 30 * 120
+    assert 0.25 < report["dropped_fraction"] < 0.35
+    assert report["late"] > 0  # jitter above the broadcast period reorders some messages
+    perfect = batch_to_mcap(flockz.simulate(sc.with_params(loss_model="none", p_loss=0.0, l0=0.0, jitter=0.0),
+                                            5, messages=True), tmp_path / "perfect.mcap")
+    assert link_report(perfect) == {"agents": 6, "links": 30, "delivered": 30 * 120, "dropped": 0, "late": 0,
+                                    "dropped_fraction": 0.0, "tick": 119}
+    assert link_report(_log_without_diagnostics(tmp_path)) is None
+
+
+def _log_without_diagnostics(tmp_path: Path) -> Path:
+    """A log with telemetry and no diagnostics."""
+    path = tmp_path / "nodiag.mcap"
+    with mcaplog.McapLogger(path) as log:
+        log.log(keys.telemetry_key("x", 0), wire.example("Telemetry"), 1, 1)
+    return path
 
 
 def test_replay_republishes_every_recorded_message(up_run: UpRun) -> None:

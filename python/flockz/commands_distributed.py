@@ -128,7 +128,7 @@ def _analyze(args: argparse.Namespace) -> int:
     from flockz import mcaplog
     from flockz.commands import format_summary
     from flockz.figures import plot_run
-    from flockz.runlog import result_from_mcap
+    from flockz.runlog import link_report, result_from_mcap
 
     resample = {"auto": None, "yes": True, "no": False}[args.resample]
     try:
@@ -144,6 +144,11 @@ def _analyze(args: argparse.Namespace) -> int:
           + (f", resampled at {args.rate:g} Hz (Akima + Savitzky-Golay)" if info["resampled"] else "")
           + f", preset {sc.preset}, seed {result.seed}")
     print(format_summary(result.summary))
+    links = link_report(args.log)
+    if links is not None:
+        print(f"  links (each agent's last diagnostics, tick {links['tick']}): {links['agents']} agents, "
+              f"{links['links']} links; {links['delivered']} delivered, {links['dropped']} dropped "
+              f"({100 * links['dropped_fraction']:.1f} %), {links['late']} late")
     recorder_meta = log.metadata.get("flockz.recorder", {})
     if recorder_meta:
         lost = json.loads(recorder_meta.get("lost_agents", "[]"))
@@ -153,7 +158,7 @@ def _analyze(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     png = plot_run(result, out.with_name(out.name + ".png"))
     summary_path = out.with_name(out.name + ".summary.json")
-    text = json.dumps({"summary": result.summary, "log": info}, indent=1, default=str)
+    text = json.dumps({"summary": result.summary, "log": info, "links": links}, indent=1, default=str)
     summary_path.write_text(text + "\n")
     print(f"wrote {png}, {summary_path}")
     return 0
@@ -235,8 +240,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "analyze", help="metrics and figures of a recorded run (MCAP)",
         description="Read a flockz MCAP log (a distributed recording, or a batch run written by "
-        "batch_to_mcap), compute polarization, dispersion, minimum distance and milling from the "
-        "telemetry, print the summary and draw the run figure. Logs at 1 Hz are resampled as in "
+        "`flockz sim --record`), compute polarization, dispersion, minimum distance and milling from "
+        "the telemetry, sum the links' delivered / dropped / late counts from the agents' "
+        "diagnostics, print the summary and draw the run figure. Logs at 1 Hz are resampled as in "
         "the paper (Akima interpolation, Savitzky-Golay velocities).")
     p.add_argument("log", help="MCAP file")
     p.add_argument("--out", help="output stem (default: the log's path without .mcap)")

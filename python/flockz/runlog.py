@@ -208,3 +208,37 @@ def result_from_mcap(path: str | Path, *, resample: bool | None = None, rate: fl
             "resampled": bool(do_resample), "ticks": len(ticks), "agents": n,
             "swarm": meta.get("swarm", ""), "truncated": summary_log.truncated}
     return RunResult(scenario=scenario, seed=seed, summary=summary, series=series), info
+
+
+def link_report(path: str | Path) -> dict[str, Any] | None:
+    """What the agents' links did, from the last ``Diag`` each agent logged (None without any).
+
+    Sums each agent's per-link counters (``delivered``, ``dropped``: lost or out of range,
+    ``late``: delivered after a newer message) at its last diagnostics, and the share of dropped
+    broadcasts among those counted. The counters are the agents' own, cumulative since each link
+    was set up; a link forgotten with nothing in flight is retired and leaves the diagnostics, so
+    its counts are not in these sums.
+    """
+    last: dict[int, dict[str, Any]] = {}
+    for topic, _log_ns, _pub_ns, msg in mcaplog.read_log(path, strict=False):
+        try:
+            if keys.parse_key(topic).kind != keys.DIAG:
+                continue
+            m = wire.validate("Diag", msg)
+        except (keys.KeyExprError, wire.WireError):
+            continue
+        if m["id"] not in last or m["tick"] >= last[m["id"]]["tick"]:
+            last[m["id"]] = m
+    if not last:
+        return None
+    totals = {"delivered": 0, "dropped": 0, "late": 0}
+    links = 0
+    for m in last.values():
+        for counters in m["links"].values():
+            links += 1
+            for name in totals:
+                totals[name] += counters[name]
+    counted = sum(totals.values())
+    return {"agents": len(last), "links": links, **totals,
+            "dropped_fraction": totals["dropped"] / counted if counted else math.nan,
+            "tick": max(m["tick"] for m in last.values())}
