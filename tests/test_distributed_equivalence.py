@@ -5,7 +5,8 @@ N = 10 agent processes, 60 s of sim time (120 control ticks), the same scenario 
 and with injected latency and loss, and with a gain schedule, an intruder, a finite range and a
 slower broadcast period (which exercise the params-before-decision ordering, the intruder tracks,
 range drops and off-period ticks); that run is also recorded, and its log must hold the messages
-the batch engine writes for it (``batch_to_mcap``).
+the batch engine writes for it (``batch_to_mcap``). And the same holds whatever the process layout:
+agents in peer mode, meshed over direct links, fly the batch run too.
 """
 
 from __future__ import annotations
@@ -68,3 +69,13 @@ def test_lockstep_with_schedule_intruder_range_and_bursty_loss_is_bit_identical(
     doc["intruder"] = {"enabled": True, "start": 15.0, "attack_angles": [30.0], "approaches": 0}
     sc = Scenario.from_dict(doc)
     _check(tmp_path, sc, seed=11, record=True)
+
+
+def test_lockstep_is_bit_identical_whatever_the_process_layout(tmp_path: Path) -> None:
+    # Another layout of the same processes: peers that find each other through the router and
+    # then exchange their broadcasts over direct links, with latency and loss on.
+    sc = scenario(DURATION, 6, l0=0.2, jitter=0.3, loss_model="bernoulli", p_loss=0.1)
+    outcome = fly(tmp_path, sc, seed=5, child_mode="peer")
+    assert outcome.code == 0, outcome.reason
+    assert outcome.result is not None
+    assert_bit_identical(batch_of(outcome, 5), outcome.result)
