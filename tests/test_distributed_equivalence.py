@@ -6,13 +6,20 @@ and with injected latency and loss, and with a gain schedule, an intruder, a fin
 slower broadcast period (which exercise the params-before-decision ordering, the intruder tracks,
 range drops and off-period ticks); that run is also recorded, and its log must hold the messages
 the batch engine writes for it (``batch_to_mcap``). And the same holds whatever the process layout:
-agents in peer mode, meshed over direct links, fly the batch run too.
+agents in peer mode, meshed over direct links, and a swarm spread over two routers (a second
+router process, as on a second machine) fly the batch run too.
 """
 
 from __future__ import annotations
 
+import socket
+import subprocess
+import sys
+import time
 from pathlib import Path
 
+from flockz import transport
+from flockz.launcher import Swarm, child_env
 from flockz.runlog import batch_to_mcap
 from flockz.scenario import Scenario
 from test_distributed_harness import (
@@ -79,3 +86,40 @@ def test_lockstep_is_bit_identical_whatever_the_process_layout(tmp_path: Path) -
     assert outcome.code == 0, outcome.reason
     assert outcome.result is not None
     assert_bit_identical(batch_of(outcome, 5), outcome.result)
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as sock:
+        return sock.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_lockstep_is_bit_identical_across_two_routers(tmp_path: Path) -> None:
+    # The layout of a swarm spread over two hosts: the sim and agents 0-2 on the swarm's router,
+    # agents 3-5 on a second router process linked to it, as a second machine's would be.
+    sc = scenario(DURATION, 6, l0=0.3, loss_model="bernoulli", p_loss=0.15)
+    port = transport.free_port()
+    routers: list[subprocess.Popen[bytes]] = []
+
+    def second_host(swarm: Swarm) -> None:
+        routers.append(subprocess.Popen(
+            [sys.executable, "-m", "flockz", "router", "--listen", f"tcp/127.0.0.1:{port}",
+             "--connect", swarm.endpoints[0]], env=child_env(), stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+        deadline = time.monotonic() + 60.0
+        while not _listening(port):
+            assert routers[0].poll() is None and time.monotonic() < deadline, "no second router"
+            time.sleep(0.1)
+        for i in range(3, 6):
+            swarm.spawn(f"agent-{i}", ["agent", "--swarm", swarm.swarm, "--id", str(i), "--quiet",
+                                       "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"])
+
+    try:
+        outcome = fly(tmp_path, sc, seed=9, during=second_host, agent_ids=range(3))
+    finally:
+        for router in routers:
+            router.kill()
+            router.wait(30)
+    assert outcome.code == 0, outcome.reason
+    assert sorted(outcome.agent_stats) == list(range(6))
+    assert outcome.result is not None
+    assert_bit_identical(batch_of(outcome, 9), outcome.result)
