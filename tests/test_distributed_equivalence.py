@@ -15,7 +15,6 @@ from __future__ import annotations
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from flockz import transport
@@ -29,6 +28,7 @@ from test_distributed_harness import (
     fly,
     needs_processes,
     scenario,
+    wait_for,
 )
 
 pytestmark = needs_processes
@@ -105,10 +105,8 @@ def test_lockstep_is_bit_identical_across_two_routers(tmp_path: Path) -> None:
             [sys.executable, "-m", "flockz", "router", "--listen", f"tcp/127.0.0.1:{port}",
              "--connect", swarm.endpoints[0]], env=child_env(), stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
-        deadline = time.monotonic() + 60.0
-        while not _listening(port):
-            assert routers[0].poll() is None and time.monotonic() < deadline, "no second router"
-            time.sleep(0.1)
+        assert wait_for(lambda: _listening(port) or routers[0].poll() is not None, 60.0)
+        assert routers[0].poll() is None, "no second router"
         for i in range(3, 6):
             swarm.spawn(f"agent-{i}", ["agent", "--swarm", swarm.swarm, "--id", str(i), "--quiet",
                                        "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"])
