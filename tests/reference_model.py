@@ -1,16 +1,16 @@
 """Independent NumPy reference of the flockz flocking model, for differential testing.
 
-Written from ``shared/MODEL.md`` only (sections 1-7; the paper's eqs. 13-23 with the page's
+Written from ``docs/model.md`` only (sections 1-7; the paper's eqs. 13-23 with the page's
 **[fix]** choices), without reading or importing the Rust engine or the ``flockz`` package, so
 that an agreement between the two is evidence and not a copy. Every term is one small function
-named after the paper's term and written with the literal definitions of MODEL.md: angles come
+named after the paper's term and written with the literal definitions of docs/model.md: angles come
 from ``atan2`` and ``wrap``, decays from ``np.exp`` and ``np.tanh``. The engine is allowed (and
 expected) to use dot/cross products of unit vectors instead; this module deliberately does not,
 so that the two computations can only agree if both follow the page.
 
 Speed is not a goal here: everything is scalar Python over one agent at a time.
 
-Conventions taken where MODEL.md leaves a choice open (each is also listed in the test report):
+Conventions taken where docs/model.md leaves a choice open (each is also listed in the test report):
 
 * an agent's course is ``atan2(vy, vx)`` when its horizontal speed is ``>= 0.05`` and its course
   reference ``phi_r`` otherwise (section 1 says "when V < 0.05 ... use phi_r");
@@ -39,12 +39,12 @@ FloatArray = NDArray[np.float64]
 Params = Mapping[str, Any]
 
 TWO_PI = 2.0 * math.pi
-# Below this horizontal speed the measured course is noise: MODEL.md section 1 uses phi_r.
+# Below this horizontal speed the measured course is noise: docs/model.md section 1 uses phi_r.
 COURSE_SPEED_MIN = 0.05
 # Floor of |v_i| in vertical smoothing, so that a hovering agent's ratio vz/|v| stays bounded.
 SMOOTHING_SPEED_FLOOR = 0.1
 
-# MODEL.md section 8, preset ``paper-sim``, under the snake_case names of the binding contract.
+# docs/model.md section 8, preset ``paper-sim``, under the snake_case names of the binding contract.
 # Keys the page gives no value for (the Gilbert-Elliott rates, the wind correlation time) carry
 # the ``field`` preset's or a neutral value; the reference never reads them.
 DEFAULTS: dict[str, Any] = {
@@ -118,7 +118,7 @@ DEFAULTS: dict[str, Any] = {
     "r_init": 5.0,
 }
 
-# The subset of DEFAULTS that MODEL.md section 8 states explicitly (used to check the engine's).
+# The subset of DEFAULTS that docs/model.md section 8 states explicitly (used to check the engine's).
 SECTION_8_KEYS: tuple[str, ...] = tuple(
     key for key in DEFAULTS if key not in {"tau_wind", "p_gb", "p_bg", "p_bad"}
 )
@@ -165,7 +165,7 @@ def course(vx: float, vy: float, phi_r: float) -> float:
 
 
 class Geometry(NamedTuple):
-    """What i sees of j (MODEL.md section 1 table)."""
+    """What i sees of j (docs/model.md section 1 table)."""
 
     d: float  # sigma_z-weighted distance d_ij^c (eq. 17)
     psi: float  # viewing angle, > 0 when j is on i's left

@@ -1,6 +1,6 @@
 """Fuzzing every decoder: malformed input is counted and refused, never a crash.
 
-ARCHITECTURE.md: "Invalid messages ... are counted and dropped, never crash a process." Each
+docs/architecture.md: "Invalid messages ... are counted and dropped, never crash a process." Each
 decoder here is fed at least 10,000 generated malformed inputs (hypothesis): every wire message
 type (structural and byte-level mutations of a valid message, and forged keys for
 ``decode_on_key``), the scenario loader (``Scenario.from_toml`` and ``Scenario.from_dict``), and
@@ -29,8 +29,9 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from mcap.writer import CompressionType
 
-from flockz import keys, mcaplog, wire
-from flockz.scenario import Scenario, ScenarioError
+from flockz.bus import keys, wire
+from flockz.logs import mcap as mcaplog
+from flockz.model.scenario import Scenario, ScenarioError
 
 EXAMPLES = 10_000
 FUZZ = settings(

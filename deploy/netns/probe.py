@@ -25,7 +25,7 @@ from types import FrameType
 
 import zenoh
 
-from flockz import transport
+from flockz.bus import transport
 
 
 def _session(args: argparse.Namespace) -> zenoh.Session:

@@ -7,8 +7,8 @@ engine (:func:`simulate`, :func:`sweep`), computes metrics, and runs the distrib
 from __future__ import annotations
 
 from flockz import _core
-from flockz.batch import RunResult, simulate, sweep
-from flockz.scenario import Scenario, ScenarioError
+from flockz.model.batch import RunResult, simulate, sweep
+from flockz.model.scenario import Scenario, ScenarioError
 
 __version__: str = _core.__version__
 

@@ -2,6 +2,6 @@
 
 import sys
 
-from flockz.cli import main
+from flockz.cli.main import main
 
 sys.exit(main())

@@ -1,7 +1,7 @@
 """Type stubs for the native module ``flockz._core`` (crates/flock_core/src/python.rs).
 
 Arrays are numpy float64 unless stated. Parameters and scenarios cross as JSON text (see
-``flockz.scenario.Scenario.to_json``).
+``flockz.model.scenario.Scenario.to_json``).
 """
 
 from collections.abc import Callable
@@ -23,7 +23,7 @@ def decode_state(
     key: str, payload: bytes, n_agents: int | None = None
 ) -> tuple[int, int, int, float, Float] | None:
     """A state broadcast on ``key`` as ``(id, seq, tick, t, [x, y, z, vx, vy, vz, phi_r])`` when
-    the fast reader vouches for it; None otherwise (decode it with :mod:`flockz.wire`, which
+    the fast reader vouches for it; None otherwise (decode it with :mod:`flockz.bus.wire`, which
     accepts it or names the reason)."""
 
 def check_scenario_json(scenario_json: str) -> str:
@@ -59,6 +59,17 @@ class Model:
         Returns omega, v_cmd, vz_cmd (clamped), dphi, dv, dvz (totals), neighbours, influences."""
     def pair_terms(self, own: Float, peer: Float) -> dict[str, float]:
         """dphi_ali, dphi_att, dv, dvz and influence of ``peer`` (8,) on ``own`` (7,)."""
+
+class RunSummary:
+    """The run summary fed one control tick at a time, as the batch engine computes it."""
+
+    def __init__(self, agents: int, t_skip: float, d_col: float) -> None: ...
+    def add(self, now: float, pol: float, disp: float, dmin: float, mill: float) -> None: ...
+    @property
+    def samples(self) -> int: ...
+    def finish(
+        self, duration: float, seed: int, final_g_ali: float, final_g_att: float
+    ) -> dict[str, Any]: ...
 
 class Sim:
     """The simulator's side of a run: truth, dynamics, intruders, schedule, clock."""

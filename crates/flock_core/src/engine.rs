@@ -8,7 +8,6 @@
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
-use serde::Serialize;
 
 use crate::agent::AgentBrain;
 use crate::decision::{decide_all, decision_noise, Decision};
@@ -18,6 +17,7 @@ use crate::metrics;
 use crate::neighbors::TopK;
 use crate::params::ParamError;
 use crate::scenario::Scenario;
+pub use crate::summary::{Summary, SummaryAccumulator};
 use crate::world::{Telemetry, World};
 
 /// What to keep of a run.
@@ -46,27 +46,6 @@ impl Default for RunOptions {
             messages: false,
         }
     }
-}
-
-/// Means over a run after the transient `T_skip` (MODEL.md section 7).
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct Summary {
-    pub agents: usize,
-    pub duration: f64,
-    pub seed: u64,
-    /// Ticks after `T_skip` over which the means are taken.
-    pub samples: usize,
-    pub mean_p: f64,
-    pub std_p: f64,
-    pub mean_d: f64,
-    pub mean_dmin: f64,
-    pub min_dmin: f64,
-    pub chi_p: f64,
-    /// Ticks with `d_min < d_col`.
-    pub collisions: usize,
-    pub mean_milling: f64,
-    pub final_g_ali: f64,
-    pub final_g_att: f64,
 }
 
 /// The recorded time series of a run; row r is control tick `r * record_every`, the state
@@ -221,11 +200,9 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
     let mut noises: Vec<[f64; 3]> = Vec::with_capacity(n);
     let mut tops: Vec<TopK> = vec![TopK::new(k); n];
     let mut cmds: Vec<Decision> = vec![Decision::default(); n];
-    let mut series_p: Vec<f64> = Vec::new();
+    let mut summary = SummaryAccumulator::new(n, world.params.t_skip, world.params.d_col);
     let log = opts.messages;
     rec.intruders = world.intruder_tracks().len();
-    let (mut sum_d, mut sum_dmin, mut min_dmin, mut sum_mill, mut collisions) =
-        (0.0, 0.0, f64::INFINITY, 0.0, 0usize);
 
     for tick in 0..=ticks {
         world.apply_schedule();
@@ -241,14 +218,7 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
             metrics::min_distance(&pos),
             metrics::milling(&pos, &vel),
         );
-        if now + 1e-9 >= world.params.t_skip {
-            series_p.push(pol);
-            sum_d += disp;
-            sum_dmin += dmin;
-            min_dmin = min_dmin.min(dmin);
-            sum_mill += mill;
-            collisions += (dmin < world.params.d_col) as usize;
-        }
+        summary.add(now, pol, disp, dmin, mill);
         let recorded = tick.is_multiple_of(scenario.record_every as u64);
         if recorded {
             rec.t.push(now);
@@ -349,30 +319,12 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
         world.step(&cmds);
     }
 
-    let samples = series_p.len();
-    let s = samples.max(1) as f64;
-    let mean_p = series_p.iter().sum::<f64>() / s;
-    let summary = Summary {
-        agents: n,
-        duration: scenario.duration,
+    let summary = summary.finish(
+        scenario.duration,
         seed,
-        samples,
-        mean_p,
-        std_p: (series_p
-            .iter()
-            .map(|x| (x - mean_p) * (x - mean_p))
-            .sum::<f64>()
-            / s)
-            .sqrt(),
-        mean_d: sum_d / s,
-        mean_dmin: sum_dmin / s,
-        min_dmin,
-        chi_p: metrics::susceptibility(&series_p, n),
-        collisions,
-        mean_milling: sum_mill / s,
-        final_g_ali: world.params.g_ali,
-        final_g_att: world.params.g_att,
-    };
+        world.params.g_ali,
+        world.params.g_att,
+    );
     Ok(Run {
         summary,
         recording: rec,

@@ -25,6 +25,7 @@ pub mod neighbors;
 pub mod params;
 pub mod rng;
 pub mod scenario;
+pub mod summary;
 pub mod wire;
 pub mod world;
 
@@ -33,7 +34,8 @@ mod python;
 
 pub use agent::AgentBrain;
 pub use decision::{decide, Decision};
-pub use engine::{simulate, simulate_many, Run, RunOptions, Summary};
+pub use engine::{simulate, simulate_many, Run, RunOptions};
 pub use params::{LossModel, ParamError, Params};
 pub use scenario::Scenario;
+pub use summary::{Summary, SummaryAccumulator};
 pub use world::{Telemetry, World};

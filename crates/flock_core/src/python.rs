@@ -22,6 +22,7 @@ use crate::metrics;
 use crate::neighbors::{influence, TopK};
 use crate::params::{ParamError, Params, Scales};
 use crate::scenario::Scenario;
+use crate::summary::{Summary, SummaryAccumulator};
 use crate::world::{Telemetry, World};
 
 fn value_error(e: ParamError) -> PyErr {
@@ -247,8 +248,7 @@ fn array_i64<'py, const D: usize>(
         .into_any())
 }
 
-fn summary_dict<'py>(py: Python<'py>, run: &Run) -> PyResult<Bound<'py, PyDict>> {
-    let s = &run.summary;
+fn summary_dict<'py>(py: Python<'py>, s: &Summary) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("agents", s.agents)?;
     d.set_item("duration", s.duration)?;
@@ -269,7 +269,7 @@ fn summary_dict<'py>(py: Python<'py>, run: &Run) -> PyResult<Bound<'py, PyDict>>
 
 fn run_dict<'py>(py: Python<'py>, run: Run, opts: RunOptions) -> PyResult<Bound<'py, PyDict>> {
     let out = PyDict::new(py);
-    out.set_item("summary", summary_dict(py, &run)?)?;
+    out.set_item("summary", summary_dict(py, &run.summary)?)?;
     let r = run.recording;
     let (rows, n, k) = (r.t.len(), r.agents, r.k);
     out.set_item("t", array(py, r.t, [rows])?)?;
@@ -419,6 +419,48 @@ fn telemetry_from(id: u32, tick: u64, t: f64, row: &[f64]) -> PyResult<Telemetry
         vel: k.vel,
         phi_r: k.phi_r,
     })
+}
+
+/// The run summary fed one control tick at a time (the sim process's side of the engine's).
+#[pyclass(module = "flockz._core")]
+struct RunSummary {
+    acc: SummaryAccumulator,
+}
+
+#[pymethods]
+impl RunSummary {
+    #[new]
+    fn new(agents: usize, t_skip: f64, d_col: f64) -> Self {
+        RunSummary {
+            acc: SummaryAccumulator::new(agents, t_skip, d_col),
+        }
+    }
+
+    /// Account the metrics (P, D, d_min, milling) of the tick at time `now`.
+    fn add(&mut self, now: f64, pol: f64, disp: f64, dmin: f64, mill: f64) {
+        self.acc.add(now, pol, disp, dmin, mill);
+    }
+
+    /// Ticks accounted so far (those at or after `T_skip`).
+    #[getter]
+    fn samples(&self) -> usize {
+        self.acc.samples()
+    }
+
+    /// The summary dict, as `simulate` returns it.
+    fn finish<'py>(
+        &self,
+        py: Python<'py>,
+        duration: f64,
+        seed: u64,
+        final_g_ali: f64,
+        final_g_att: f64,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        summary_dict(
+            py,
+            &self.acc.finish(duration, seed, final_g_ali, final_g_att),
+        )
+    }
 }
 
 /// The simulator's side of a run (the `sim-node` process): truth, dynamics, intruders, schedule.
@@ -782,6 +824,7 @@ fn core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(pair_interaction_ns, m)?)?;
     m.add_class::<Model>()?;
     m.add_class::<Sim>()?;
+    m.add_class::<RunSummary>()?;
     m.add_class::<Agent>()?;
     Ok(())
 }

@@ -1,24 +1,12 @@
-"""The paper's campaigns (issue 4, "Reproduce the paper"), one module per experiment.
+"""The paper's campaigns, one module per experiment, and the registry that runs them.
 
-``run_experiment(name, out_dir, quick, **options)`` runs one and returns the files it wrote; the
-CLI's ``flockz experiment <name> [--quick] [--out DIR] [--agents N] [--seeds S]
-[--arena/--no-arena]`` calls it, after ``add_arguments(name, parser)`` has added the experiment's
-own options. ``out_dir`` is the root of all experiments (default ``out/experiments``); each one
-writes into ``<out_dir>/<name>/``, where ``report`` finds them.
-
-=================  =======================================================================
-name               paper figure
-=================  =======================================================================
-phase-diagram      figure 2 (N = 10) and supplementary figure 1 (N = 20)
-transect           figure 3, simulation panels B, D, F (baseline and intruder)
-tau                MODEL.md section 2: how far tau = 1.119 s moves the transition
-ramp               figure 4 (gain ramp, X-Y snapshots)
-switching          figure 5 (T50, T90, asymmetry)
-intruder           figures 6, 7 and 8 (intruder campaign)
-sim-to-real        figure 3 A/C/E versus B/D/F: the field preset against paper-sim
-report             REPRODUCTION.md from the others' data
-all                every campaign above, then the report
-=================  =======================================================================
+``run_experiment(name, out_dir, quick, **options)`` runs one and returns the files it wrote
+(``flockz experiment <name>`` calls it after ``add_arguments(name, parser)``); each writes into
+``<out_dir>/<name>/`` (default ``out/experiments``), where ``report`` finds it. The experiments:
+``phase-diagram`` (figure 2, supplementary figure 1), ``transect`` (figure 3 B/D/F), ``tau``
+(how far the calibrated vehicle moves the transition), ``ramp`` (figure 4), ``switching``
+(figure 5), ``intruder`` (figures 6-8), ``sim-to-real`` (figure 3 A/C/E against B/D/F),
+``report`` (REPRODUCTION.md) and ``all``.
 """
 
 from __future__ import annotations
@@ -30,6 +18,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+from flockz.exitcodes import EXIT_OK
 from flockz.experiments import (
     intruder,
     phase_diagram,
@@ -159,4 +148,4 @@ def main(argv: Sequence[str] | None = None) -> int:
                               ("agents", "seeds", "arena")})
     for f in files:
         print(f)
-    return 0
+    return EXIT_OK

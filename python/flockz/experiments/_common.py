@@ -7,7 +7,6 @@ line) that the report reads to state where every number came from.
 
 from __future__ import annotations
 
-import csv
 import functools
 import json
 import math
@@ -26,14 +25,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import flockz  # noqa: E402
-from flockz.figures import caption  # noqa: E402
+from flockz.model.figures import caption  # noqa: E402
+from flockz.model.table import write_csv  # noqa: E402
 
 DEFAULT_ROOT = Path("out/experiments")
 
 #: The paper's transect (figure 3): g_att = 0.5, g_ali 0.025..0.4 step 0.025. Rounded so that each
 #: value is the float the literal (0.075, ...) is, as in the scenarios' decimal ramps.
 TRANSECT_G_ALI: tuple[float, ...] = tuple(round(0.025 * i, 4) for i in range(1, 17))
-#: The phase diagram's axes (figure 2, MODEL.md section 8).
+#: The phase diagram's axes (figure 2, docs/model.md section 8).
 PHASE_G_ALI: tuple[float, ...] = tuple(round(0.025 * i, 4) for i in range(0, 17))
 PHASE_G_ATT: tuple[float, ...] = tuple(round(0.2 + 0.05 * i, 4) for i in range(0, 13))
 
@@ -91,7 +91,7 @@ class Context:
             "python": platform.python_version(),
             "machine": f"{platform.machine()} {platform.system()}",
             "wall_time_s": round(wall, 2),
-            "command": " ".join(self.argv),
+            "command": command_line(self.argv),
             "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
             **extra,
         }
@@ -131,6 +131,18 @@ def software() -> dict[str, str]:
 software()
 
 
+def command_line(argv: Sequence[str]) -> str:
+    """The command as a user types it: ``flockz experiment ...``, whatever path or ``python -m``
+    started the program (``argv[0]`` is the executable's absolute path under pip, or
+    ``.../flockz/__main__.py`` under ``python -m flockz``)."""
+    import shlex
+
+    args = list(argv)
+    if args and Path(args[0]).name in ("flockz", "__main__.py"):
+        args[0] = "flockz"
+    return " ".join(shlex.quote(a) for a in args)
+
+
 def seed_text(seeds: Sequence[int]) -> str:
     """``0..99`` for a contiguous range, else the list."""
     s = list(seeds)
@@ -153,41 +165,6 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
-    """Rows of dicts as CSV; columns in first-seen order; floats written with repr precision."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cols: list[str] = []
-    for r in rows:
-        cols.extend(k for k in r if k not in cols)
-    with path.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=cols)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: _cell(v) for k, v in r.items()})
-    return path
-
-
-def _cell(v: Any) -> Any:
-    if isinstance(v, (float, np.floating)):
-        return repr(float(v))
-    if isinstance(v, np.integer):
-        return int(v)
-    return v
-
-
-def read_csv(path: Path) -> list[dict[str, Any]]:
-    """A CSV written by :func:`write_csv`; numbers become floats, the rest stays text."""
-    with Path(path).open(newline="", encoding="utf-8") as fh:
-        return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(fh)]
-
-
-def _parse(v: str) -> Any:
-    try:
-        return float(v)
-    except ValueError:
-        return v
-
-
 def save_figure(fig: plt.Figure, path: Path, text: str) -> Path:
     """Save with the caption line (N, runs, preset, ...) under the axes, inside the image."""
     fig.text(0.5, 0.005, text, ha="center", va="bottom", fontsize=9, color="0.25", wrap=True)
@@ -198,7 +175,7 @@ def save_figure(fig: plt.Figure, path: Path, text: str) -> Path:
 
 
 def fig_caption(n_agents: int | str, runs: int, preset: str, arena: bool, extra: str = "") -> str:
-    """flockz.figures.caption plus the arena choice, which every campaign states."""
+    """flockz.model.figures.caption plus the arena choice, which every campaign states."""
     where = "50-m arena" if arena else "unbounded space (no arena)"
     more = f"{where}; {extra}" if extra else where
     return caption(n_agents, runs, preset, more)  # type: ignore[arg-type]

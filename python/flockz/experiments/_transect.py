@@ -16,13 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from flockz import Scenario, analysis
-from flockz.batch import RunResult, sweep
+from flockz import Scenario
 from flockz.experiments._common import progress_iter
-from flockz.metrics import random_heading_polarization
-from flockz.scenario import IntruderPlan
+from flockz.model import analysis
+from flockz.model.batch import RunResult, sweep
+from flockz.model.metrics import random_heading_polarization
+from flockz.model.scenario import IntruderPlan
 
-#: Attack angles of the intruder campaign (MODEL.md section 8), cycled over the approaches.
+#: Attack angles of the intruder campaign (docs/model.md section 8), cycled over the approaches.
 ATTACK_ANGLES: tuple[float, ...] = tuple(float(a) for a in range(0, 360, 45))
 
 

@@ -1,21 +1,12 @@
 """Paper figures 6, 7 and 8: the swarm's response to an approaching intruder.
 
-Campaign (figure 8, MODEL.md section 8): at each g_ali of the transect (g_att 0.5) runs of 900 s
-with 8 approaches each, attack angles 0..315 step 45 (one approach per angle, the first after the
-60-s transient); 200 runs per g_ali (seeds 0..199) give 200 approaches per (angle, g_ali). For
-each approach (flockz.analysis.intruder_responses): opening, fluctuation amplification, velocity
-change and half recovery time. Figure 8 draws them against g_ali for the frontal attack (0 deg)
-and for all angles.
-
-Example (figures 6 and 7): one run (seed 0) whose g_ali steps through 0.025, 0.075, 0.15, 0.225,
-0.3, 0.375 (150 s each; the paper's field run stepped 0.075..0.375) with an intruder coming again
-and again: P and D with the intruder's distance as background shading, snapshots in X-Y and X-Z,
-and the altitudes of all drones during one approach in the swarming, critical and schooling
-states (the vertical split). 50-m arena on by default, as in the field experiments.
-
-Files: ``intruder_approaches.csv`` (one row per approach), ``intruder_summary.csv`` (per g_ali
-and angle, and "all"), ``intruder_response.png`` (figure 8), ``intruder_example.png`` (figure
-6), ``intruder_altitude.png`` (figure 7), ``intruder_example.npz``, ``meta.json``.
+Campaign (figure 8): at each g_ali of the transect (g_att 0.5), 200 runs of 900 s with 8
+approaches each at attack angles 0..315 step 45; for each approach, the opening, fluctuation
+amplification, velocity change and half recovery time (:func:`flockz.model.analysis.intruder_responses`).
+Example (figures 6 and 7): one run whose g_ali steps through the regimes with an intruder coming
+again and again: P and D against time, snapshots, and the altitudes during one approach.
+Files: ``intruder_approaches.csv``, ``intruder_summary.csv``, ``intruder_response.png``,
+``intruder_example.png``, ``intruder_altitude.png``, ``intruder_example.npz``, ``meta.json``.
 """
 
 from __future__ import annotations
@@ -28,13 +19,14 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.colors import Normalize
 
-from flockz import Scenario, analysis, simulate
-from flockz.batch import sweep
+from flockz import Scenario, simulate
 from flockz.experiments._common import TRANSECT_G_ALI, Context, fig_caption, progress_iter, seeds_for
 from flockz.experiments._transect import ATTACK_ANGLES
 from flockz.experiments.ramp import _series, draw_snapshots
-from flockz.metrics import random_heading_polarization
-from flockz.scenario import IntruderPlan, ScheduleEvent
+from flockz.model import analysis, table
+from flockz.model.batch import sweep
+from flockz.model.metrics import random_heading_polarization
+from flockz.model.scenario import IntruderPlan, ScheduleEvent
 
 DESCRIPTION = "figures 6-8: intruder campaign over attack angles and g_ali, example runs"
 FULL_SEEDS = 200
@@ -115,7 +107,7 @@ def summarize(rows: list[dict[str, Any]], g_list: list[float]) -> list[dict[str,
         groups += [(a, [r for r in at if r["angle"] == a]) for a in sorted({r["angle"] for r in at})]
         for angle, sel in groups:
             row: dict[str, Any] = {"g_ali": g, "angle": angle, "approaches": len(sel)}
-            row.update(analysis.summarize_records(sel, (*METRICS, "p_window", "p_base", "closest")))
+            row.update(table.summarize_records(sel, (*METRICS, "p_window", "p_base", "closest")))
             row["never_recovered"] = sum(1 for r in sel if not math.isfinite(r["half_recovery"]))
             out.append(row)
     return out

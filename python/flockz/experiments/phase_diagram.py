@@ -3,7 +3,7 @@
 Heatmaps of mean polarization, mean dispersion and polarization fluctuations chi_P over
 (g_ali 0..0.4 step 0.025) x (g_att 0.2..0.8 step 0.05), 10 runs x 300 s per point (seeds 0..9),
 with the line of maximal fluctuations (the g_ali of the largest chi_P at each g_att) and its
-linear fit drawn; plus the transect g_att = 0.5 (panel D). MODEL.md: the authors' phase-diagram
+linear fit drawn; plus the transect g_att = 0.5 (panel D). docs/model.md: the authors' phase-diagram
 runs flew in unbounded space, so the arena is off by default.
 
 Files per N: ``phase_N<N>.csv`` (one row per grid point), ``phase_runs_N<N>.csv`` (per run),
@@ -22,10 +22,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LogNorm
 
-from flockz import Scenario, analysis
-from flockz.batch import sweep
+from flockz import Scenario
 from flockz.experiments._common import PHASE_G_ALI, PHASE_G_ATT, Context, fig_caption, seeds_for
-from flockz.metrics import random_heading_polarization
+from flockz.model import analysis
+from flockz.model.batch import sweep
+from flockz.model.metrics import random_heading_polarization
 
 DESCRIPTION = "figure 2 / supplementary figure 1: heatmaps over (g_ali, g_att), N = 10 and 20"
 FULL_SEEDS = 10

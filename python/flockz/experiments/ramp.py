@@ -21,11 +21,12 @@ import numpy as np
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 
-from flockz import Scenario, analysis
-from flockz.batch import sweep
+from flockz import Scenario
 from flockz.experiments._common import Context, fig_caption, seeds_for
-from flockz.metrics import random_heading_polarization
-from flockz.scenario import ScheduleEvent
+from flockz.model import analysis
+from flockz.model.batch import sweep
+from flockz.model.metrics import random_heading_polarization
+from flockz.model.scenario import ScheduleEvent
 
 DESCRIPTION = "figure 4: gain-ramp time series and X-Y snapshots"
 FULL_SEEDS = 20

@@ -1,7 +1,7 @@
 """Paper figure 3, field panels (A, C, E) against simulation (B, D, F): the sim-to-real gap.
 
 The baseline transect again under the ``field`` preset (1 Hz state sharing, GPS noise, wind
-gusts, radio latency and loss; MODEL.md section 8) against the ``paper-sim`` transect, plus each
+gusts, radio latency and loss; docs/model.md section 8) against the ``paper-sim`` transect, plus each
 of the field preset's imperfections alone, to see which one moves the transition, and whether it
 moves towards the 0.1-0.2 the paper measured outdoors. 50-m arena on by default (the field
 experiments flew in it).
@@ -20,7 +20,7 @@ from flockz import Scenario
 from flockz.experiments._common import TRANSECT_G_ALI, Context, fig_caption, seeds_for
 from flockz.experiments._transect import run_transect
 from flockz.experiments.transect import base_scenario, plot_transects
-from flockz.metrics import random_heading_polarization
+from flockz.model.metrics import random_heading_polarization
 
 DESCRIPTION = "figure 3 A/C/E vs B/D/F: field preset against paper-sim"
 FULL_SEEDS = 100

@@ -1,7 +1,7 @@
 """Paper figure 5: repeated switching of g_ali between 0.075 (swarming) and 0.4 (schooling).
 
 The builtin ``switching`` scenario (switch every 60 s, 20 switches, g_att 0.5) for seeds 0..49;
-T50 and T90 of every up (swarming -> schooling) and down switch (MODEL.md section 7: 1-s moving
+T50 and T90 of every up (swarming -> schooling) and down switch (docs/model.md section 7: 1-s moving
 average of P, levels the means of the 20 s before the switch and of the last 20 s before the
 next), their means with standard errors and the asymmetry ratio down/up with a bootstrap
 interval. 50-m arena on by default (the field experiment flew in it).
@@ -18,12 +18,13 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 
-from flockz import Scenario, analysis
-from flockz.batch import sweep
+from flockz import Scenario
 from flockz.experiments._common import Context, fig_caption, seeds_for
 from flockz.experiments.ramp import _series, draw_snapshots
-from flockz.metrics import random_heading_polarization
-from flockz.scenario import ScheduleEvent
+from flockz.model import analysis
+from flockz.model.batch import sweep
+from flockz.model.metrics import random_heading_polarization
+from flockz.model.scenario import ScheduleEvent
 
 DESCRIPTION = "figure 5: switching 0.075 <-> 0.4, T50/T90 and their asymmetry"
 FULL_SEEDS = 50

@@ -1,4 +1,4 @@
-"""MODEL.md section 2: how far the calibrated vehicle (tau = 1.119 s) moves the transition
+"""docs/model.md section 2: how far the calibrated vehicle (tau = 1.119 s) moves the transition
 compared with a fast vehicle (tau ~ 0.1 s, the authors' point-mass implementation), with a sweep
 of tau. Baseline transects (figure 2D / 3B) at g_att = 0.5 for tau in {0.1, 0.25, 0.5, 1.119, 2},
 in unbounded space (as the authors' phase-diagram runs) and in the 50-m arena (as the figure 3
@@ -19,9 +19,9 @@ import numpy as np
 from flockz.experiments._common import PHASE_G_ALI, Context, fig_caption, seeds_for
 from flockz.experiments._transect import run_transect
 from flockz.experiments.transect import base_scenario
-from flockz.metrics import random_heading_polarization
+from flockz.model.metrics import random_heading_polarization
 
-DESCRIPTION = "MODEL.md section 2: transition location against the vehicle time constant tau"
+DESCRIPTION = "docs/model.md section 2: transition location against the vehicle time constant tau"
 TAUS: tuple[float, ...] = (0.1, 0.25, 0.5, 1.119, 2.0)
 FULL_SEEDS = 30
 QUICK_SEEDS = 2
@@ -91,7 +91,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
         ax_t.grid(alpha=0.3)
     runs = len(points) * len(seed_list)
     fig.suptitle("Vehicle time constant and the swarming-schooling transition "
-                 "($\\gamma_{Att}$ = 0.5; MODEL.md section 2)")
+                 "($\\gamma_{Att}$ = 0.5; docs/model.md section 2)")
     arena_text = ("both unbounded and 50-m arena" if len(arenas) == 2 else
                   ("50-m arena" if arenas[0] else "unbounded space"))
     ctx.figure(fig, "tau.png", fig_caption(n, runs, "paper-sim", bool(arenas[-1]),

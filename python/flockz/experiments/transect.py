@@ -22,7 +22,7 @@ import numpy as np
 from flockz import Scenario
 from flockz.experiments._common import TRANSECT_G_ALI, Context, fig_caption, seeds_for
 from flockz.experiments._transect import Transect, run_transect
-from flockz.metrics import random_heading_polarization
+from flockz.model.metrics import random_heading_polarization
 
 DESCRIPTION = "figure 3 (simulation): P, D, d_min against g_ali, baseline and intruder"
 FULL_SEEDS = 100

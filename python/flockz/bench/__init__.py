@@ -1,0 +1,1 @@
+"""Measurements: the engine (``flockz bench``), the distributed runtime, the soak test."""

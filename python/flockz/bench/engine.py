@@ -1,0 +1,204 @@
+"""``flockz bench``: the engine's speed, measured and printed with the machine it ran on.
+
+Figures are measurements of this run, never constants: agent-steps per second on one core,
+the cost of one pair interaction, how the cost per agent-step scales with N when the range is
+finite, and (``--campaign``) the wall time of the paper's whole simulation campaign (docs/model.md
+section 8). Benchmarks are not tests: nothing here asserts a speed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from flockz import __version__, _core
+from flockz.model.scenario import DEFAULTS
+
+
+def machine() -> dict[str, Any]:
+    """What the figures were measured on."""
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "flockz": __version__,
+        "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
+    }
+
+
+def _scenario_json(agents: int, duration: float, **params: Any) -> str:
+    p = dict(DEFAULTS)
+    p.update(params)
+    if p.get("r_comm") == float("inf"):
+        p["r_comm"] = None
+    return json.dumps({"agents": agents, "duration": duration, "params": p})
+
+
+def _best_of(repeats: int, fn: Callable[[], float]) -> tuple[float, float]:
+    """(best, median) of ``repeats`` timings: the best is the least disturbed by other load."""
+    times = [fn() for _ in range(repeats)]
+    return min(times), statistics.median(times)
+
+
+def _time_simulate(scenario_json: str, seed: int = 1) -> float:
+    start = time.perf_counter()
+    _core.simulate(scenario_json, seed, states=False, metrics=False)
+    return time.perf_counter() - start
+
+
+@dataclass
+class Figure:
+    name: str
+    value: float
+    unit: str
+    note: str = ""
+
+    def line(self) -> str:
+        note = f"  ({self.note})" if self.note else ""
+        return f"  {self.name:<58} {self.value:>12.4g} {self.unit}{note}"
+
+
+def agent_steps(repeats: int = 3, duration: float = 1000.0) -> list[Figure]:
+    """N = 10, k = 2, control and physics at 20 Hz, no arena, one core."""
+    sc = _scenario_json(10, duration, arena=False, dt_c=0.05, h=0.05, t_share=0.05)
+    steps = 10 * round(duration / 0.05)
+    best, median = _best_of(repeats, lambda: _time_simulate(sc))
+    return [Figure("agent-steps/s, N=10, k=2, 20 Hz, no arena, 1 core", steps / best, "steps/s",
+                   f"median of {repeats}: {steps / median:.3g}")]
+
+
+def pair_costs(sizes: tuple[int, ...] = (10, 20, 100, 1000)) -> list[Figure]:
+    """ns per pair interaction inside the decision function (every agent sees all others)."""
+    out = []
+    for n in sizes:
+        reps = max(3, 2_000_000 // (n * n))
+        ns = min(_core.pair_interaction_ns(n, reps) for _ in range(3))
+        out.append(Figure(f"pair interaction, N={n}", ns, "ns/pair"))
+    return out
+
+
+def range_scaling(sizes: tuple[int, ...] = (100, 1000, 10_000), r_comm: float = 5.0,
+                  duration: float = 10.0) -> list[Figure]:
+    """Cost per agent-step with a finite range: a grid keeps it flat in N.
+
+    The initial disc grows with N so that the density (and so the number of peers within range)
+    stays the same; 20 Hz control and physics, no arena.
+    """
+    out = []
+    rates = {}
+    for n in sizes:
+        r_init = 1.2 * (n ** 0.5)
+        sc = _scenario_json(n, duration, arena=False, dt_c=0.05, h=0.05, t_share=0.05,
+                            r_comm=r_comm, r_init=r_init)
+        steps = n * round(duration / 0.05)
+        best, _ = _best_of(1 if n >= 10_000 else 2, lambda sc=sc: _time_simulate(sc))
+        rates[n] = steps / best
+        out.append(Figure(f"agent-steps/s, R_comm={r_comm:g} m, N={n}", rates[n], "steps/s"))
+    if 100 in rates and max(sizes) > 100:
+        big = max(sizes)
+        out.append(Figure(f"rate(N={big}) / rate(N=100)", rates[big] / rates[100], "",
+                          "asked >= 0.1"))
+    return out
+
+
+def campaign_jobs() -> list[tuple[str, list[str], list[int]]]:
+    """The paper's simulation campaign, docs/model.md section 8, as (label, scenarios, seeds)."""
+    def grid(lo: int, hi: int, step: int, scale: float) -> list[float]:
+        return [round(i * scale, 10) for i in range(lo, hi + 1, step)]
+
+    g_ali_pd = grid(0, 16, 1, 0.025)          # 0 .. 0.4 step 0.025
+    g_att_pd = grid(4, 16, 1, 0.05)           # 0.2 .. 0.8 step 0.05
+    g_ali_tr = grid(1, 16, 1, 0.025)          # 0.025 .. 0.4
+    jobs: list[tuple[str, list[str], list[int]]] = []
+    for n in (10, 20):
+        scs, seeds = [], []
+        for a in g_ali_pd:
+            for b in g_att_pd:
+                for s in range(10):
+                    scs.append(_scenario_json(n, 300.0, arena=False, g_ali=a, g_att=b,
+                                              r_init=5.0 if n <= 20 else 1.2 * n ** 0.5))
+                    seeds.append(s)
+        jobs.append((f"phase diagram N={n}: 17 x 13 x 10 runs x 300 s", scs, seeds))
+    for label, intruder in (("baseline", None), ("intruder", True)):
+        scs, seeds = [], []
+        for a in g_ali_tr:
+            for s in range(100):
+                d = json.loads(_scenario_json(10, 300.0, g_ali=a, g_att=0.5))
+                if intruder:
+                    d["intruder"] = {"start": 60.0, "attack_angles": [0.0], "approaches": 0}
+                scs.append(json.dumps(d))
+                seeds.append(s)
+        jobs.append((f"transect {label}: 16 x 100 runs x 300 s", scs, seeds))
+    scs, seeds = [], []
+    for angle in range(0, 360, 45):
+        for a in g_ali_tr:
+            # 200 approaches at 100 s each: about 30 s of flight through the swarm, 70 s pause.
+            d = json.loads(_scenario_json(10, 60.0 + 200 * 100.0, g_ali=a, g_att=0.5, t_pause=70.0))
+            d["intruder"] = {"start": 60.0, "attack_angles": [angle * 3.141592653589793 / 180],
+                             "approaches": 200}
+            scs.append(json.dumps(d))
+            seeds.append(angle)
+    jobs.append(("intruder campaign: 8 angles x 16 g_ali x 200 approaches x 100 s", scs, seeds))
+    return jobs
+
+
+def campaign(threads: int | None = None, progress: bool = True) -> list[Figure]:
+    """Wall time of the whole campaign, run on all cores (summaries and metric series kept)."""
+    out = []
+    total = 0.0
+    for label, scs, seeds in campaign_jobs():
+        bar = None
+        cb = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(scs), unit="run", desc=label[:40], leave=False)
+
+            def cb(done: int, bar: Any = bar) -> None:
+                bar.update(done - bar.n)
+        start = time.perf_counter()
+        _core.sweep(scs, seeds, threads=threads, states=False, metrics=True, progress=cb)
+        elapsed = time.perf_counter() - start
+        if bar is not None:
+            bar.close()
+        total += elapsed
+        out.append(Figure(label, elapsed, "s", f"{len(scs)} runs"))
+    out.append(Figure("whole campaign (docs/model.md section 8)", total, "s",
+                      "asked < 120 s, aims for 60 s"))
+    return out
+
+
+def run(campaign_too: bool = False, quick: bool = False) -> dict[str, Any]:
+    """Every benchmark; returns the figures (also printed by the CLI)."""
+    figures: list[Figure] = []
+    figures += agent_steps(repeats=1 if quick else 3, duration=100.0 if quick else 1000.0)
+    figures += pair_costs((10, 20) if quick else (10, 20, 100, 1000))
+    figures += range_scaling((100, 1000) if quick else (100, 1000, 10_000),
+                             duration=2.0 if quick else 10.0)
+    if campaign_too:
+        figures += campaign()
+    return {"machine": machine(), "figures": figures}
+
+
+def report(result: dict[str, Any]) -> str:
+    m = result["machine"]
+    lines = [f"flockz {m['flockz']} on {m['cpu']} ({m['cores']} cores), Python {m['python']}",
+             f"  load average at start: {m['load_average']}"]
+    lines += [f.line() for f in result["figures"]]
+    return "\n".join(lines)

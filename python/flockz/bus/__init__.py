@@ -1,0 +1,1 @@
+"""What crosses Zenoh: key expressions, the wire format, the message builders, sessions."""

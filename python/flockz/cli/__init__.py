@@ -1,0 +1,1 @@
+"""The command line, and only that: one module per command group (see :mod:`flockz.cli.main`)."""

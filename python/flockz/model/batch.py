@@ -1,0 +1,184 @@
+"""The batch engine from Python: one run (:func:`simulate`) or many in parallel (:func:`sweep`).
+
+Both hand the scenario to the Rust engine as JSON and get numpy arrays back; the GIL is released
+while Rust works, and a sweep spreads its runs over all cores with rayon. Results never depend on
+the thread count (docs/model.md section 6: every random draw is counter-based).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flockz import _core
+from flockz.model.scenario import Scenario
+
+#: Time-series arrays a run may carry, with their meaning (shapes: T rows, N agents, k neighbours).
+SERIES: dict[str, str] = {
+    "t": "(T,) time of each recorded control tick, s",
+    "pos": "(T, N, 3) true positions, m",
+    "vel": "(T, N, 3) velocities over ground, m/s",
+    "phi_r": "(T, N) course references, rad",
+    "neighbours": "(T, N, k) ids of the chosen neighbours, -1 = none",
+    "P": "(T,) polarization",
+    "D": "(T,) dispersion, m",
+    "dmin": "(T,) minimum 3D distance between two agents, m",
+    "milling": "(T,) milling parameter",
+    "intruder_pos": "(T, 3) intruder position, NaN when none is in flight, m",
+    "intruder_approach": "(T,) index of the approach in flight, -1 when none",
+    "g_ali": "(T,) alignment gain in force",
+    "g_att": "(T,) attraction gain in force",
+    # With simulate(..., messages=True): what the processes of the distributed run would publish
+    # (see flockz.logs.runlog.batch_to_mcap); the last row, which nobody answers, has no answers.
+    "telemetry": "(T, N, 7) telemetry [x, y, z, vx, vy, vz, phi_r] the agents read (GPS positions)",
+    "intruder_tracks": "(T, K, 7) intruder tracks [x, y, z, vx, vy, vz, active] as the sim publishes them",
+    "commands": "(T, N, 3) commands [omega, v_cmd, vz_cmd], NaN on the last row",
+    "broadcast_seq": "(T,) sequence number of the tick's state broadcasts, -1 when none",
+    "influences": "(T, N, k) influence of each chosen neighbour, NaN = none",
+    "links": "(T, N, N, 3) [delivered, dropped, late] of the link from j into i, -1 = no link",
+}
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """One finished run: its scenario, seed, summary and whatever time series were kept."""
+
+    scenario: Scenario
+    seed: int
+    summary: dict[str, float]
+    series: dict[str, np.ndarray] = field(repr=False)
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        series = object.__getattribute__(self, "series")
+        if name in series:
+            return series[name]
+        raise AttributeError(f"RunResult has no series {name!r}; it has {sorted(series)}")
+
+    def save(self, path: str | Path) -> Path:
+        """Write the series, summary and scenario to one ``.npz`` file."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(
+            path,
+            **self.series,
+            summary_json=np.array(json.dumps(self.summary)),
+            scenario_toml=np.array(self.scenario.to_toml()),
+            seed=np.array(self.seed),
+        )
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> RunResult:
+        """Read a file written by :meth:`save`."""
+        with np.load(path, allow_pickle=False) as z:
+            series = {k: z[k] for k in z.files if k in SERIES}
+            return cls(
+                scenario=Scenario.from_toml(str(z["scenario_toml"]), source=str(path)),
+                seed=int(z["seed"]),
+                summary=json.loads(str(z["summary_json"])),
+                series=series,
+            )
+
+
+def _result(scenario: Scenario, seed: int, raw: Mapping[str, Any]) -> RunResult:
+    series = {k: v for k, v in raw.items() if k != "summary"}
+    return RunResult(scenario=scenario, seed=seed, summary=dict(raw["summary"]), series=series)
+
+
+def simulate(scenario: Scenario | str, seed: int = 0, *, states: bool = True,
+             metrics: bool = True, messages: bool = False) -> RunResult:
+    """Run one scenario (a :class:`Scenario` or the name of a bundled one) with one seed.
+
+    ``messages`` also keeps what the processes of the distributed run would publish (the
+    telemetry, intruder tracks, commands, broadcasts, influences and link counters of
+    :data:`SERIES`), for :func:`flockz.logs.runlog.batch_to_mcap`; the trajectories are the same.
+    """
+    sc = Scenario.builtin(scenario) if isinstance(scenario, str) else scenario
+    raw = _core.simulate(sc.to_json(), int(seed), states=states, metrics=metrics, messages=messages)
+    return _result(sc, int(seed), raw)
+
+
+def grid(axes: Mapping[str, Sequence[float]]) -> list[dict[str, float]]:
+    """Every combination of the axes' values, the last axis varying fastest."""
+    names = list(axes)
+    return [dict(zip(names, values, strict=True))
+            for values in itertools.product(*(axes[n] for n in names))]
+
+
+def sweep(base: Scenario | str, axes: Mapping[str, Sequence[float]] | None = None,
+          seeds: Iterable[int] = range(10), *, agents: int | None = None,
+          threads: int | None = None, series: bool = False,
+          progress: bool | Callable[[int, int], None] = True) -> list[RunResult]:
+    """Run ``base`` for every point of the parameter grid ``axes`` and every seed, in parallel.
+
+    Each result's scenario holds its grid point; summaries come back always, the time series only
+    with ``series=True`` (a phase diagram needs only the summaries). ``progress`` shows a tqdm bar
+    (with its estimate of the time left) or calls ``progress(done, total)``.
+    """
+    sc = Scenario.builtin(base) if isinstance(base, str) else base
+    if agents is not None:
+        sc = sc.replace(agents=agents)
+    points = grid(axes or {})
+    seed_list = [int(s) for s in seeds]
+    jobs: list[tuple[Scenario, int]] = []
+    for point in points:
+        at = sc.with_params(**point) if point else sc
+        jobs.extend((at, s) for s in seed_list)
+    total = len(jobs)
+    callback: Callable[[int], None] | None = None
+    bar = None
+    if progress is True:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="run", desc=f"sweep {sc.name}", leave=False)
+
+        def callback(done: int) -> None:
+            bar.update(done - bar.n)
+    elif callable(progress):
+        user = progress
+
+        def callback(done: int) -> None:
+            user(done, total)
+    try:
+        raw = _core.sweep([j[0].to_json() for j in jobs], [j[1] for j in jobs], threads=threads,
+                          states=series, metrics=series, progress=callback)
+    finally:
+        if bar is not None:
+            bar.close()
+    return [_result(j[0], j[1], r) for j, r in zip(jobs, raw, strict=True)]
+
+
+def summary_table(results: Sequence[RunResult], columns: Sequence[str] = ("g_ali", "g_att")
+                  ) -> list[dict[str, float]]:
+    """One row per run: the scenario parameters named in ``columns``, the seed and the summary."""
+    rows = []
+    for r in results:
+        row: dict[str, float] = {c: r.scenario.params[c] for c in columns}
+        row["agents"] = r.scenario.agents
+        row["seed"] = r.seed
+        row.update({k: v for k, v in r.summary.items() if k not in ("agents", "seed")})
+        rows.append(row)
+    return rows
+
+
+def format_summary(summary: Mapping[str, Any]) -> str:
+    """A run summary as the commands print it, one labelled line per figure."""
+    labels = {
+        "mean_p": "mean polarization P", "std_p": "std of P", "chi_p": "fluctuations chi_P",
+        "mean_d": "mean dispersion D (m)", "mean_dmin": "mean d_min (m)",
+        "min_dmin": "smallest d_min (m)", "collisions": "collision ticks (d_min < d_col)",
+        "mean_milling": "mean milling M", "samples": "samples after T_skip",
+    }
+    width = max(len(v) for v in labels.values())
+    lines = []
+    for key, label in labels.items():
+        value = summary[key]
+        text = f"{value:.4f}" if isinstance(value, float) else str(value)
+        lines.append(f"  {label:<{width}}  {text}")
+    return "\n".join(lines)

@@ -1,0 +1,29 @@
+"""``run_distributed_bench`` (printed by ``flockz bench --distributed``) runs and reports, in small."""
+
+from __future__ import annotations
+
+import pytest
+
+from flockz.bench.distributed import format_report, run_distributed_bench
+from harness import needs_processes
+
+pytestmark = [needs_processes, pytest.mark.slow]
+
+
+def test_distributed_bench_measures_every_figure_in_small() -> None:
+    result = run_distributed_bench(lockstep_agents=3, lockstep_duration=10.0, realtime_agents=3,
+                                   realtime_duration=4.0, recorder_messages=2000, fanout_subscribers=3,
+                                   mesh_periods=4, progress=False)
+    for key in ("lockstep", "lockstep_recorded", "realtime", "recorder", "fanout", "mesh"):
+        assert result[key]["ok"], (key, result[key])
+    assert result["lockstep"]["bit_identical_to_batch"]
+    assert result["lockstep_recorded"]["lossless"]
+    assert result["recorder"]["lossless"]
+    assert result["realtime"]["latency_samples"] > 0
+    assert result["fanout"]["received"] == 3 * result["fanout"]["samples"]
+    # Every member hears every other member's every broadcast.
+    assert result["mesh"]["received"] == result["mesh"]["expected"] == 3 * 2 * 4
+    text = format_report(result)
+    for words in ("real time", "missed ticks", "latency p99", "resident memory", "msgs/s", "fan-out floor",
+                  "mesh floor", "load average"):
+        assert words in text

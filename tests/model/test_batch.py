@@ -1,0 +1,104 @@
+"""The batch engine from Python: determinism, thread-count independence, the phase transition."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import flockz
+from flockz.model.batch import RunResult, grid, summary_table, sweep
+from flockz.model.scenario import Scenario
+
+ARRAYS = ("t", "pos", "vel", "phi_r", "neighbours", "P", "D", "dmin", "milling", "g_ali", "g_att")
+
+
+def _noisy() -> Scenario:
+    """Every source of randomness switched on, so determinism is tested where it can break."""
+    return Scenario.preset("field", agents=8, duration=40.0).with_params(t_skip=10.0, jitter=0.4)
+
+
+def _same_bits(a: RunResult, b: RunResult) -> None:
+    for name in ARRAYS:
+        x, y = a.series[name], b.series[name]
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        assert x.tobytes() == y.tobytes(), f"{name} differs"
+    assert a.summary == b.summary
+
+
+def test_same_seed_gives_identical_arrays() -> None:
+    sc = _noisy()
+    _same_bits(flockz.simulate(sc, 3), flockz.simulate(sc, 3))
+    other = flockz.simulate(sc, 4)
+    assert other.series["pos"].tobytes() != flockz.simulate(sc, 3).series["pos"].tobytes()
+
+
+def test_one_thread_and_all_threads_give_identical_arrays() -> None:
+    sc = _noisy()
+    axes = {"g_ali": [0.05, 0.2]}
+    one = sweep(sc, axes, seeds=range(3), threads=1, series=True, progress=False)
+    many = sweep(sc, axes, seeds=range(3), threads=4, series=True, progress=False)
+    assert len(one) == len(many) == 6
+    for a, b in zip(one, many, strict=True):
+        assert (a.scenario.params["g_ali"], a.seed) == (b.scenario.params["g_ali"], b.seed)
+        _same_bits(a, b)
+    # And a sweep run equals the same run on its own.
+    _same_bits(one[4], flockz.simulate(one[4].scenario, one[4].seed))
+
+
+def test_transect_goes_from_swarming_to_schooling() -> None:
+    """Paper figure 2 transect, g_att = 0.5, N = 10, paper-sim: low P at small g_ali, high at large."""
+    base = Scenario.builtin("paper-sim")
+    results = sweep(base, {"g_ali": [0.025, 0.4]}, seeds=range(10), progress=False)
+    p = {g: np.mean([r.summary["mean_p"] for r in results if r.scenario.params["g_ali"] == g])
+         for g in (0.025, 0.4)}
+    assert p[0.025] < 0.5, p
+    assert p[0.4] > 0.9, p
+
+
+def test_series_have_documented_shapes_and_schedule_is_followed() -> None:
+    sc = Scenario.builtin("ramp").replace(duration=130.0, agents=6)
+    r = flockz.simulate(sc, 1)
+    rows = round(130.0 / 0.5) + 1
+    assert r.pos.shape == (rows, 6, 3) and r.neighbours.shape == (rows, 6, 2)
+    assert r.P.shape == (rows,) and r.intruder_pos.shape == (rows, 3)
+    assert r.g_ali[0] == 0.0 and r.g_ali[120] == 0.025 and r.g_ali[-1] == 0.05
+
+
+def test_save_and_load_round_trip(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    r = flockz.simulate(Scenario.builtin("demo").replace(duration=80.0), 2)
+    back = RunResult.load(r.save(tmp_path / "run.npz"))
+    assert back.scenario == r.scenario and back.seed == 2 and back.summary == r.summary
+    _same_bits(back, r)
+
+
+def test_grid_and_summary_table() -> None:
+    assert grid({"a": [1, 2], "b": [3]}) == [{"a": 1, "b": 3}, {"a": 2, "b": 3}]
+    res = sweep("demo", {"g_ali": [0.1]}, seeds=[0, 1], progress=False)
+    rows = summary_table(res)
+    assert [r["seed"] for r in rows] == [0, 1] and all(r["g_ali"] == 0.1 for r in rows)
+
+
+def test_engine_refuses_bad_scenarios_clearly() -> None:
+    from flockz import _core
+
+    with pytest.raises(ValueError, match="agents"):
+        _core.simulate('{"agents": 1, "duration": 10}', 0)
+    with pytest.raises(ValueError, match="unknown field"):
+        _core.simulate('{"agents": 3, "duration": 10, "params": {"g_alli": 1}}', 0)
+    with pytest.raises(ValueError, match="one seed per scenario"):
+        _core.sweep(['{"agents": 3, "duration": 10}'], [1, 2])
+
+
+def test_array_metrics_match_the_engine() -> None:
+    from flockz.model import metrics
+
+    r = flockz.simulate(Scenario.builtin("demo").replace(duration=90.0), 5)
+    np.testing.assert_allclose(metrics.polarization(r.vel), r.P, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(metrics.dispersion(r.pos), r.D, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(metrics.min_distance(r.pos), r.dmin, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(metrics.milling(r.pos, r.vel), r.milling, rtol=0, atol=1e-12)
+    s = metrics.summarize(r.t, r.pos, r.vel, t_skip=r.scenario.params["t_skip"])
+    for key in ("mean_p", "std_p", "mean_d", "mean_dmin", "min_dmin", "chi_p", "mean_milling"):
+        assert s[key] == pytest.approx(r.summary[key], abs=1e-12), key
+    assert s["collisions"] == r.summary["collisions"] and s["samples"] == r.summary["samples"]
+    assert metrics.random_heading_polarization(10) == pytest.approx(0.2802, abs=1e-4)
