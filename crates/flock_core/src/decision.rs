@@ -2,7 +2,10 @@
 //! intruders it sees and the parameters give its command and its chosen neighbours.
 //!
 //! This is the one function that both the batch engine and every agent process call: whatever
-//! runs it, the same inputs give the same bits.
+//! runs it, the same inputs give the same bits. [`decide`] and [`decide_all`] take the fast pair
+//! path (`pair_lanes.rs`); [`decide_reference`] and [`decide_all_reference`] are the
+//! straightforward one, one pair at a time, kept as the reference the fast path is tested and
+//! timed against.
 
 use nalgebra::Vector3;
 
@@ -18,6 +21,7 @@ use crate::navigation::{altitude_hold, course_target, vertical_smoothing};
 #[cfg(test)]
 use crate::neighbors::influence;
 use crate::neighbors::{influence_squared, Chosen, TopK};
+use crate::pair_lanes::with_scratch;
 use crate::params::{Params, Scales};
 use crate::rng::{Draws, Purpose};
 
@@ -45,9 +49,55 @@ pub fn decision_noise(seed: u64, id: u32, tick: u64, p: &Params) -> [f64; 3] {
     [p.n_phi * a, p.n_v * b, p.n_z * c]
 }
 
+/// Which code computes the pair terms and chooses the neighbours. Both give the same choices and
+/// terms within the bounds of `docs/engine.md`; only [`PairPath::Fast`] is used by the engine
+/// and the agent processes (which must agree bit for bit), the other is there to compare with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PairPath {
+    /// Structure of arrays, vectorised lane loop, one-pass top-k (`pair_lanes.rs`).
+    #[default]
+    Fast,
+    /// One pair at a time through `geometry`, `interaction` and `neighbors`, as MODEL.md reads.
+    Reference,
+}
+
 /// Decide. `peers` may contain `own` itself (it is skipped by id); `top` receives the chosen
-/// neighbours and is reused between calls so that the step loop does not allocate.
+/// neighbours and is reused between calls so that the step loop does not allocate (nor does
+/// the fast path's per-thread scratch, once it has grown to the largest set of peers).
 pub fn decide(
+    own: &Kinematics,
+    peers: &[Kinematics],
+    intruders: &[Vector3<f64>],
+    noise: [f64; 3],
+    p: &Params,
+    top: &mut TopK,
+) -> Decision {
+    with_scratch(|lanes| {
+        lanes.load(peers);
+        lanes.choose(own, p, top);
+    });
+    finish(own, top, intruders, noise, p)
+}
+
+/// [`decide`] through the given pair path.
+pub fn decide_with(
+    path: PairPath,
+    own: &Kinematics,
+    peers: &[Kinematics],
+    intruders: &[Vector3<f64>],
+    noise: [f64; 3],
+    p: &Params,
+    top: &mut TopK,
+) -> Decision {
+    match path {
+        PairPath::Fast => decide(own, peers, intruders, noise, p, top),
+        PairPath::Reference => decide_reference(own, peers, intruders, noise, p, top),
+    }
+}
+
+/// [`decide`] through the straightforward pair path: each candidate's separation, profiles and
+/// terms one after the other, offered to [`TopK`].
+pub fn decide_reference(
     own: &Kinematics,
     peers: &[Kinematics],
     intruders: &[Vector3<f64>],
@@ -73,10 +123,47 @@ pub fn decide(
 }
 
 /// Every agent's decision when each knows all the others exactly as they are (a perfect link):
-/// what [`decide`] gives for each agent with all the others as peers, bit for bit, but with the
-/// separation and the distance profiles (all the square roots, divisions and exponentials) of
-/// each pair computed once for both directions.
+/// what [`decide`] gives for each agent with all the others as peers, bit for bit (the agents
+/// are laid out in lanes once, and each agent's lane loop runs over all of them).
 pub fn decide_all(
+    agents: &[Kinematics],
+    intruders: &[Vector3<f64>],
+    noises: &[[f64; 3]],
+    p: &Params,
+    tops: &mut [TopK],
+    out: &mut [Decision],
+) {
+    assert!(
+        noises.len() == agents.len() && tops.len() == agents.len() && out.len() == agents.len()
+    );
+    with_scratch(|lanes| {
+        lanes.load(agents);
+        lanes.choose_each(agents, p, tops, |a, top| {
+            out[a] = finish(&agents[a], top, intruders, noises[a], p);
+        });
+    });
+}
+
+/// [`decide_all`] through the given pair path.
+pub fn decide_all_with(
+    path: PairPath,
+    agents: &[Kinematics],
+    intruders: &[Vector3<f64>],
+    noises: &[[f64; 3]],
+    p: &Params,
+    tops: &mut [TopK],
+    out: &mut [Decision],
+) {
+    match path {
+        PairPath::Fast => decide_all(agents, intruders, noises, p, tops, out),
+        PairPath::Reference => decide_all_reference(agents, intruders, noises, p, tops, out),
+    }
+}
+
+/// The straightforward [`decide_all`]: what [`decide_reference`] gives for each agent with all
+/// the others as peers, bit for bit, but with the separation and the distance profiles (all the
+/// square roots, divisions and exponentials) of each pair computed once for both directions.
+pub fn decide_all_reference(
     agents: &[Kinematics],
     intruders: &[Vector3<f64>],
     noises: &[[f64; 3]],
@@ -333,14 +420,88 @@ mod tests {
             }
             let n = agents.len();
             let noises: Vec<[f64; 3]> = (0..n).map(|i| [i as f64 * 1e-3, -1e-3, 2e-3]).collect();
-            let mut tops = vec![TopK::new(k); n];
-            let mut all = vec![Decision::default(); n];
-            decide_all(&agents, &[Vector3::new(1.0, 2.0, 9.0)], &noises, &p, &mut tops, &mut all);
-            for (i, own) in agents.iter().enumerate() {
-                let mut top = TopK::new(k);
-                let one = decide(own, &agents, &[Vector3::new(1.0, 2.0, 9.0)], noises[i], &p, &mut top);
-                prop_assert_eq!(format!("{:?}", one), format!("{:?}", all[i]));
-                prop_assert_eq!(top.chosen(), tops[i].chosen());
+            for path in [PairPath::Fast, PairPath::Reference] {
+                let mut tops = vec![TopK::new(k); n];
+                let mut all = vec![Decision::default(); n];
+                let intruders = [Vector3::new(1.0, 2.0, 9.0)];
+                decide_all_with(path, &agents, &intruders, &noises, &p, &mut tops, &mut all);
+                for (i, own) in agents.iter().enumerate() {
+                    let mut top = TopK::new(k);
+                    let one = decide_with(path, own, &agents, &intruders, noises[i], &p, &mut top);
+                    prop_assert_eq!(format!("{:?}", one), format!("{:?}", all[i]));
+                    prop_assert_eq!(top.chosen(), tops[i].chosen());
+                }
+            }
+        }
+
+        /// The fast path against the straightforward one on random geometries: coincident
+        /// agents, zero speed, tiny and huge distances, the zero crossings of the profiles, an
+        /// observer on the wall, k above the number of candidates. The chosen ids must be the
+        /// same, in the same order, except across a near tie (influences within 1e-12
+        /// relatively, where rounding may order them either way; counted, and rare); every
+        /// chosen term and every output within 1e-12.
+        #[test]
+        fn test_fast_path_chooses_and_decides_as_the_straightforward_one(
+            own in kinematics(0),
+            peers in prop::collection::vec(kinematics(1), 0..12),
+            near in prop::collection::vec(
+                (prop_oneof![1e-9..1e-3f64, 0.0..30.0f64, Just(3.0), Just(3.5), 80.0..83.0f64,
+                             1e3..1e12f64], -4.0..4.0f64, -3.0..3.0f64, -4.0..4.0f64, 0.0..2.0f64),
+                0..8),
+            twins in 0usize..3,
+            on_wall in any::<bool>(),
+            k in 0usize..14,
+        ) {
+            let p = Params { arena: on_wall, k, ..Params::default() };
+            let mut own = own;
+            if on_wall {
+                // Exactly on the wall: rho = R_a, so r_w = 0 and A_w = 0.
+                let a = own.pos.y.atan2(own.pos.x);
+                own.pos.x = p.r_a * a.cos();
+                own.pos.y = p.r_a * a.sin();
+            }
+            let mut cands: Vec<Kinematics> = peers;
+            for (d, b, dz, phi, v) in near {
+                let pos = own.pos + Vector3::new(d * b.cos(), d * b.sin(), dz);
+                cands.push(Kinematics::new(0, pos, Vector3::new(v * phi.cos(), v * phi.sin(), 0.0), phi));
+            }
+            for _ in 0..twins {
+                cands.push(own);
+            }
+            for (n, j) in cands.iter_mut().enumerate() {
+                j.id = n as u32 + 1;
+            }
+            cands.push(own); // skipped by id
+            let (mut tf, mut tr) = (TopK::new(k), TopK::new(k));
+            let fast = decide(&own, &cands, &[], [0.0; 3], &p, &mut tf);
+            let slow = decide_reference(&own, &cands, &[], [0.0; 3], &p, &mut tr);
+            let close = |a: f64, b: f64| a == b || (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1.0);
+            let (cf, cr) = (tf.chosen(), tr.chosen());
+            prop_assert_eq!(cf.len(), cr.len());
+            let same_ids = cf.iter().map(|c| c.id).eq(cr.iter().map(|c| c.id));
+            if !same_ids {
+                // Only a near tie may order them differently: then the reference's influences
+                // around the disagreement must be within 1e-12 of each other.
+                let mut all: Vec<f64> = cands.iter().filter(|j| j.id != own.id).map(|j| {
+                    let mut t = TopK::new(1);
+                    decide_reference(&own, std::slice::from_ref(j), &[], [0.0; 3], &p, &mut t);
+                    t.chosen().first().map_or(f64::NAN, |c| c.influence_sq)
+                }).filter(|x| x.is_finite()).collect();
+                all.sort_by(|a, b| b.partial_cmp(a).unwrap());
+                let tie = all.windows(2).any(|w| close(w[0], w[1]) && w[0] != w[1]);
+                prop_assert!(tie, "different choice without a near tie: {:?} vs {:?}", cf, cr);
+            } else {
+                for (a, b) in cf.iter().zip(cr) {
+                    for (x, y) in [(a.influence_sq, b.influence_sq), (a.terms.dphi_ali, b.terms.dphi_ali),
+                                   (a.terms.dphi_att, b.terms.dphi_att), (a.terms.dv, b.terms.dv),
+                                   (a.terms.dvz, b.terms.dvz)] {
+                        prop_assert!(close(x, y), "{:?} vs {:?}", a, b);
+                    }
+                }
+                for (x, y) in [(fast.omega, slow.omega), (fast.v_cmd, slow.v_cmd), (fast.vz_cmd, slow.vz_cmd),
+                               (fast.dphi, slow.dphi), (fast.dv, slow.dv), (fast.dvz, slow.dvz)] {
+                    prop_assert!(close(x, y), "{:?} vs {:?}", fast, slow);
+                }
             }
         }
 

@@ -2,7 +2,7 @@
 //!
 //! One file per concept of the paper: [`interaction`] (the four pairwise terms), [`neighbors`]
 //! (influence and the k most influential), [`arena`], [`navigation`], [`intruder`],
-//! [`decision`] (the one decision function), [`dynamics`], [`link`], [`rng`], [`metrics`];
+//! [`decision`] (the one decision function; [`pair_lanes`] its fast pair path), [`dynamics`], [`link`], [`rng`], [`metrics`];
 //! [`world`] and [`agent`] are the simulator's and an agent's sides, [`engine`] the batch engine,
 //! [`wire`] the fast reader of the state broadcasts agents exchange, [`inbox`] which of them an
 //! agent admits.
@@ -22,6 +22,7 @@ pub mod link;
 pub mod metrics;
 pub mod navigation;
 pub mod neighbors;
+pub mod pair_lanes;
 pub mod params;
 pub mod rng;
 pub mod scenario;
@@ -32,8 +33,8 @@ pub mod world;
 mod python;
 
 pub use agent::AgentBrain;
-pub use decision::{decide, Decision};
-pub use engine::{simulate, simulate_many, Run, RunOptions, Summary};
+pub use decision::{decide, decide_reference, Decision, PairPath};
+pub use engine::{simulate, simulate_many, simulate_with, Run, RunOptions, Summary};
 pub use params::{LossModel, ParamError, Params};
 pub use scenario::Scenario;
 pub use world::{Telemetry, World};

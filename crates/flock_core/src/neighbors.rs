@@ -81,6 +81,15 @@ impl TopK {
         self.kept.insert(at, c);
     }
 
+    /// Append a candidate the caller has already ranked after every kept one (the fast pair
+    /// path's selection, `pair_lanes.rs`, which applies [`TopK::offer`]'s rule itself).
+    #[inline]
+    pub(crate) fn push_ranked(&mut self, c: Chosen) {
+        debug_assert!(self.kept.len() < self.k);
+        debug_assert!(self.kept.last().is_none_or(|x| Self::before(x, &c)));
+        self.kept.push(c);
+    }
+
     /// The chosen, most influential first.
     pub fn chosen(&self) -> &[Chosen] {
         &self.kept

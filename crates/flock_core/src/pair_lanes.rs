@@ -1,0 +1,738 @@
+//! The fast pair path: a decision's candidates as structure-of-arrays lanes, the four pair terms
+//! and the influence of every candidate computed branch-free over them (a loop the compiler
+//! vectorises; on x86-64 an AVX2 copy of it is chosen at run time), then the k most influential
+//! picked in one pass without sorting. One scratch per thread, reused by every decision and every
+//! run on that thread. It computes what `decision::decide_reference` computes with the same
+//! operations in the same order, except `exp` (see [`exp`]); `docs/engine.md`, "The fast pair
+//! path", gives the layout, the error bounds and the measurements.
+
+use std::cell::RefCell;
+
+use crate::geometry::Kinematics;
+use crate::interaction::PairTerms;
+use crate::neighbors::{Chosen, TopK};
+use crate::params::{Params, Scales};
+
+/// Candidates per chunk of the lane loop; the candidate arrays are padded to a multiple of it.
+pub const LANES: usize = 4;
+
+/// `e^x` in operations the compiler vectorises: no table, no branch, no call.
+///
+/// `x = k ln2 + r` with `k = round(x / ln2)` (Cody-Waite, `ln2` in two parts so that `k ln2_hi`
+/// is exact), `|r| <= ln2 / 2`; `e^r` by its Taylor polynomial of degree 13 (truncation below
+/// 4e-18 relatively), then `2^k` applied as two exact powers of two so that
+/// subnormal results come out right. Below -746 the result is 0, above `ln(f64::MAX)` it is
+/// infinite, NaN stays NaN. Measured against the C library's `exp` (itself within 0.51 ulp of
+/// `e^x`): at most 1 ulp apart on normal results (test `fast_exp_is_within_one_ulp_of_libm`).
+#[inline(always)]
+pub fn exp(x: f64) -> f64 {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    // fdlibm's split of ln 2: the high part has 32 significant bits.
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    // 1.5 * 2^52: adding it rounds to an integer, which then sits in the low mantissa bits.
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    const X_MAX: f64 = 709.782_712_893_384;
+    const C: [f64; 14] = [
+        1.0,
+        1.0,
+        1.0 / 2.0,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5040.0,
+        1.0 / 40320.0,
+        1.0 / 362_880.0,
+        1.0 / 3_628_800.0,
+        1.0 / 39_916_800.0,
+        1.0 / 479_001_600.0,
+        1.0 / 6_227_020_800.0,
+    ];
+    // Comparisons written so that NaN passes through unchanged.
+    let xc = if x < -746.0 { -746.0 } else { x };
+    let xc = if xc > 710.0 { 710.0 } else { xc };
+    let t = xc * LOG2E + SHIFT;
+    let kf = t - SHIFT;
+    let r = (xc - kf * LN2_HI) - kf * LN2_LO;
+    // e^r = 1 + (r + r^2 h(r)), h of degree 11 by Estrin's scheme: a short dependency chain, and
+    // the rounding of the two last, largest additions kept as in Horner's.
+    let r2 = r * r;
+    let r4 = r2 * r2;
+    let a0 = C[2] + C[3] * r;
+    let a1 = C[4] + C[5] * r;
+    let a2 = C[6] + C[7] * r;
+    let a3 = C[8] + C[9] * r;
+    let a4 = C[10] + C[11] * r;
+    let a5 = C[12] + C[13] * r;
+    let b0 = a0 + a1 * r2;
+    let b1 = a2 + a3 * r2;
+    let b2 = a4 + a5 * r2;
+    let h = b0 + (b1 + b2 * r4) * r4;
+    let p = 1.0 + (r + r2 * h);
+    // k + 2048 as an unsigned integer (k is in [-1077, 1025]); 2^k = 2^k1 2^k2, k1 = floor(k/2).
+    let kb = t.to_bits().wrapping_sub(SHIFT.to_bits()).wrapping_add(2048);
+    let h = kb >> 1;
+    let s1 = f64::from_bits((h - 1) << 52);
+    let s2 = f64::from_bits((kb - h - 1) << 52);
+    let y = p * s1 * s2;
+    if x > X_MAX {
+        f64::INFINITY
+    } else {
+        y
+    }
+}
+
+/// The constants of the pair terms, read once per decision.
+#[derive(Clone, Copy, Debug)]
+struct Consts {
+    s: Scales,
+    d0_z: f64,
+    g_ali: f64,
+    a_ali: f64,
+    g_att: f64,
+    a_att: f64,
+    g_acc: f64,
+    g_z: f64,
+}
+
+impl Consts {
+    fn of(p: &Params) -> Self {
+        Consts {
+            s: Scales::of(p),
+            d0_z: p.d0_z,
+            g_ali: p.g_ali,
+            a_ali: p.a_ali,
+            g_att: p.g_att,
+            a_att: p.a_att,
+            g_acc: p.g_acc,
+            g_z: p.g_z,
+        }
+    }
+}
+
+/// The observer's part of every pair: position, course and horizontal speed.
+#[derive(Clone, Copy, Debug)]
+struct Own {
+    x: f64,
+    y: f64,
+    z: f64,
+    c: f64,
+    s: f64,
+    speed: f64,
+}
+
+/// What a pair shares whichever of the two looks, from `(dx, dy, dz)` = j - i: the unit bearing
+/// `(bx, by)` ((1, 0) when horizontally coincident, `atan2(0, 0) = 0`), whether they are apart,
+/// `d`, and the four distance profiles (the vertical one for i looking at j). All the square
+/// roots, divisions and exponentials of a pair are here. Same operations, same order as
+/// `Separation::between` and `Profiles::of`, with selections instead of branches and [`exp`].
+#[derive(Clone, Copy, Debug)]
+struct Shared {
+    bx: f64,
+    by: f64,
+    apart: bool,
+    f_ali: f64,
+    f_att: f64,
+    f_v: f64,
+    f_z: f64,
+}
+
+#[inline(always)]
+fn shared(k: &Consts, dx: f64, dy: f64, dz: f64) -> Shared {
+    let s = &k.s;
+    let dzw = dz * s.inv_sigma_z;
+    let rho2 = dx * dx + dy * dy;
+    let rho = rho2.sqrt();
+    let inv = 1.0 / rho;
+    let apart = rho > 0.0;
+    let bx = if apart { dx * inv } else { 1.0 };
+    let by = if apart { dy * inv } else { 0.0 };
+    let d = (rho2 + dzw * dzw).sqrt();
+    let ra = d * s.inv_l_ali;
+    let f_ali = (d * s.inv_d0_ali + 1.0) * exp(-ra * ra);
+    let rt = d * s.inv_l_att;
+    let f_att = (d * s.inv_d0_att - 1.0) / (1.0 + rt * rt);
+    let f_v = (d * s.inv_d0_v - 1.0) / (1.0 + d * s.inv_l_acc);
+    let sign = if dz >= 0.0 { 1.0 } else { -1.0 };
+    let rz = d * s.inv_l_z;
+    let tx = (dz - sign * k.d0_z) * s.inv_a_z;
+    let e = exp(-2.0 * tx.abs());
+    let th = ((1.0 - e) / (1.0 + e)).copysign(tx);
+    let f_z = th * exp(-rz * rz);
+    Shared {
+        bx,
+        by,
+        apart,
+        f_ali,
+        f_att,
+        f_v,
+        f_z,
+    }
+}
+
+impl Shared {
+    /// The same pair seen from j: what [`shared`] gives for `(-dx, -dy, -dz)`, bit for bit
+    /// (negation is exact, squares and distances are unchanged, the vertical profile is odd in
+    /// dz except that dz = 0 counts as above both ways).
+    #[inline(always)]
+    fn reversed(&self, dz: f64) -> Shared {
+        Shared {
+            bx: if self.apart { -self.bx } else { 1.0 },
+            by: if self.apart { -self.by } else { 0.0 },
+            f_z: if dz == 0.0 { self.f_z } else { -self.f_z },
+            ..*self
+        }
+    }
+}
+
+/// The terms of one pair from its shared part and the two courses: `(dphi_ali, dphi_att, dv,
+/// dvz, I^2)`, the same operations as `Separation::seen_by`, `terms_with` and
+/// `influence_squared`.
+#[inline(always)]
+fn terms(o: &Own, k: &Consts, h: &Shared, cj: f64, sj: f64) -> (f64, f64, f64, f64, f64) {
+    let cos_psi = h.bx * o.c + h.by * o.s;
+    let sin_psi = h.by * o.c - h.bx * o.s;
+    let sin_dphi = sj * o.c - cj * o.s;
+    let ali = k.g_ali * h.f_ali * sin_dphi * (1.0 + k.a_ali * cos_psi);
+    let att = k.g_att * h.f_att * sin_psi * (1.0 - k.a_att * cos_psi);
+    let dv = k.g_acc * cos_psi * h.f_v;
+    let dvz = k.g_z * h.f_z;
+    let turn = o.speed * (ali + att);
+    (ali, att, dv, dvz, dv * dv + dvz * dvz + turn * turn)
+}
+
+/// One pair, candidate j seen by `o`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn pair(
+    o: &Own,
+    k: &Consts,
+    xj: f64,
+    yj: f64,
+    zj: f64,
+    cj: f64,
+    sj: f64,
+) -> (f64, f64, f64, f64, f64) {
+    let h = shared(k, xj - o.x, yj - o.y, zj - o.z);
+    terms(o, k, &h, cj, sj)
+}
+
+/// The candidates of one decision (inputs) and their terms (outputs), one array per quantity.
+#[derive(Clone, Debug, Default)]
+pub struct Lanes {
+    n: usize,
+    id: Vec<u32>,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    z: Vec<f64>,
+    c: Vec<f64>,
+    s: Vec<f64>,
+    ali: Vec<f64>,
+    att: Vec<f64>,
+    dv: Vec<f64>,
+    dvz: Vec<f64>,
+    isq: Vec<f64>,
+    picked: Vec<usize>,
+    /// The unordered pairs (i < j) of a whole swarm: their separations (inputs) and shared parts
+    /// (outputs), for [`Lanes::choose_each`].
+    pairs: PairArrays,
+}
+
+#[derive(Clone, Debug, Default)]
+struct PairArrays {
+    dx: Vec<f64>,
+    dy: Vec<f64>,
+    dz: Vec<f64>,
+    bx: Vec<f64>,
+    by: Vec<f64>,
+    apart: Vec<bool>,
+    f_ali: Vec<f64>,
+    f_att: Vec<f64>,
+    f_v: Vec<f64>,
+    f_z: Vec<f64>,
+}
+
+impl PairArrays {
+    /// The separations of every pair i < j of the loaded candidates, row after row.
+    fn load(&mut self, x: &[f64], y: &[f64], z: &[f64]) {
+        let n = x.len();
+        let m = n * n.saturating_sub(1) / 2;
+        let padded = m.div_ceil(LANES) * LANES;
+        for v in [
+            &mut self.dx,
+            &mut self.dy,
+            &mut self.dz,
+            &mut self.bx,
+            &mut self.by,
+            &mut self.f_ali,
+            &mut self.f_att,
+            &mut self.f_v,
+            &mut self.f_z,
+        ] {
+            v.resize(padded, 1.0);
+        }
+        self.apart.resize(padded, false);
+        let mut q = 0;
+        for i in 0..n {
+            for j in i + 1..n {
+                self.dx[q] = x[j] - x[i];
+                self.dy[q] = y[j] - y[i];
+                self.dz[q] = z[j] - z[i];
+                q += 1;
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn lane_loop(&mut self, k: &Consts) {
+        let len = self.dx.len();
+        let (dx, dy, dz) = (&self.dx[..len], &self.dy[..len], &self.dz[..len]);
+        let (bx, by, apart) = (
+            &mut self.bx[..len],
+            &mut self.by[..len],
+            &mut self.apart[..len],
+        );
+        let (f_ali, f_att, f_v, f_z) = (
+            &mut self.f_ali[..len],
+            &mut self.f_att[..len],
+            &mut self.f_v[..len],
+            &mut self.f_z[..len],
+        );
+        for q in 0..len {
+            let h = shared(k, dx[q], dy[q], dz[q]);
+            bx[q] = h.bx;
+            by[q] = h.by;
+            apart[q] = h.apart;
+            f_ali[q] = h.f_ali;
+            f_att[q] = h.f_att;
+            f_v[q] = h.f_v;
+            f_z[q] = h.f_z;
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn compute_avx2(&mut self, k: &Consts) {
+        self.lane_loop(k);
+    }
+
+    fn compute(&mut self, k: &Consts) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has just been checked to support AVX2.
+                unsafe { self.compute_avx2(k) };
+                return;
+            }
+        }
+        self.lane_loop(k);
+    }
+
+    /// The shared part of pair q, as computed for i looking at j (i < j).
+    #[inline(always)]
+    fn get(&self, q: usize) -> Shared {
+        Shared {
+            bx: self.bx[q],
+            by: self.by[q],
+            apart: self.apart[q],
+            f_ali: self.f_ali[q],
+            f_att: self.f_att[q],
+            f_v: self.f_v[q],
+            f_z: self.f_z[q],
+        }
+    }
+}
+
+impl Lanes {
+    /// Lay the candidates out; the arrays grow to the largest set seen and never shrink, so a
+    /// thread's scratch stops allocating after its first decisions.
+    pub fn load(&mut self, peers: &[Kinematics]) {
+        let n = peers.len();
+        let padded = n.div_ceil(LANES) * LANES;
+        self.n = n;
+        for v in [
+            &mut self.x,
+            &mut self.y,
+            &mut self.z,
+            &mut self.c,
+            &mut self.s,
+            &mut self.ali,
+            &mut self.att,
+            &mut self.dv,
+            &mut self.dvz,
+            &mut self.isq,
+        ] {
+            v.resize(padded, 0.0);
+        }
+        self.id.resize(padded, 0);
+        for (n, j) in peers.iter().enumerate() {
+            self.id[n] = j.id;
+            self.x[n] = j.pos.x;
+            self.y[n] = j.pos.y;
+            self.z[n] = j.pos.z;
+            self.c[n] = j.cos_phi;
+            self.s[n] = j.sin_phi;
+        }
+        // Padding: unit-distance dummies whose results are never read.
+        for n in n..padded {
+            self.x[n] = 1.0;
+            self.y[n] = 0.0;
+            self.z[n] = 0.0;
+            self.c[n] = 1.0;
+            self.s[n] = 0.0;
+        }
+    }
+
+    /// The terms and influences of every candidate seen by `own`.
+    fn compute(&mut self, own: &Kinematics, k: &Consts) {
+        let o = Own {
+            x: own.pos.x,
+            y: own.pos.y,
+            z: own.pos.z,
+            c: own.cos_phi,
+            s: own.sin_phi,
+            speed: own.speed,
+        };
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has just been checked to support AVX2.
+                unsafe { self.compute_avx2(&o, k) };
+                return;
+            }
+        }
+        self.compute_portable(&o, k);
+    }
+
+    /// The lane loop compiled for AVX2 (four f64 lanes). No FMA: the same IEEE operations as the
+    /// portable copy, hence the same bits on every x86-64.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn compute_avx2(&mut self, o: &Own, k: &Consts) {
+        self.lane_loop(o, k);
+    }
+
+    /// The lane loop for the target's baseline (SSE2 on x86-64: two f64 lanes).
+    fn compute_portable(&mut self, o: &Own, k: &Consts) {
+        self.lane_loop(o, k);
+    }
+
+    #[inline(always)]
+    fn lane_loop(&mut self, o: &Own, k: &Consts) {
+        let len = self.x.len();
+        let (x, y, z, c, s) = (
+            &self.x[..len],
+            &self.y[..len],
+            &self.z[..len],
+            &self.c[..len],
+            &self.s[..len],
+        );
+        let (ali, att, dv, dvz, isq) = (
+            &mut self.ali[..len],
+            &mut self.att[..len],
+            &mut self.dv[..len],
+            &mut self.dvz[..len],
+            &mut self.isq[..len],
+        );
+        for j in 0..len {
+            let t = pair(o, k, x[j], y[j], z[j], c[j], s[j]);
+            ali[j] = t.0;
+            att[j] = t.1;
+            dv[j] = t.2;
+            dvz[j] = t.3;
+            isq[j] = t.4;
+        }
+    }
+
+    /// The `k` most influential candidates other than `own_id` into `top`, most influential
+    /// first, ties to the lower id, non-finite influences never: [`TopK::offer`]'s rule. One
+    /// pass; a candidate is compared with the current k-th only, and inserted among the k
+    /// (k is small) when it beats it.
+    fn select(&mut self, own_id: u32, k: usize, top: &mut TopK) {
+        let picked = &mut self.picked;
+        picked.clear();
+        if k > 0 {
+            let (isq, id) = (&self.isq[..self.n], &self.id[..self.n]);
+            let before =
+                |a: usize, b: usize| isq[a] > isq[b] || (isq[a] == isq[b] && id[a] < id[b]);
+            for j in 0..self.n {
+                if id[j] == own_id || !isq[j].is_finite() {
+                    continue;
+                }
+                if picked.len() == k {
+                    if !before(j, picked[k - 1]) {
+                        continue;
+                    }
+                    picked.pop();
+                }
+                let mut at = picked.len();
+                while at > 0 && before(j, picked[at - 1]) {
+                    at -= 1;
+                }
+                picked.insert(at, j);
+            }
+        }
+        top.reset(k);
+        for &j in picked.iter() {
+            top.push_ranked(Chosen {
+                id: self.id[j],
+                influence_sq: self.isq[j],
+                terms: PairTerms {
+                    dphi_ali: self.ali[j],
+                    dphi_att: self.att[j],
+                    dv: self.dv[j],
+                    dvz: self.dvz[j],
+                },
+            });
+        }
+    }
+
+    /// `own`'s chosen neighbours among the loaded candidates (those with its id are skipped).
+    pub fn choose(&mut self, own: &Kinematics, p: &Params, top: &mut TopK) {
+        self.choose_with(own, &Consts::of(p), p.k, top);
+    }
+
+    fn choose_with(&mut self, own: &Kinematics, k: &Consts, kk: usize, top: &mut TopK) {
+        self.compute(own, k);
+        self.select(own.id, kk, top);
+    }
+
+    /// Every agent's chosen neighbours among all the others, `agents` being what was loaded:
+    /// what [`Lanes::choose`] gives for each, bit for bit, with the shared part of each pair
+    /// (square roots, divisions, exponentials) computed once, in lanes over the pairs, for both
+    /// directions. `f(a, top)` is called after agent a's choice, with `tops[a]` filled.
+    pub fn choose_each(
+        &mut self,
+        agents: &[Kinematics],
+        p: &Params,
+        tops: &mut [TopK],
+        mut f: impl FnMut(usize, &TopK),
+    ) {
+        let n = self.n;
+        assert!(agents.len() == n && tops.len() == n);
+        let k = Consts::of(p);
+        self.pairs.load(&self.x[..n], &self.y[..n], &self.z[..n]);
+        self.pairs.compute(&k);
+        for (a, (own, top)) in agents.iter().zip(tops.iter_mut()).enumerate() {
+            let o = Own {
+                x: own.pos.x,
+                y: own.pos.y,
+                z: own.pos.z,
+                c: own.cos_phi,
+                s: own.sin_phi,
+                speed: own.speed,
+            };
+            for b in 0..n {
+                let t = if b == a {
+                    (f64::NAN, f64::NAN, f64::NAN, f64::NAN, f64::NAN)
+                } else {
+                    // Row i of the upper triangle starts at i n - i (i + 1) / 2.
+                    let (i, j) = (a.min(b), a.max(b));
+                    let q = i * n - i * (i + 1) / 2 + (j - i - 1);
+                    let h = self.pairs.get(q);
+                    let h = if a < b {
+                        h
+                    } else {
+                        h.reversed(self.pairs.dz[q])
+                    };
+                    terms(&o, &k, &h, self.c[b], self.s[b])
+                };
+                self.ali[b] = t.0;
+                self.att[b] = t.1;
+                self.dv[b] = t.2;
+                self.dvz[b] = t.3;
+                self.isq[b] = t.4;
+            }
+            self.select(own.id, p.k, top);
+            f(a, top);
+        }
+    }
+
+    /// The portable lane loop whatever the CPU: for tests that compare the two copies.
+    #[cfg(test)]
+    fn compute_portable_for_test(&mut self, own: &Kinematics, p: &Params) {
+        let o = Own {
+            x: own.pos.x,
+            y: own.pos.y,
+            z: own.pos.z,
+            c: own.cos_phi,
+            s: own.sin_phi,
+            speed: own.speed,
+        };
+        self.compute_portable(&o, &Consts::of(p));
+    }
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Lanes> = RefCell::new(Lanes::default());
+}
+
+/// Run `f` with this thread's scratch lanes (rayon's workers keep theirs from run to run).
+pub fn with_scratch<R>(f: impl FnOnce(&mut Lanes) -> R) -> R {
+    SCRATCH.with(|s| match s.try_borrow_mut() {
+        Ok(mut lanes) => f(&mut lanes),
+        // Only if `f` itself decides again (it does not): a fresh scratch keeps it correct.
+        Err(_) => f(&mut Lanes::default()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+    use proptest::prelude::*;
+
+    fn ulps(a: f64, b: f64) -> u64 {
+        (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs()
+    }
+
+    #[test]
+    fn fast_exp_is_within_one_ulp_of_libm() {
+        let mut worst = 0;
+        let mut x = -745.0;
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        while x < 709.7 {
+            // A dense sweep plus a pseudo-random offset in each step.
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            let jitter = (state >> 11) as f64 / (1u64 << 53) as f64 * 1e-3;
+            let v = x + jitter;
+            let (a, b) = (exp(v), v.exp());
+            if b >= f64::MIN_POSITIVE {
+                worst = worst.max(ulps(a, b));
+            } else {
+                assert!(
+                    (a - b).abs() <= 2.0 * f64::from_bits(1),
+                    "{v}: {a:e} vs {b:e}"
+                );
+            }
+            x += 1e-3;
+        }
+        for v in [
+            -1e-300, 0.0, -0.0, 1e-300, -1e-17, 1e-17, -0.5, 0.3465, -0.3466,
+        ] {
+            worst = worst.max(ulps(exp(v), v.exp()));
+        }
+        assert!(worst <= 1, "worst {worst} ulp");
+        assert_eq!(exp(0.0), 1.0);
+        assert_eq!(exp(-746.5), 0.0);
+        assert_eq!(exp(f64::NEG_INFINITY), 0.0);
+        assert_eq!(exp(-1e300), 0.0);
+        assert_eq!(exp(709.8), f64::INFINITY);
+        assert_eq!(exp(f64::INFINITY), f64::INFINITY);
+        assert!(exp(f64::NAN).is_nan());
+    }
+
+    fn agent(id: u32, x: f64, y: f64, z: f64, phi: f64, v: f64) -> Kinematics {
+        Kinematics::new(
+            id,
+            Vector3::new(x, y, z),
+            Vector3::new(v * phi.cos(), v * phi.sin(), 0.0),
+            phi,
+        )
+    }
+
+    /// Within 1e-12 absolutely or relatively, whichever is looser.
+    fn close(a: f64, b: f64) -> bool {
+        a == b || (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1.0)
+    }
+
+    /// A distance from each family the fast path must get right: tiny, ordinary, the zero
+    /// crossings of the attraction and speed profiles, where the Gaussians of the alignment
+    /// and vertical terms underflow, a typical radio range, astronomically far.
+    fn distance() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            1e-9..1e-3f64,
+            0.0..40.0f64,
+            Just(3.0),
+            Just(3.5),
+            80.0..83.0f64,
+            134.0..138.0f64,
+            Just(25.0),
+            1e3..1e9f64,
+            1e12..1e150f64,
+        ]
+    }
+
+    fn peer() -> impl Strategy<Value = (f64, f64, f64, f64, f64, f64)> {
+        (
+            distance(),
+            -4.0..4.0f64,
+            prop_oneof![Just(0.0), -1.0..1.0f64, -1e3..1e3f64],
+            -4.0..4.0f64,
+            prop_oneof![Just(0.0), Just(0.01), 0.0..3.0f64],
+            -4.0..4.0f64,
+        )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(3000))]
+
+        /// Every candidate's four terms and influence, fast path against `pair_terms` and
+        /// `influence_squared` on one pair at a time.
+        #[test]
+        fn every_candidates_terms_match_the_straightforward_path(
+            own_v in prop_oneof![Just(0.0), 0.0..3.0f64],
+            own_phi in -4.0..4.0f64,
+            own_z in prop_oneof![Just(10.0), -1e6..1e6f64],
+            peers in prop::collection::vec(peer(), 0..13),
+            twin in any::<bool>(),
+        ) {
+            use crate::geometry::relative_geometry;
+            use crate::interaction::pair_terms;
+            use crate::neighbors::influence_squared;
+            let p = Params::default();
+            let s = Scales::of(&p);
+            let own = agent(0, 3.0, -1.0, own_z, own_phi, own_v);
+            let mut cands: Vec<Kinematics> = peers.iter().enumerate()
+                .map(|(n, &(d, bearing, dz, phi, v, phi_r))| {
+                    let mut j = agent(n as u32 + 1, 3.0 + d * bearing.cos(), -1.0 + d * bearing.sin(),
+                                      own_z + dz, phi, v);
+                    j.phi_r = phi_r;
+                    j
+                })
+                .collect();
+            if twin {
+                let mut t = own;
+                t.id = 99;
+                cands.push(t);
+            }
+            let mut lanes = Lanes::default();
+            lanes.load(&cands);
+            lanes.compute(&own, &Consts::of(&p));
+            for (n, j) in cands.iter().enumerate() {
+                let t = pair_terms(&relative_geometry(&own, j, &s), &p, &s);
+                let q = influence_squared(&t, own.speed);
+                for (fast, slow) in [(lanes.ali[n], t.dphi_ali), (lanes.att[n], t.dphi_att),
+                                     (lanes.dv[n], t.dv), (lanes.dvz[n], t.dvz), (lanes.isq[n], q)] {
+                    prop_assert!(close(fast, slow) || (fast.is_nan() && slow.is_nan()),
+                        "candidate {n}: fast {fast:e} reference {slow:e}");
+                }
+            }
+        }
+
+        #[test]
+        fn avx2_and_portable_lanes_give_the_same_bits(
+            pts in prop::collection::vec(
+                (-1e4..1e4f64, -1e4..1e4f64, -50.0..50.0f64, -4.0..4.0f64, 0.0..2.0f64), 1..20),
+        ) {
+            let p = Params::default();
+            let peers: Vec<Kinematics> = pts.iter().enumerate()
+                .map(|(n, &(x, y, z, phi, v))| agent(n as u32 + 1, x / 100.0, y / 100.0, z, phi, v))
+                .collect();
+            let own = agent(0, 0.5, -0.2, 1.0, 0.3, 1.0);
+            let mut a = Lanes::default();
+            a.load(&peers);
+            a.compute(&own, &Consts::of(&p));
+            let mut b = a.clone();
+            b.compute_portable_for_test(&own, &p);
+            for (u, v) in [(&a.ali, &b.ali), (&a.att, &b.att), (&a.dv, &b.dv), (&a.dvz, &b.dvz), (&a.isq, &b.isq)] {
+                for (x, y) in u[..a.n].iter().zip(&v[..a.n]) {
+                    prop_assert_eq!(x.to_bits(), y.to_bits());
+                }
+            }
+        }
+    }
+}
