@@ -7,7 +7,7 @@
 
 use nalgebra::Vector3;
 
-use crate::decision::{decide, decision_noise, Decision};
+use crate::decision::{decide_with, decision_noise, Decision, PairPath};
 use crate::geometry::Kinematics;
 use crate::link::{Fate, LinkCounters, Receiver, StateMsg};
 use crate::neighbors::{Chosen, TopK};
@@ -62,11 +62,22 @@ impl AgentBrain {
 
     /// Decide for the tick of `tel` with what the links have delivered by then.
     pub fn decide(&mut self, tel: &Telemetry, intruders: &[Vector3<f64>], p: &Params) -> Decision {
+        self.decide_with(PairPath::Fast, tel, intruders, p)
+    }
+
+    /// [`AgentBrain::decide`] through the given pair path (the reference one only to compare).
+    pub fn decide_with(
+        &mut self,
+        path: PairPath,
+        tel: &Telemetry,
+        intruders: &[Vector3<f64>],
+        p: &Params,
+    ) -> Decision {
         self.receiver.advance(tel.t, p);
         self.receiver.known(tel.t, p, &mut self.peers);
         let own = Kinematics::new(self.id, tel.pos, tel.vel, tel.phi_r);
         let noise = decision_noise(self.seed, self.id, tel.tick, p);
-        decide(&own, &self.peers, intruders, noise, p, &mut self.top)
+        decide_with(path, &own, &self.peers, intruders, noise, p, &mut self.top)
     }
 
     /// The neighbours chosen at the last decision, most influential first.

@@ -1,19 +1,34 @@
-//! Micro-benchmarks that `flockz bench` reports: the cost of one pair interaction inside the
-//! decision function, measured in Rust so that no binding overhead is counted.
+//! Micro-benchmarks that `flockz bench` reports, measured in Rust so that no binding overhead is
+//! counted: the cost of one pair interaction inside the decision function and the agent-steps
+//! per second of the batch engine, each for the fast pair path and for the straightforward one
+//! (`PairPath::Reference`), so that a speed-up is a ratio of two figures of the same run.
 
 use std::time::Instant;
 
 use nalgebra::Vector3;
 
-use crate::decision::decide;
+use crate::decision::{decide_with, PairPath};
+use crate::engine::{simulate_with, RunOptions};
 use crate::geometry::Kinematics;
 use crate::neighbors::TopK;
 use crate::params::Params;
 use crate::rng::{Draws, Purpose};
+use crate::scenario::Scenario;
 
-/// Nanoseconds per pair interaction for a swarm of `n` agents where every agent considers all
-/// `n - 1` others (full knowledge, k = 2), averaged over `reps` decisions of every agent.
+/// Nanoseconds per pair interaction (fast path) for a swarm of `n` agents where every agent
+/// considers all `n - 1` others (full knowledge, k = 2), averaged over `reps` decisions of every
+/// agent.
 pub fn pair_interaction_ns(n: usize, reps: usize, seed: u64) -> f64 {
+    pair_interaction_ns_with(PairPath::Fast, n, reps, seed)
+}
+
+/// [`pair_interaction_ns`] of the straightforward pair path, on the same swarm.
+pub fn pair_interaction_ns_reference(n: usize, reps: usize, seed: u64) -> f64 {
+    pair_interaction_ns_with(PairPath::Reference, n, reps, seed)
+}
+
+/// [`pair_interaction_ns`] through either path.
+pub fn pair_interaction_ns_with(path: PairPath, n: usize, reps: usize, seed: u64) -> f64 {
     let p = Params {
         arena: false,
         ..Params::default()
@@ -37,7 +52,7 @@ pub fn pair_interaction_ns(n: usize, reps: usize, seed: u64) -> f64 {
     for r in 0..reps {
         for own in &agents {
             let noise = [r as f64 * 1e-12, 0.0, 0.0];
-            sink += decide(own, &agents, &[], noise, &p, &mut top).omega;
+            sink += decide_with(path, own, &agents, &[], noise, &p, &mut top).omega;
         }
     }
     let elapsed = start.elapsed().as_secs_f64();
@@ -45,11 +60,57 @@ pub fn pair_interaction_ns(n: usize, reps: usize, seed: u64) -> f64 {
     elapsed * 1e9 / (reps * n * (n - 1)) as f64
 }
 
+/// The workload of the agent-steps figure: `n` agents, k = 2, control and physics at 20 Hz
+/// (`dt_c = h = T_share = 0.05 s`), no arena, paper-sim otherwise, `duration` seconds.
+pub fn agent_steps_scenario(n: usize, duration: f64) -> Scenario {
+    Scenario::steady(
+        n,
+        duration,
+        Params {
+            arena: false,
+            dt_c: 0.05,
+            h: 0.05,
+            t_share: 0.05,
+            ..Params::default()
+        },
+    )
+}
+
+/// Agent-steps (one agent, one control tick) per second of one batch run of
+/// [`agent_steps_scenario`] on the calling thread, through the given pair path; only the
+/// summary is kept, as in a sweep.
+pub fn agent_steps_per_s(path: PairPath, n: usize, duration: f64, seed: u64) -> f64 {
+    let sc = agent_steps_scenario(n, duration);
+    let steps = n as f64 * sc.ticks() as f64;
+    let opts = RunOptions {
+        states: false,
+        metrics: false,
+        ..RunOptions::default()
+    };
+    let start = Instant::now();
+    let run = simulate_with(&sc, seed, opts, path).expect("the bench scenario is valid");
+    let elapsed = start.elapsed().as_secs_f64();
+    std::hint::black_box(run.summary.mean_p);
+    steps / elapsed
+}
+
 #[cfg(test)]
 mod tests {
+    use super::*;
+
     #[test]
     fn pair_cost_is_positive_and_finite() {
-        let ns = super::pair_interaction_ns(10, 10, 1);
-        assert!(ns.is_finite() && ns > 0.0);
+        for path in [PairPath::Fast, PairPath::Reference] {
+            let ns = pair_interaction_ns_with(path, 10, 10, 1);
+            assert!(ns.is_finite() && ns > 0.0);
+        }
+    }
+
+    #[test]
+    fn agent_steps_rate_is_positive_and_finite() {
+        for path in [PairPath::Fast, PairPath::Reference] {
+            let rate = agent_steps_per_s(path, 4, 2.0, 1);
+            assert!(rate.is_finite() && rate > 0.0);
+        }
     }
 }

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::agent::AgentBrain;
-use crate::decision::{decide_all, decision_noise, Decision};
+use crate::decision::{decide_all_with, decision_noise, Decision, PairPath};
 use crate::geometry::Kinematics;
 use crate::link::{self, StateMsg};
 use crate::metrics;
@@ -201,6 +201,17 @@ fn log_answers(rec: &mut Recording, brains: &[AgentBrain], cmds: &[Decision], ms
 
 /// Run one scenario with one seed.
 pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run, ParamError> {
+    simulate_with(scenario, seed, opts, PairPath::Fast)
+}
+
+/// [`simulate`] with the given pair path: [`PairPath::Reference`] runs the straightforward one,
+/// for the benchmarks that time both side by side and the tests that compare them.
+pub fn simulate_with(
+    scenario: &Scenario,
+    seed: u64,
+    opts: RunOptions,
+    path: PairPath,
+) -> Result<Run, ParamError> {
     let mut world = World::new(scenario, seed)?;
     let n = world.n();
     let k = scenario.params.k;
@@ -309,7 +320,8 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
                 tel.iter()
                     .map(|t| decision_noise(seed, t.id, t.tick, &world.params)),
             );
-            decide_all(
+            decide_all_with(
+                path,
                 &known,
                 &intruders,
                 &noises,
@@ -329,7 +341,7 @@ pub fn simulate(scenario: &Scenario, seed: u64, opts: RunOptions) -> Result<Run,
                 broadcaster.offer_all(&mut brains, &msgs, &tel, now, &world);
             }
             for ((brain, t), cmd) in brains.iter_mut().zip(&tel).zip(cmds.iter_mut()) {
-                *cmd = brain.decide(t, &intruders, &world.params);
+                *cmd = brain.decide_with(path, t, &intruders, &world.params);
             }
         }
         if recorded && opts.states {
@@ -654,6 +666,34 @@ mod tests {
         let r = simulate(&sc, 0, RunOptions::default()).unwrap().recording;
         assert_eq!(r.g_ali[9], 0.2);
         assert_eq!(r.g_ali[10], 0.05);
+    }
+
+    #[test]
+    fn fast_and_straightforward_pair_paths_give_the_same_runs_within_tolerance() {
+        // Both link paths (the perfect-link shortcut and every message through the link model),
+        // noise on: the same neighbours at every tick and positions within 1e-9 over 30 s; the
+        // paths differ only by the last bits of exp (docs/engine.md, "The fast pair path").
+        for full_links in [false, true] {
+            let sc = short(10, 30.0, Params::default());
+            let opts = RunOptions {
+                full_links,
+                ..RunOptions::default()
+            };
+            let fast = simulate_with(&sc, 7, opts, PairPath::Fast)
+                .unwrap()
+                .recording;
+            let slow = simulate_with(&sc, 7, opts, PairPath::Reference)
+                .unwrap()
+                .recording;
+            assert_eq!(fast.neighbours, slow.neighbours);
+            let worst = fast
+                .pos
+                .iter()
+                .zip(&slow.pos)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-9, "positions {worst:e} apart");
+        }
     }
 
     #[test]

@@ -1,0 +1,44 @@
+//! The fast and the straightforward pair paths side by side, interleaved in one run, best of
+//! `repeats`: ns per pair interaction (N = 10, 20, 100, 1000) and agent-steps per second on one
+//! core (N = 10, 20 Hz, no arena). `pair_bench [repeats] [duration] [sizes, e.g. 10,100]`.
+
+use flock_core::bench::{agent_steps_per_s, pair_interaction_ns_with};
+use flock_core::PairPath;
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let repeats: usize = args.next().map_or(5, |a| a.parse().expect("repeats"));
+    let duration: f64 = args.next().map_or(1000.0, |a| a.parse().expect("duration"));
+    let paths = [PairPath::Reference, PairPath::Fast];
+    let sizes: Vec<usize> = match args.next() {
+        Some(list) => list.split(',').map(|n| n.parse().expect("sizes")).collect(),
+        None => vec![10, 20, 100, 1000],
+    };
+    for n in sizes {
+        let reps = (2_000_000 / (n * n)).max(3);
+        let mut best = [f64::INFINITY; 2];
+        for _ in 0..repeats {
+            for (b, path) in best.iter_mut().zip(paths) {
+                *b = b.min(pair_interaction_ns_with(path, n, reps, 1));
+            }
+        }
+        println!(
+            "pair interaction, N={n:<5} reference {:7.2} ns  fast {:7.2} ns  ratio {:5.2}",
+            best[0],
+            best[1],
+            best[0] / best[1]
+        );
+    }
+    let mut best = [0.0f64; 2];
+    for _ in 0..repeats {
+        for (b, path) in best.iter_mut().zip(paths) {
+            *b = b.max(agent_steps_per_s(path, 10, duration, 1));
+        }
+    }
+    println!(
+        "agent-steps/s, N=10, 20 Hz, no arena, 1 core: reference {:.3e}  fast {:.3e}  ratio {:.2}",
+        best[0],
+        best[1],
+        best[1] / best[0]
+    );
+}
