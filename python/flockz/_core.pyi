@@ -32,6 +32,13 @@ def check_scenario_json(scenario_json: str) -> str:
 def pair_interaction_ns(n: int, reps: int, seed: int = 1) -> float:
     """Nanoseconds per pair interaction with ``n`` agents all considering each other."""
 
+def pair_interaction_ns_reference(n: int, reps: int, seed: int = 1) -> float:
+    """:func:`pair_interaction_ns` of the straightforward (reference) pair path, same swarm."""
+
+def agent_steps_per_s(n: int, duration: float, reference: bool = False, seed: int = 1) -> float:
+    """Agent-steps/s of one batch run on this thread (``n`` agents, 20 Hz, no arena); ``reference``
+    takes the straightforward pair path."""
+
 def simulate(
     scenario_json: str, seed: int, states: bool = True, metrics: bool = True, messages: bool = False
 ) -> dict[str, Any]:

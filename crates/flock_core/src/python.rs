@@ -103,7 +103,7 @@ fn decision_dict<'py>(py: Python<'py>, d: &Decision, top: &TopK) -> PyResult<Bou
     Ok(out)
 }
 
-/// Nanoseconds per pair interaction with `n` agents all considering each other.
+/// Nanoseconds per pair interaction (fast pair path) with `n` agents all considering each other.
 #[pyfunction]
 #[pyo3(signature = (n, reps, seed=1))]
 fn pair_interaction_ns(py: Python<'_>, n: usize, reps: usize, seed: u64) -> PyResult<f64> {
@@ -111,6 +111,45 @@ fn pair_interaction_ns(py: Python<'_>, n: usize, reps: usize, seed: u64) -> PyRe
         return Err(PyValueError::new_err("need n >= 2 and reps >= 1"));
     }
     Ok(py.allow_threads(|| crate::bench::pair_interaction_ns(n, reps, seed)))
+}
+
+/// [`pair_interaction_ns`] of the straightforward pair path (the reference), same swarm.
+#[pyfunction]
+#[pyo3(signature = (n, reps, seed=1))]
+fn pair_interaction_ns_reference(
+    py: Python<'_>,
+    n: usize,
+    reps: usize,
+    seed: u64,
+) -> PyResult<f64> {
+    if n < 2 || reps == 0 {
+        return Err(PyValueError::new_err("need n >= 2 and reps >= 1"));
+    }
+    Ok(py.allow_threads(|| crate::bench::pair_interaction_ns_reference(n, reps, seed)))
+}
+
+/// Agent-steps per second of one batch run on the calling thread (`n` agents, 20 Hz, no arena),
+/// through the fast pair path or, with `reference`, the straightforward one.
+#[pyfunction]
+#[pyo3(signature = (n, duration, reference=false, seed=1))]
+fn agent_steps_per_s(
+    py: Python<'_>,
+    n: usize,
+    duration: f64,
+    reference: bool,
+    seed: u64,
+) -> PyResult<f64> {
+    if n < 1 || !(duration > 0.0 && duration.is_finite()) {
+        return Err(PyValueError::new_err(
+            "need n >= 1 and a finite duration > 0",
+        ));
+    }
+    let path = if reference {
+        crate::decision::PairPath::Reference
+    } else {
+        crate::decision::PairPath::Fast
+    };
+    Ok(py.allow_threads(|| crate::bench::agent_steps_per_s(path, n, duration, seed)))
 }
 
 /// The default parameters (preset `paper-sim`) as a JSON object.
@@ -780,6 +819,8 @@ fn core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(sweep, m)?)?;
     m.add_function(wrap_pyfunction!(pair_interaction_ns, m)?)?;
+    m.add_function(wrap_pyfunction!(pair_interaction_ns_reference, m)?)?;
+    m.add_function(wrap_pyfunction!(agent_steps_per_s, m)?)?;
     m.add_class::<Model>()?;
     m.add_class::<Sim>()?;
     m.add_class::<Agent>()?;
