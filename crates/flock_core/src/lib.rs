@@ -1,9 +1,10 @@
-//! flock_core: the bio-inspired 3D flocking model of Verdoucq et al. (MODEL.md), exact and fast.
+//! flock_core: the bio-inspired 3D flocking model of Verdoucq et al. (docs/model.md), exact and fast.
 //!
 //! One file per concept of the paper: [`interaction`] (the four pairwise terms), [`neighbors`]
 //! (influence and the k most influential), [`arena`], [`navigation`], [`intruder`],
-//! [`decision`] (the one decision function), [`dynamics`], [`link`], [`rng`], [`metrics`];
-//! [`world`] and [`agent`] are the simulator's and an agent's sides, [`engine`] the batch engine,
+//! [`decision`] (the one decision function; [`pair_lanes`] its fast pair path), [`dynamics`],
+//! [`link`], [`rng`], [`metrics`], [`summary`] (the run summary); [`world`] and [`agent`] are the
+//! simulator's and an agent's sides, [`engine`] the batch engine,
 //! [`wire`] the fast reader of the state broadcasts agents exchange, [`inbox`] which of them an
 //! agent admits.
 //! The Python bindings live in `python.rs`, behind the `python` feature.
@@ -22,6 +23,7 @@ pub mod link;
 pub mod metrics;
 pub mod navigation;
 pub mod neighbors;
+pub mod pair_lanes;
 pub mod params;
 pub mod rng;
 pub mod scenario;
@@ -33,8 +35,8 @@ pub mod world;
 mod python;
 
 pub use agent::AgentBrain;
-pub use decision::{decide, Decision};
-pub use engine::{simulate, simulate_many, Run, RunOptions};
+pub use decision::{decide, decide_reference, Decision, PairPath};
+pub use engine::{simulate, simulate_many, simulate_with, Run, RunOptions};
 pub use params::{LossModel, ParamError, Params};
 pub use scenario::Scenario;
 pub use summary::{Summary, SummaryAccumulator};

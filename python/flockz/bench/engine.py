@@ -75,21 +75,33 @@ class Figure:
 
 
 def agent_steps(repeats: int = 3, duration: float = 1000.0) -> list[Figure]:
-    """N = 10, k = 2, control and physics at 20 Hz, no arena, one core."""
-    sc = _scenario_json(10, duration, arena=False, dt_c=0.05, h=0.05, t_share=0.05)
-    steps = 10 * round(duration / 0.05)
-    best, median = _best_of(repeats, lambda: _time_simulate(sc))
-    return [Figure("agent-steps/s, N=10, k=2, 20 Hz, no arena, 1 core", steps / best, "steps/s",
-                   f"median of {repeats}: {steps / median:.3g}")]
+    """N = 10, k = 2, control and physics at 20 Hz, no arena, one core: the fast pair path and the
+    straightforward one, timed interleaved in this run (best of ``repeats``)."""
+    fast, reference = [], []
+    for _ in range(repeats):
+        fast.append(_core.agent_steps_per_s(10, duration))
+        reference.append(_core.agent_steps_per_s(10, duration, True))
+    best, ref = max(fast), max(reference)
+    return [
+        Figure("agent-steps/s, N=10, k=2, 20 Hz, no arena, 1 core", best, "steps/s",
+               f"median of {repeats}: {statistics.median(fast):.3g}"),
+        Figure("  the same, straightforward pair path", ref, "steps/s",
+               f"fast / straightforward = {best / ref:.2f}"),
+    ]
 
 
 def pair_costs(sizes: tuple[int, ...] = (10, 20, 100, 1000)) -> list[Figure]:
-    """ns per pair interaction inside the decision function (every agent sees all others)."""
+    """ns per pair interaction inside the decision function (every agent sees all others), the
+    fast pair path beside the straightforward one, interleaved in this run."""
     out = []
     for n in sizes:
         reps = max(3, 2_000_000 // (n * n))
-        ns = min(_core.pair_interaction_ns(n, reps) for _ in range(3))
-        out.append(Figure(f"pair interaction, N={n}", ns, "ns/pair"))
+        fast, reference = [], []
+        for _ in range(3):
+            fast.append(_core.pair_interaction_ns(n, reps))
+            reference.append(_core.pair_interaction_ns_reference(n, reps))
+        out.append(Figure(f"pair interaction, N={n}", min(fast), "ns/pair",
+                          f"straightforward {min(reference):.3g} ns, ratio {min(reference) / min(fast):.2f}"))
     return out
 
 
