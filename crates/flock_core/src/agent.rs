@@ -1,4 +1,4 @@
-//! One agent's onboard brain: its link-model receiver and its decision (ARCHITECTURE.md,
+//! One agent's onboard brain: its link-model receiver and its decision (docs/architecture.md,
 //! "Agents own their decisions and know only what their links deliver").
 //!
 //! The batch engine holds N of these; an agent process holds one. Both call exactly these

@@ -1,4 +1,4 @@
-//! The arena: circular wall, floor and ceiling (MODEL.md section 4).
+//! The arena: circular wall, floor and ceiling (docs/model.md section 4).
 //!
 //! The wall turns agents back towards the inside and attenuates their social course terms near it;
 //! floor and ceiling push vertically with logistic profiles. With `arena = false` none of these act

@@ -1,4 +1,4 @@
-//! The decision of one agent (MODEL.md sections 3 and 6): own state, the peers it knows, the
+//! The decision of one agent (docs/model.md sections 3 and 6): own state, the peers it knows, the
 //! intruders it sees and the parameters give its command and its chosen neighbours.
 //!
 //! This is the one function that both the batch engine and every agent process call: whatever
@@ -57,7 +57,7 @@ pub enum PairPath {
     /// Structure of arrays, vectorised lane loop, one-pass top-k (`pair_lanes.rs`).
     #[default]
     Fast,
-    /// One pair at a time through `geometry`, `interaction` and `neighbors`, as MODEL.md reads.
+    /// One pair at a time through `geometry`, `interaction` and `neighbors`, as docs/model.md reads.
     Reference,
 }
 
@@ -211,7 +211,7 @@ pub fn decide_all_reference(
 }
 
 /// The rest of a decision once the neighbours are chosen: social sums with wall attenuation,
-/// arena, navigation, intruders, noise, and the clamped commands (MODEL.md section 6).
+/// arena, navigation, intruders, noise, and the clamped commands (docs/model.md section 6).
 fn finish(
     own: &Kinematics,
     top: &TopK,

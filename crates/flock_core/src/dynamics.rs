@@ -1,4 +1,4 @@
-//! Vehicle dynamics (MODEL.md section 6): the paper's first-order model `tau v' + v = v_cmd`,
+//! Vehicle dynamics (docs/model.md section 6): the paper's first-order model `tau v' + v = v_cmd`,
 //! integrated exactly over each physics step, a course reference turning at the commanded rate,
 //! wind gusts (Ornstein-Uhlenbeck per axis) and GPS noise on what the agents observe.
 

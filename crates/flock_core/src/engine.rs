@@ -1,6 +1,6 @@
 //! The batch engine: a whole scenario in one call, and many independent runs in parallel.
 //!
-//! Each control tick follows the order of a lockstep distributed run (ARCHITECTURE.md, "Clocks"):
+//! Each control tick follows the order of a lockstep distributed run (docs/architecture.md, "Clocks"):
 //! schedule, telemetry, broadcasts through the link model, decisions, physics. With a finite
 //! `R_comm`, broadcasts are offered only to receivers in the neighbouring cells of a grid of side
 //! `R_comm`, so the cost per agent-step does not grow with N (messages beyond range would be

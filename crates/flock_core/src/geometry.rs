@@ -1,4 +1,4 @@
-//! Relative geometry of a pair (MODEL.md section 1, paper eq. 17).
+//! Relative geometry of a pair (docs/model.md section 1, paper eq. 17).
 //!
 //! Angles are carried as cosines and sines built from unit vectors rather than through `atan2`:
 //! the terms only ever need `sin` and `cos` of the viewing angle and of the heading difference,
@@ -75,7 +75,7 @@ impl Kinematics {
     }
 }
 
-/// Where j is as seen by i (MODEL.md section 1).
+/// Where j is as seen by i (docs/model.md section 1).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PairGeometry {
     /// `d_ij^c`, the distance with the vertical axis down-weighted by `sigma_z`.

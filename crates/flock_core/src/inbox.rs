@@ -1,5 +1,5 @@
 //! An agent process's inbox: which of the state broadcasts it hears it admits, before the link
-//! model decides their fate (ARCHITECTURE.md, "Wire and log format": messages of another run,
+//! model decides their fate (docs/architecture.md, "Wire and log format": messages of another run,
 //! an agent's own echo and replayed sequence numbers are counted and dropped).
 //!
 //! The rules are the run's, not the wire format's (that is [`crate::wire`]): a message's tick must

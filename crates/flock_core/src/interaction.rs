@@ -1,4 +1,4 @@
-//! The four pairwise social terms of agent i reacting to neighbour j (MODEL.md section 2,
+//! The four pairwise social terms of agent i reacting to neighbour j (docs/model.md section 2,
 //! paper eqs. 13-16). Each is a pure function of the pair geometry and the parameters.
 
 use crate::geometry::{tanh, PairGeometry};

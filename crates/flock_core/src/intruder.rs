@@ -1,4 +1,4 @@
-//! Intruders: how an agent avoids one, and the path an intruder flies (MODEL.md section 5).
+//! Intruders: how an agent avoids one, and the path an intruder flies (docs/model.md section 5).
 //!
 //! An intruder is never a social neighbour and never among the influential ones: it acts only
 //! through the avoidance terms below.

@@ -1,4 +1,4 @@
-//! The communication link model (MODEL.md section 6): what agent i knows of peer j is the newest
+//! The communication link model (docs/model.md section 6): what agent i knows of peer j is the newest
 //! state broadcast by j that has been delivered to i.
 //!
 //! A broadcast with sequence number `s` on the directed link j -> i is dropped when the horizontal

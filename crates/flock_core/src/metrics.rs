@@ -1,4 +1,4 @@
-//! Collective metrics (MODEL.md section 7, paper eqs. 21-23): polarization, dispersion, minimum
+//! Collective metrics (docs/model.md section 7, paper eqs. 21-23): polarization, dispersion, minimum
 //! distance, susceptibility, collisions, and the milling parameter.
 
 use nalgebra::Vector3;

@@ -1,4 +1,4 @@
-//! Altitude hold, vertical smoothing and course target (MODEL.md section 5, paper eqs. 19-20).
+//! Altitude hold, vertical smoothing and course target (docs/model.md section 5, paper eqs. 19-20).
 
 use crate::geometry::{tanh, wrap, Kinematics};
 use crate::params::Params;

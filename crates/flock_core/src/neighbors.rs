@@ -1,4 +1,4 @@
-//! Choosing the influential neighbours (MODEL.md section 3, paper eq. 18).
+//! Choosing the influential neighbours (docs/model.md section 3, paper eq. 18).
 //!
 //! `I_ij = sqrt(dv^2 + dvz^2 + (V_i (dphi_ali + dphi_att))^2)`; the k largest are kept, ties to the
 //! lower id, so the choice is a function of the set of candidates, never of their order.

@@ -1,4 +1,4 @@
-//! The model's parameters, named as in MODEL.md section 8 (preset `paper-sim` is the default).
+//! The model's parameters, named as in docs/model.md section 8 (preset `paper-sim` is the default).
 //!
 //! One struct, like rapier's `IntegrationParameters`: every term of the model reads its constants
 //! from here, so the code and the specification use the same names. Python validates user input
@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// How messages on a link are lost (MODEL.md section 6).
+/// How messages on a link are lost (docs/model.md section 6).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum LossModel {
@@ -21,7 +21,7 @@ pub enum LossModel {
     GilbertElliott,
 }
 
-/// All model parameters. Field names are MODEL.md symbols in snake_case.
+/// All model parameters. Field names are docs/model.md symbols in snake_case.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Params {
@@ -110,7 +110,7 @@ pub struct Params {
 }
 
 impl Default for Params {
-    /// Preset `paper-sim` (MODEL.md section 8).
+    /// Preset `paper-sim` (docs/model.md section 8).
     fn default() -> Self {
         Params {
             g_ali: 0.2,

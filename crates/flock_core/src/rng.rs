@@ -1,4 +1,4 @@
-//! Counter-based randomness (MODEL.md section 6, "All randomness ...").
+//! Counter-based randomness (docs/model.md section 6, "All randomness ...").
 //!
 //! Every draw is a pure function of `(seed, purpose, a, b, counter)`. The coordinates are folded
 //! into one 64-bit key by SplitMix64's mixing function (each fold is a bijection of the running

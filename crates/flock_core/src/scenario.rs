@@ -15,7 +15,7 @@ pub struct Event {
     pub value: f64,
 }
 
-/// Repeated intruder approaches (MODEL.md section 5).
+/// Repeated intruder approaches (docs/model.md section 5).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct IntruderPlan {

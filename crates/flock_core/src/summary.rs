@@ -1,4 +1,4 @@
-//! The run summary (MODEL.md section 7): means over the control ticks after the transient
+//! The run summary (docs/model.md section 7): means over the control ticks after the transient
 //! `T_skip`, accumulated one tick at a time.
 //!
 //! The one home of the summary: the batch engine feeds it from its loop, and the sim process of a
@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use crate::metrics;
 
-/// Means over a run after the transient `T_skip` (MODEL.md section 7).
+/// Means over a run after the transient `T_skip` (docs/model.md section 7).
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Summary {
     pub agents: usize,

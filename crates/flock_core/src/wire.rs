@@ -3,7 +3,7 @@
 //! Every agent process reads every peer's state broadcast (N - 1 of them per broadcast period),
 //! and on a machine shared by fifty agent processes the time each one spends per message is the
 //! delivery latency of the others. The wire format and its strict rules are defined once, in
-//! Python (`flockz.wire`, ARCHITECTURE.md "Wire and log format"); this reader is a fast path
+//! Python (`flockz.wire`, docs/architecture.md "Wire and log format"); this reader is a fast path
 //! for the one hot message type, never a second definition: it accepts a payload only when the
 //! Python decoder would accept it with exactly the same values, and otherwise returns `None`, so
 //! that the caller hands the payload to the Python decoder, which decides and names the reason.

@@ -1,4 +1,4 @@
-//! The simulator's truth (ARCHITECTURE.md, "The sim owns the truth"): vehicle dynamics, wind,
+//! The simulator's truth (docs/architecture.md, "The sim owns the truth"): vehicle dynamics, wind,
 //! GPS, intruders, the gain schedule and the clock. The batch engine and the `sim-node` process
 //! both drive one `World`; agents only ever see its telemetry.
 
@@ -14,7 +14,7 @@ use crate::params::{ParamError, Params};
 use crate::rng::{Draws, Purpose};
 use crate::scenario::{Event, Scenario};
 
-/// Initial agents are at least this far apart (MODEL.md section 6).
+/// Initial agents are at least this far apart (docs/model.md section 6).
 pub const MIN_INITIAL_SPACING: f64 = 1.5;
 /// Rejection-sampling attempts per agent before the disc is widened by 10 %: a disc too small for
 /// N agents 1.5 m apart would otherwise never fill (documented in the README's model notes).
