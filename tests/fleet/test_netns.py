@@ -324,6 +324,10 @@ def test_walkthrough_flies_a_secure_swarm_across_three_hosts_as_the_batch_engine
     summary = mcaplog.summarize_log(work / "run.mcap")
     assert not summary.truncated and summary.message_count > 0
     assert json.loads(summary.metadata["flockz.recorder"]["rejections"]) == {}
+    # The operator's first multi-host run reports numbers: 10 s of flight is inside the transient,
+    # and the analysis says so and averages over the whole span.
+    analysis = (work / "analysis.txt").read_text()
+    assert "less than the transient" in analysis and "nan" not in analysis.lower(), analysis
     flown = RunResult.load(work / "result.npz")
     reference = simulate(flown.scenario, flown.seed)
     for name, series in flown.series.items():
