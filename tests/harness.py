@@ -24,6 +24,7 @@ import pytest
 import flockz
 from flockz.bus import keys
 from flockz.logs import mcap as mcaplog
+from flockz.model import scene
 from flockz.model.batch import RunResult
 from flockz.model.scenario import Scenario
 from flockz.runtime.launcher import Swarm, SwarmOutcome, SwarmSpec, child_env
@@ -100,16 +101,23 @@ def assert_bit_identical(batch: RunResult, distributed: RunResult) -> None:
     assert batch.summary == distributed.summary
 
 
-def _messages_by_topic(path: Path) -> dict[str, dict[int, dict[str, Any]]]:
-    """``{topic without the swarm: {tick: first message of that tick}}`` of a log's data."""
-    out: dict[str, dict[int, dict[str, Any]]] = {}
+def _messages_by_topic(path: Path) -> dict[str, dict[Any, dict[str, Any]]]:
+    """``{topic without the swarm: {tick: first message of that tick}}`` of a log's data (the
+    scene's by sim time: it carries no tick)."""
+    out: dict[str, dict[Any, dict[str, Any]]] = {}
     for topic, _log_ns, _pub_ns, msg in mcaplog.read_log(path):
+        if keys.view_kind(topic) is not None:
+            out.setdefault(topic, {}).setdefault(msg["tick"], msg)
+            continue
         key = keys.parse_key(topic)
         if key.kind in keys.LIVELINESS_KINDS or key.kind == keys.EVENTS:
             continue
         # Copies (a tick published again for an agent that missed it) are kept once, as a
         # reader of the log does.
         out.setdefault(topic.removeprefix(f"{keys.PREFIX}/{key.swarm}/"), {}).setdefault(msg["tick"], msg)
+    # The scene (protobuf) by its sim time, decoded with the Foxglove SDK's schema.
+    for _log_ns, view in mcaplog.iter_scenes(path):
+        out.setdefault(keys.VIEW_TOPICS[keys.SCENE], {}).setdefault(scene.scene_time(view), view)
     return out
 
 

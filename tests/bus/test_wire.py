@@ -120,6 +120,22 @@ MESSAGES: dict[str, st.SearchStrategy[dict[str, Any]]] = {
             "state": st.sampled_from(["waiting", "running", "done", "failed"]),
         }
     ),
+    "Metrics": st.fixed_dictionaries(
+        {
+            "v": st.just(1),
+            "tick": count,
+            "t": non_negative,
+            "agents": count,
+            "P": finite,
+            "D": finite,
+            "dmin": finite,
+            "chi_P": non_negative,
+            "window": non_negative,
+            "delivered": count,
+            "dropped": count,
+            "late": count,
+        }
+    ),
     "Event": st.one_of(
         st.fixed_dictionaries(
             {
@@ -578,6 +594,18 @@ def test_builders_refuse_bad_ids() -> None:
 
 
 def test_every_data_kind_has_a_message_type() -> None:
-    data_kinds = {"telemetry", "cmd", "state", "diag", "intruder", "params", "clock", "sim_status", "events"}
+    data_kinds = {"telemetry", "cmd", "state", "diag", "intruder", "params", "clock", "sim_status", "events",
+                  "metrics"}
     assert set(keys.MESSAGE_TYPE) == data_kinds
     assert set(keys.MESSAGE_TYPE.values()) == set(wire.TYPES)
+    # The scene is the one data kind that is not a wire type: Foxglove's protobuf SceneUpdate.
+    assert keys.parse_key(keys.scene_key("demo")).kind == keys.SCENE not in keys.MESSAGE_TYPE
+
+
+def test_view_channels_are_recorded_under_fixed_names_and_map_back_to_their_keys() -> None:
+    for kind, topic in keys.VIEW_TOPICS.items():
+        key = keys.key_for("up-1", kind)
+        assert keys.log_topic(key) == topic and keys.view_kind(topic) == kind
+        assert keys.key_of_topic(topic, "up-1") == key
+    assert keys.log_topic(keys.clock_key("up-1")) == keys.clock_key("up-1")
+    assert keys.view_kind(keys.clock_key("up-1")) is None

@@ -27,6 +27,8 @@ Kind = Literal[
     "clock",
     "sim_status",
     "events",
+    "scene",
+    "metrics",
     "alive_agent",
     "alive_sim",
     "alive_recorder",
@@ -41,6 +43,8 @@ PARAMS: Final = "params"
 CLOCK: Final = "clock"
 SIM_STATUS: Final = "sim_status"
 EVENTS: Final = "events"
+SCENE: Final = "scene"
+METRICS: Final = "metrics"
 ALIVE_AGENT: Final = "alive_agent"
 ALIVE_SIM: Final = "alive_sim"
 ALIVE_RECORDER: Final = "alive_recorder"
@@ -60,7 +64,14 @@ MESSAGE_TYPE: Final[dict[str, str]] = {
     CLOCK: "Clock",
     SIM_STATUS: "SimStatus",
     EVENTS: "Event",
+    METRICS: "Metrics",
 }
+#: The view's channels (the sim's scene and metrics of each recorded tick). In a recording and on
+#: the live viewer's WebSocket they go by these fixed topic names instead of their keys, so that one
+#: Foxglove layout fits every run whatever its swarm name.
+VIEW_TOPICS: Final[dict[str, str]] = {SCENE: "/flockz/scene", METRICS: "/flockz/metrics"}
+#: The scene's Foxglove schema (protobuf; see :mod:`flockz.model.scene`).
+SCENE_TYPE: Final = "foxglove.SceneUpdate"
 
 # A swarm name is one key chunk: no '/', and none of Zenoh's wildcard or reserved characters
 # ('*', '$', '#', '?'), so a swarm can never match another swarm's keys.
@@ -156,6 +167,48 @@ def events_key(swarm: str) -> str:
     return f"{_base(swarm)}/events"
 
 
+def scene_key(swarm: str) -> str:
+    """``flockz/<swarm>/view/scene``: the sim's 3D scene of each recorded tick (Foxglove's
+    ``SceneUpdate``, protobuf)."""
+    return f"{_base(swarm)}/view/scene"
+
+
+def metrics_key(swarm: str) -> str:
+    """``flockz/<swarm>/view/metrics``: the sim's metrics and link counts of each recorded tick."""
+    return f"{_base(swarm)}/view/metrics"
+
+
+def view_keys(swarm: str) -> str:
+    """Wildcard of the view's channels (what ``flockz live`` subscribes to)."""
+    return f"{_base(swarm)}/view/*"
+
+
+def log_topic(key: str) -> str:
+    """The topic a recording stores the samples of ``key`` under: the key itself, but the view's
+    fixed names (:data:`VIEW_TOPICS`) for the view's channels."""
+    try:
+        kind = parse_key(key).kind
+    except KeyExprError:
+        return key
+    return VIEW_TOPICS.get(kind, key)
+
+
+def key_of_topic(topic: str, swarm: str) -> str:
+    """The key a recorded ``topic`` was heard on (the inverse of :func:`log_topic`, given the swarm)."""
+    for kind, name in VIEW_TOPICS.items():
+        if topic == name:
+            return key_for(swarm, kind)
+    return topic
+
+
+def view_kind(topic: str) -> str | None:
+    """:data:`SCENE` or :data:`METRICS` for a recorded view topic, None for any other."""
+    for kind, name in VIEW_TOPICS.items():
+        if topic == name:
+            return kind
+    return None
+
+
 def alive_agent_key(swarm: str, ident: int) -> str:
     """``flockz/<swarm>/alive/agent/<id>``: liveliness token of agent ``ident``."""
     return f"{_base(swarm)}/alive/agent/{_check_id(ident)}"
@@ -196,6 +249,11 @@ def all_cmds_key(swarm: str) -> str:
     return f"{_base(swarm)}/agent/*/cmd"
 
 
+def all_diags_key(swarm: str) -> str:
+    """Wildcard of every agent's diagnostics (what the sim subscribes to, for the view)."""
+    return f"{_base(swarm)}/agent/*/diag"
+
+
 def all_intruders_key(swarm: str) -> str:
     """Wildcard of every intruder track."""
     return f"{_base(swarm)}/intruder/*/state"
@@ -227,6 +285,8 @@ _PLAIN_BUILDERS: Final = {
     CLOCK: clock_key,
     SIM_STATUS: sim_status_key,
     EVENTS: events_key,
+    SCENE: scene_key,
+    METRICS: metrics_key,
     ALIVE_SIM: alive_sim_key,
     ALIVE_RECORDER: alive_recorder_key,
 }
@@ -242,6 +302,8 @@ _SHAPES: Final[dict[tuple[str, ...], str]] = {
     ("clock",): CLOCK,
     ("sim", "status"): SIM_STATUS,
     ("events",): EVENTS,
+    ("view", "scene"): SCENE,
+    ("view", "metrics"): METRICS,
     ("alive", "agent", "#"): ALIVE_AGENT,
     ("alive", "sim"): ALIVE_SIM,
     ("alive", "recorder"): ALIVE_RECORDER,

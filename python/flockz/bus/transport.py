@@ -299,8 +299,9 @@ def sample_time_ns(sample: zenoh.Sample) -> int | None:
     return int(stamp.get_time_as_ntp64().as_nanos())
 
 
-def add_session_args(parser: argparse.ArgumentParser) -> None:
-    """Add ``--mode``, ``--connect``, ``--listen``, ``--zenoh-config`` to a command line."""
+def add_session_args(parser: argparse.ArgumentParser, *, listen: bool = True) -> None:
+    """Add ``--mode``, ``--connect``, ``--listen``, ``--zenoh-config`` to a command line (without
+    ``--listen`` if not ``listen``: a process whose own ``--listen`` means something else)."""
     group = parser.add_argument_group("zenoh")
     group.add_argument(
         "--mode",
@@ -315,9 +316,11 @@ def add_session_args(parser: argparse.ArgumentParser) -> None:
         metavar="ENDPOINT",
         help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
-    group.add_argument(
-        "--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on (repeatable)"
-    )
+    if listen:
+        group.add_argument(
+            "--listen", action="append", default=[], metavar="ENDPOINT",
+            help="endpoint to listen on (repeatable)"
+        )
     group.add_argument(
         "--zenoh-config",
         default=None,
@@ -334,6 +337,6 @@ def session_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "mode": mode,
         "connect": list(args.connect),
-        "listen": list(args.listen),
+        "listen": list(args.listen) if isinstance(getattr(args, "listen", None), list) else [],
         "config_file": args.zenoh_config,
     }

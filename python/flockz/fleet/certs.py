@@ -3,7 +3,7 @@
 :func:`init` creates the swarm CA (``ca.pem``, public; ``ca.key``, kept off the drones);
 :func:`issue` one node's key and certificate, ``<cn>.key`` and ``<cn>.pem``, with the common
 names the access rules of :mod:`flockz.fleet.secure` match: ``agent-<i>``, ``sim``, ``recorder``,
-``router`` (or ``router-<k>``). Made with the ``cryptography`` library: ECDSA P-256 keys, both
+``viewer``, ``router`` (or ``router-<k>``). Made with the ``cryptography`` library: ECDSA P-256 keys, both
 server and client extended key usages (a router is both), subject alternative names for the hosts
 clients dial, private keys written 0600 and never overwritten unless asked (``force``).
 """
@@ -26,8 +26,8 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from flockz.bus import keys
 
-Role = Literal["agent", "sim", "recorder", "router"]
-ROLES: Final[tuple[str, ...]] = ("agent", "sim", "recorder", "router")
+Role = Literal["agent", "sim", "recorder", "viewer", "router"]
+ROLES: Final[tuple[str, ...]] = ("agent", "sim", "recorder", "viewer", "router")
 CA_CERT: Final = "ca.pem"
 CA_KEY: Final = "ca.key"
 ORGANIZATION: Final = "flockz"
@@ -37,7 +37,7 @@ NODE_DAYS: Final = 825
 # Routers are dialled by name or address; these are always in a router's certificate so that the
 # local swarm and the tests connect to tls/localhost:PORT or tls/127.0.0.1:PORT.
 _ROUTER_DEFAULT_HOSTS: Final = ("localhost", "127.0.0.1", "::1")
-_CN_RE: Final = re.compile(r"agent-(0|[1-9][0-9]{0,17})|sim|recorder|router(-(0|[1-9][0-9]{0,5}))?")
+_CN_RE: Final = re.compile(r"agent-(0|[1-9][0-9]{0,17})|sim|recorder|viewer|router(-(0|[1-9][0-9]{0,5}))?")
 # Backdating covers clocks of onboard computers that are a little behind the operator's.
 _BACKDATE: Final = datetime.timedelta(hours=1)
 
@@ -59,7 +59,7 @@ class NodeFiles:
 def common_name(role: str, ident: int | None = None) -> str:
     """The certificate common name of a node: ``agent-3``, ``sim``, ``recorder``, ``router[-k]``.
 
-    Agents need an id; the sim and the recorder take none; a router takes one only when the swarm
+    Agents need an id; the sim, the recorder and the viewer take none; a router takes one only when the swarm
     has several and they need distinct files.
     """
     if role not in ROLES:
@@ -80,7 +80,7 @@ def common_name(role: str, ident: int | None = None) -> str:
 def check_common_name(name: str) -> str:
     """Return ``name`` if it is a flockz node common name, else raise :class:`CertError`."""
     if not isinstance(name, str) or _CN_RE.fullmatch(name) is None:
-        raise CertError(f"not a flockz node name: {name!r} (agent-<i>, sim, recorder, router[-<k>])")
+        raise CertError(f"not a flockz node name: {name!r} (agent-<i>, sim, recorder, viewer, router[-<k>])")
     return name
 
 
@@ -305,6 +305,7 @@ def issue_swarm(
     issued = [issue(directory, "agent", i, force=force) for i in range(n_agents)]
     issued.append(issue(directory, "sim", force=force))
     issued.append(issue(directory, "recorder", force=force))
+    issued.append(issue(directory, "viewer", force=force))
     if routers == 1:
         issued.append(issue(directory, "router", hosts=router_hosts, force=force))
     else:

@@ -31,9 +31,12 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from flockz.bus import keys, wire
+from flockz.model import scene
 
 MESSAGE_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"
+#: The scene channel's encoding: Foxglove's protobuf schema, as its SDK ships it.
+SCENE_ENCODING = "protobuf"
 RUN_METADATA = "flockz.run"
 SCENARIO_ATTACHMENT = "scenario.toml"
 DEFAULT_CHUNK_SIZE = 64 * 1024
@@ -63,8 +66,12 @@ def _stringify(values: Mapping[str, Any]) -> dict[str, str]:
 
 
 def type_for_topic(topic: str) -> str:
-    """The wire message type recorded on ``topic`` (a flockz data key)."""
-    kind = keys.parse_key(topic).kind
+    """The message type recorded on ``topic`` (a flockz data key or a view topic): a wire type, or
+    :data:`flockz.bus.keys.SCENE_TYPE` for the scene."""
+    view = keys.view_kind(topic)
+    if view == keys.SCENE:
+        return keys.SCENE_TYPE
+    kind = view or keys.parse_key(topic).kind
     msg_type = keys.MESSAGE_TYPE.get(kind)
     if msg_type is None:
         raise ValueError(f"{topic!r} is a liveliness key, it carries no messages")
@@ -123,17 +130,19 @@ class McapLogger:
         if channel_id is not None:
             return channel_id
         msg_type = msg_type or type_for_topic(topic)
+        is_scene = msg_type == keys.SCENE_TYPE
         schema_id = self._schemas.get(msg_type)
         if schema_id is None:
-            schema_id = self._writer.register_schema(
-                name=wire.schema_name(msg_type),
-                encoding=SCHEMA_ENCODING,
-                data=wire.schema_bytes(msg_type),
-            )
+            if is_scene:
+                name, encoding, data = scene.scene_schema()
+            else:
+                name, encoding = wire.schema_name(msg_type), SCHEMA_ENCODING
+                data = wire.schema_bytes(msg_type)
+            schema_id = self._writer.register_schema(name=name, encoding=encoding, data=data)
             self._schemas[msg_type] = schema_id
         channel_id = self._writer.register_channel(
             topic=topic,
-            message_encoding=MESSAGE_ENCODING,
+            message_encoding=SCENE_ENCODING if is_scene else MESSAGE_ENCODING,
             schema_id=schema_id,
             metadata={"flockz.type": msg_type, "flockz.version": str(wire.VERSION)},
         )
@@ -262,6 +271,7 @@ class RawMessage(NamedTuple):
     publish_time: int
     data: bytes
     schema_name: str
+    message_encoding: str = MESSAGE_ENCODING
 
 
 @dataclass
@@ -306,6 +316,7 @@ def _scan(path: str | Path, state: _ScanState) -> Iterator[RawMessage]:
                         record.publish_time,
                         record.data,
                         schema.name if schema is not None else "",
+                        channel.message_encoding,
                     )
                 elif isinstance(record, Schema):
                     state.schemas[record.id] = record
@@ -378,11 +389,21 @@ def iter_raw(path: str | Path, *, strict: bool = True) -> Iterator[RawMessage]:
 def read_log(path: str | Path, *, strict: bool = True) -> Iterator[tuple[str, int, int, dict[str, Any]]]:
     """``(topic, log_time_ns, publish_time_ns, message)`` for every message, in file order.
 
-    Messages are parsed as strict JSON (see :func:`flockz.bus.wire.loads`); see :func:`iter_raw` for
+    Messages are parsed as strict JSON (see :func:`flockz.bus.wire.loads`); channels of another
+    encoding (the protobuf scene: :func:`iter_scenes`) are left out. See :func:`iter_raw` for
     ``strict``.
     """
     for raw in iter_raw(path, strict=strict):
-        yield raw.topic, raw.log_time, raw.publish_time, wire.loads(raw.data)
+        if raw.message_encoding == MESSAGE_ENCODING:
+            yield raw.topic, raw.log_time, raw.publish_time, wire.loads(raw.data)
+
+
+def iter_scenes(path: str | Path, *, strict: bool = True) -> Iterator[tuple[int, dict[str, Any]]]:
+    """``(log_time_ns, scene)`` for every recorded scene, decoded with the Foxglove SDK's schema
+    (:func:`flockz.model.scene.decode_scene`); see :func:`iter_raw` for ``strict``."""
+    for raw in iter_raw(path, strict=strict):
+        if raw.topic == keys.VIEW_TOPICS[keys.SCENE]:
+            yield raw.log_time, scene.decode_scene(raw.data)
 
 
 @dataclass

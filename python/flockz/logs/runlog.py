@@ -30,6 +30,7 @@ from flockz.bus.messages import (
 )
 from flockz.logs import mcap as mcaplog
 from flockz.logs.reader import LogError, load_npz, open_log
+from flockz.model import scene
 from flockz.model.batch import RunResult
 from flockz.model.scenario import Scenario, schedule_ticks
 
@@ -45,8 +46,9 @@ def batch_to_mcap(result: RunResult, path: str | Path, *, swarm: str = "batch",
     Per recorded tick, in the order the processes publish them: the schedule's changes of the tick
     (``Params``), every vehicle's ``Telemetry`` (GPS readings, as the sim publishes them), every
     intruder's track, the ``Clock`` (except on the last tick, which nobody answers), then every
-    agent's ``State`` broadcast (on broadcast ticks), ``Command`` and ``Diag``; and a ``SimStatus``
-    with P, D and d_min ("done" on the last tick). The messages are built by the processes' own
+    agent's ``State`` broadcast (on broadcast ticks), ``Command`` and ``Diag``; a ``SimStatus``
+    with P, D and d_min ("done" on the last tick); and the view's scene and metrics of the tick
+    (:func:`flockz.model.scene.view_frames`, the sim's builders). The messages are built by the processes' own
     builders (:mod:`flockz.bus.messages`) from the engine's numbers, so that they equal the recording
     of a lockstep run of the same scenario and seed (a test compares them); what only a swarm of
     processes has is not written: presence ``events``, a real-time factor (0 here) and the
@@ -72,6 +74,7 @@ def batch_to_mcap(result: RunResult, path: str | Path, *, swarm: str = "batch",
     last_tick = sc.tick_count()
     base = time.time_ns() if start_ns is None else int(start_ns)
     changes = schedule_ticks(sc)
+    views = scene.view_frames(series, sc.params, last_tick)
     scheduled: dict[str, float] = {}
     metadata = mcaplog.run_metadata(swarm, sc.name, result.seed, {"source": "batch", "clock": "batch"})
     with mcaplog.McapLogger(path, metadata, {mcaplog.SCENARIO_ATTACHMENT: sc.to_toml().encode()}) as log:
@@ -108,6 +111,9 @@ def batch_to_mcap(result: RunResult, path: str | Path, *, swarm: str = "batch",
             state = "done" if row == rows - 1 else "running"
             status = status_message(tick, now, range(n), [], metrics, 0.0, state)
             put(keys.sim_status_key(swarm), status, stamp)
+            _, _, scene_bytes, view_metrics = views[row]
+            log.log_bytes(keys.VIEW_TOPICS[keys.SCENE], scene_bytes, stamp, stamp, keys.SCENE_TYPE)
+            put(keys.VIEW_TOPICS[keys.METRICS], view_metrics, stamp)
     return Path(path)
 
 

@@ -1,6 +1,6 @@
 """The OS processes of a distributed run and their supervisor.
 
-Every process (agent, sim, recorder, router, replay) is a small class on the shared process core
+Every process (agent, sim, recorder, router, replay, live) is a small class on the shared process core
 (:mod:`flockz.runtime.process`); :mod:`flockz.runtime.launcher` starts and watches a local swarm.
 ``python -m flockz.runtime ROLE ...`` starts one process without loading the rest of the CLI.
 """
@@ -13,4 +13,5 @@ PROCESSES: dict[str, str] = {
     "record": "flockz.runtime.recorder",
     "replay": "flockz.runtime.replay",
     "router": "flockz.runtime.router",
+    "live": "flockz.runtime.live",
 }

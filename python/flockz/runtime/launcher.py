@@ -75,6 +75,9 @@ class SwarmSpec:
     #: Mutual TLS with the access rules (deploy/README.md): every child holds its own certificate,
     #: made in ``workdir/certs`` by a swarm CA; the embedded router enforces who may publish what.
     secure: bool = False
+    #: Start ``flockz live`` with its WebSocket server on this ``HOST:PORT`` (None: no live viewer).
+    live: str | None = None
+    live_args: Sequence[str] = ()
 
 
 @dataclass
@@ -229,6 +232,10 @@ class Swarm:
             self.start_recorder()
             if not self.wait_until(lambda s: s.recorder_alive, 60.0):
                 raise RuntimeError(f"the recorder did not start: {self.children['recorder'].log_tail()}")
+        if spec.live is not None:
+            live = self.start_live()
+            if not _wait_log(live, "serving", 60.0):
+                raise RuntimeError(f"the live viewer did not start:\n{live.log_tail()}")
         self.start_sim()
         for i in spec.agent_ids if spec.agent_ids is not None else range(self.n):
             self.start_agent(i)
@@ -269,6 +276,12 @@ class Swarm:
                 "--n-intruders", str(1 if self.spec.scenario.intruder is not None else 0),
                 *self.spec.recorder_args, *self._session_args("recorder")]
         return self.spawn("recorder", args)
+
+    def start_live(self) -> Child:
+        assert self.spec.live is not None
+        args = ["live", "--listen", self.spec.live, "--swarm", self.swarm, *self.spec.live_args,
+                *self._session_args("viewer")]
+        return self.spawn("live", args)
 
     def start_sim(self) -> Child:
         args = ["sim-node", str(self.scenario_path), "--seed", str(self.spec.seed), "--swarm", self.swarm,
@@ -379,8 +392,8 @@ class Swarm:
     def _failure(self) -> str | None:
         for name, child in self.children.items():
             rc = child.poll()
-            if rc is None or name == "sim":
-                continue
+            if rc is None or name in ("sim", "live"):
+                continue  # the swarm never waits for its viewer, nor fails with it
             if name == "recorder":
                 return f"the recorder exited with code {rc}:\n{child.log_tail()}"
             if rc != EXIT_OK and not self.spec.tolerate_lost_agents:
@@ -391,7 +404,7 @@ class Swarm:
         """End every child: after a completed run the agents leave by themselves and the recorder
         drains; otherwise (and for stragglers) SIGTERM, then SIGKILL."""
         agents = [c for n, c in self.children.items() if n.startswith("agent")]
-        others = [c for n, c in self.children.items() if n == "sim"]
+        others = [c for n, c in self.children.items() if n in ("sim", "live")]
         if graceful:
             _wait_all(agents, 15.0)
         _terminate(agents + others)
@@ -458,6 +471,22 @@ class Swarm:
 def _loopback(endpoint: str) -> str:
     # Children on this machine reach a router listening on all interfaces through loopback.
     return endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+
+
+def _wait_log(child: Child, text: str, timeout: float) -> bool:
+    """Wait until ``child``'s log holds ``text`` (True) or it exits or ``timeout`` passes (False)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        child.log.flush()
+        try:
+            if text in child.log_path.read_text(errors="replace"):
+                return True
+        except OSError:
+            pass
+        if child.poll() is not None:
+            return False
+        time.sleep(0.05)
+    return False
 
 
 def _wait_all(children: Sequence[Child], timeout: float) -> None:
@@ -533,7 +562,8 @@ def check_recording(record: Path, process_stats: Sequence[Mapping[str, Any] | No
     """Compare the ``published`` counts of every process with the recorder's counts in ``record``."""
     published: dict[str, int] = {}
     for stats in process_stats:
-        for topic, count in (stats or {}).get("published", {}).items():
+        for key, count in (stats or {}).get("published", {}).items():
+            topic = keys.log_topic(key)  # the view's channels are recorded under fixed names
             published[topic] = published.get(topic, 0) + int(count)
     summary = mcaplog.summarize_log(record)
     rec_meta = summary.metadata.get("flockz.recorder", {})
@@ -576,6 +606,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, help="give up after this many wall seconds")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     p.add_argument("--no-status", action="store_true", help="no live status line")
+    p.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                   help="also start flockz live: the 3D scene and metrics served to Foxglove over "
+                        "WebSocket while the swarm flies (default 127.0.0.1:8765)")
     p.add_argument("--secure", action="store_true",
                    help="mutual TLS with the access rules: a swarm CA and one certificate per process "
                         "(made in <out>/certs), a TLS router that lets agent i publish only as agent i, "
@@ -605,7 +638,7 @@ def main(args: argparse.Namespace) -> int:
                      recorder_args=[] if args.record_split_minutes is None else
                      ["--split-minutes", repr(args.record_split_minutes)],
                      child_mode=args.child_mode, tolerate_lost_agents=args.tolerate_lost_agents,
-                     timeout=args.timeout, status=not args.no_status, secure=args.secure)
+                     timeout=args.timeout, status=not args.no_status, secure=args.secure, live=args.live)
     interrupt = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: interrupt.set())
     # Ctrl-C must stop the swarm even when flockz up was started with SIGINT ignored (as a
@@ -623,6 +656,9 @@ def main(args: argparse.Namespace) -> int:
                 return EXIT_FAILED
             print(f"flockz up: swarm {swarm.swarm} on {', '.join(swarm.endpoints)}; logs in {out / 'logs'}",
                   file=sys.stderr)
+            if args.live is not None:
+                print(f"flockz up: live view for Foxglove on ws://{args.live} (Open connection, "
+                      "Foxglove WebSocket; layout deploy/foxglove/flockz-layout.json)", file=sys.stderr)
             outcome = swarm.wait(interrupt)
     except KeyboardInterrupt:
         print("flockz up: interrupted", file=sys.stderr)

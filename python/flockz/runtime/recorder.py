@@ -27,6 +27,7 @@ import zenoh
 from flockz.bus import keys, transport, wire
 from flockz.exitcodes import EXIT_OK
 from flockz.logs import mcap as mcaplog
+from flockz.model import scene
 from flockz.model.scenario import Scenario, ScenarioError
 from flockz.runtime.process import (
     Process,
@@ -177,6 +178,9 @@ class _Recording:
         if item.kind != zenoh.SampleKind.PUT:
             self.rejections.add(kind, "delete")
             return
+        if kind == keys.SCENE:
+            self._scene(item)
+            return
         try:
             parsed, msg = wire.decode_on_key(
                 item.key, item.payload, n_agents=self.n_agents, n_intruders=self.n_intruders
@@ -193,12 +197,26 @@ class _Recording:
             self.rejections.add(kind, exc.reason)
             return
         self.parts.logger.log_bytes(
-            item.key,
+            keys.log_topic(item.key),
             item.payload,
             item.recv_ns,
             item.sent_ns if item.sent_ns is not None else item.recv_ns,
             keys.MESSAGE_TYPE[parsed.kind],
         )
+
+    def _scene(self, item: _Item) -> None:
+        # The scene is Foxglove's protobuf, not a wire type: it must parse with the SDK's schema.
+        if len(item.payload) > wire.MAX_PAYLOAD:
+            self.rejections.add(keys.SCENE, "too_large")
+            return
+        try:
+            scene.decode_scene(item.payload)
+        except ValueError:
+            self.rejections.add(keys.SCENE, "protobuf")
+            return
+        sent = item.sent_ns if item.sent_ns is not None else item.recv_ns
+        topic = keys.log_topic(item.key)
+        self.parts.logger.log_bytes(topic, item.payload, item.recv_ns, sent, keys.SCENE_TYPE)
 
     def _presence(self, item: _Item) -> None:
         parsed = self.rejections.parse_key("alive", item.key)

@@ -3,7 +3,9 @@
 Messages go out in the order they were recorded, byte for byte, with the original spacing of
 their receive times divided by ``rate`` (0 or infinity: as fast as possible), so that analysis
 tools and agents under test can be fed a past run as if it were live. The recorder's own
-``events`` topic is not a bus topic and is skipped unless asked for.
+``events`` topic is not a bus topic and is skipped unless asked for; the view's channels, recorded
+under fixed names, go out on the recording swarm's view keys. With ``--live`` the view is also
+served to Foxglove (:mod:`flockz.runtime.live`), so a recording can be watched at any rate.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import argparse
 import math
 import threading
 import time
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import Final
 
@@ -22,6 +24,7 @@ from flockz.bus import keys, transport
 from flockz.exitcodes import EXIT_OK
 from flockz.logs import mcap as mcaplog
 from flockz.logs.reader import LogError, open_log
+from flockz.runtime import live
 from flockz.runtime.process import Process, UsageError
 
 
@@ -38,6 +41,7 @@ def replay(
     include_events: bool = False,
     wait_matching: float = 0.0,
     stop_event: threading.Event | None = None,
+    on_message: Callable[[mcaplog.RawMessage], None] | None = None,
 ) -> int:
     """Republish the messages of the log at ``path``; returns how many were published.
 
@@ -45,7 +49,8 @@ def replay(
     closes it at the end. ``topics`` restricts the replay to those keys. ``wait_matching`` > 0
     waits up to that many seconds, before the first message, for a subscriber to match it (a
     fresh session learns of remote subscribers asynchronously). ``stop_event`` ends the replay
-    early. A truncated log is replayed up to its last readable message.
+    early. ``on_message`` is called with every message as it goes out. A truncated log is
+    replayed up to its last readable message.
     """
     if math.isnan(rate) or rate < 0:
         raise ValueError(f"rate must be >= 0 (0 or inf: as fast as possible), not {rate}")
@@ -57,6 +62,7 @@ def replay(
         session = transport.open_session(mode, connect, listen, config_file)
     publishers: dict[str, zenoh.Publisher] = {}
     published = 0
+    swarm: str | None = None
     first_log: int | None = None
     start = 0.0
     try:
@@ -69,7 +75,12 @@ def replay(
                 continue
             publisher = publishers.get(raw.topic)
             if publisher is None:
-                publisher = transport.declare_publisher(session, raw.topic)
+                key = raw.topic
+                if keys.view_kind(raw.topic) is not None:
+                    if swarm is None:
+                        swarm = _recorded_swarm(path)
+                    key = keys.key_of_topic(raw.topic, swarm)
+                publisher = transport.declare_publisher(session, key)
                 publishers[raw.topic] = publisher
                 if len(publishers) == 1 and wait_matching > 0:
                     transport.wait_matching(publisher, wait_matching)
@@ -86,6 +97,8 @@ def replay(
                     else:
                         time.sleep(delay)
             publisher.put(raw.data)
+            if on_message is not None:
+                on_message(raw)
             published += 1
     finally:
         for publisher in publishers.values():
@@ -93,6 +106,15 @@ def replay(
         if own_session:
             session.close()
     return published
+
+
+def _recorded_swarm(path: str | Path) -> str:
+    """The swarm a log was recorded from (its run metadata; ``replay`` if it says none)."""
+    swarm = open_log(path).metadata.get(mcaplog.RUN_METADATA, {}).get("swarm", "")
+    try:
+        return keys.check_swarm(swarm)
+    except keys.KeyExprError:
+        return "replay"
 
 
 def _is_events_topic(topic: str) -> bool:
@@ -116,6 +138,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--include-events", action="store_true", help="also republish the events topic")
     p.add_argument("--wait-matching", type=float, default=2.0,
                    help="seconds to wait for a subscriber before the first message (default 2)")
+    p.add_argument("--live", nargs="?", const=live.DEFAULT_LISTEN, metavar="HOST:PORT",
+                   help="also serve the recording's 3D scene and metrics to Foxglove over WebSocket as "
+                        f"they are replayed (default {live.DEFAULT_LISTEN})")
     transport.add_session_args(p)
 
 
@@ -134,11 +159,27 @@ class ReplayProcess(Process):
             raise UsageError(str(exc)) from None
         if log.truncated:
             self.log(f"{self.args.log} is truncated (the writer did not finish): replaying up to the cut")
+        self.server = live.open_server(self.args.live) if self.args.live is not None else None
 
     def serve(self, session: zenoh.Session, stop: threading.Event) -> int:
         a = self.args
-        count = replay(a.log, a.rate, session=session, topics=a.topics, include_events=a.include_events,
-                       wait_matching=a.wait_matching, stop_event=stop)
+        server = self.server
+        on_message = None
+        if server is not None:
+            self.log(f"serving the recording's view to Foxglove on {server.url}")
+
+            def on_message(raw: mcaplog.RawMessage) -> None:
+                kind = keys.view_kind(raw.topic)
+                if kind is not None:
+                    server.offer(kind, raw.data)
+
+        try:
+            count = replay(a.log, a.rate, session=session, topics=a.topics, include_events=a.include_events,
+                           wait_matching=a.wait_matching, stop_event=stop, on_message=on_message)
+        finally:
+            if server is not None:
+                stats = server.close()
+                self.log(f"{stats.served} view frames served to Foxglove, {stats.dropped} dropped")
         self.log(f"{count} messages published from {a.log}")
         return EXIT_OK
 

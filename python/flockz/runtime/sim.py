@@ -17,6 +17,7 @@ import math
 import secrets
 import threading
 import time
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final
@@ -35,7 +36,7 @@ from flockz.bus.messages import (
 )
 from flockz.bus.runconfig import CLOCKS, ClockMode, RunConfig
 from flockz.exitcodes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
-from flockz.model import options
+from flockz.model import options, scene
 from flockz.model.batch import RunResult
 from flockz.model.scenario import Scenario, ScenarioError
 from flockz.runtime.process import (
@@ -126,6 +127,87 @@ class _Series:
             "g_ali": np.array(self.g_ali, dtype=float),
             "g_att": np.array(self.g_att, dtype=float),
         }
+
+
+#: Seconds the sim waits, after a tick's commands are all in, for the same agents' diagnostics of
+#: the tick before (sent before those commands, so in practice already there).
+VIEW_WAIT = 2.0
+
+
+@dataclass
+class _ViewTick:
+    tick: int
+    t: float
+    telemetry: list[list[float]]
+    intruders: list[list[float]]
+    metrics: tuple[float, float, float, float]
+    members: frozenset[int]
+
+
+class _View:
+    """The view's channels: a scene and a metrics message per recorded tick (:mod:`flockz.model.scene`).
+
+    The scene of tick j shows the telemetry and intruder tracks of tick j and, for each agent, the
+    neighbours of its newest diagnostics of a tick at or before j (those of tick j itself, except
+    at the last tick, where nobody decides). The sim holds a recorded tick until every member's
+    diagnostics of it are in (:meth:`ready`), so that in lockstep the view is the batch engine's
+    (:func:`flockz.logs.runlog.batch_to_mcap` builds the same from arrays).
+    """
+
+    def __init__(self, n: int, last_tick: int, arena: scene.ArenaShape | None) -> None:
+        self.n = n
+        self.last_tick = last_tick
+        self.arena = arena
+        self.pending: deque[_ViewTick] = deque()
+        self.diags: dict[int, dict[int, tuple[list[int], dict[str, dict[str, int]]]]] = {}
+        self.newest: dict[int, tuple[int, list[int], dict[str, dict[str, int]]]] = {}
+        # The recorded ticks a tail or the susceptibility's window can still reach.
+        self.trail: deque[tuple[float, list[list[float]]]] = deque()
+        self.window: deque[tuple[float, float]] = deque()
+
+    def hear(self, ident: int, tick: int, neighbours: list[int], links: dict[str, dict[str, int]]) -> None:
+        """An agent's diagnostics (under the sim's lock)."""
+        self.diags.setdefault(tick, {})[ident] = (neighbours, links)
+        if ident not in self.newest or tick >= self.newest[ident][0]:
+            self.newest[ident] = (tick, neighbours, links)
+
+    def _decided(self, view: _ViewTick) -> int:
+        return min(view.tick, self.last_tick - 1)
+
+    def ready(self, view: _ViewTick, members: set[int]) -> bool:
+        """Whether every agent still a member has sent its diagnostics of the tick ``view`` shows."""
+        got = self.diags.get(self._decided(view), {})
+        return all(i in got for i in view.members & members)
+
+    def frame(self, view: _ViewTick) -> tuple[bytes, bytes]:
+        """The encoded scene and metrics of ``view`` (the oldest pending tick)."""
+        decided = self._decided(view)
+        got = self.diags.get(decided, {})
+        neighbours: list[list[int]] = []
+        links: list[dict[str, dict[str, int]]] = []
+        for i in range(self.n):
+            if i in got:
+                chosen, counters = got[i]
+            elif i in self.newest and self.newest[i][0] <= decided:
+                chosen, counters = self.newest[i][1], self.newest[i][2]
+            else:
+                chosen, counters = [], {}
+            neighbours.append(chosen)
+            links.append(counters)
+        self.trail.append((view.t, [row[:3] for row in view.telemetry]))
+        while view.t - self.trail[0][0] > scene.TAIL_SECONDS + 1e-9:
+            self.trail.popleft()
+        self.window.append((view.t, view.metrics[0]))
+        while view.t - self.window[0][0] > scene.CHI_WINDOW + 1e-9:
+            self.window.popleft()
+        idx = scene.tail_indices([t for t, _ in self.trail], view.t)
+        tails = [[self.trail[j][1][i] for j in idx] for i in range(self.n)]
+        data = scene.scene_update(view.t, view.telemetry, tails, neighbours, view.intruders, self.arena)
+        metrics = scene.metrics_message(view.tick, view.t, self.n, view.metrics, [t for t, _ in self.window],
+                                        [p for _, p in self.window], scene.link_totals(links))
+        for tick in [k for k in self.diags if k < decided]:
+            del self.diags[tick]
+        return data, wire.encode_own(metrics)
 
 
 @dataclass
@@ -230,6 +312,8 @@ class SimNode:
 
         self._publishers: list[CountingPublisher] = []
         self._tick_walls: list[float] = []
+        self._record_every = max(1, int(scenario.record_every))
+        self._view = _View(self.n, self.ticks, scene.arena_shape(params))
 
     # -- Zenoh side --
 
@@ -245,6 +329,9 @@ class SimNode:
         self._params_pub = self._pub(keys.params_key(s))
         self._clock_pub = self._pub(keys.clock_key(s))
         self._status_pub = self._pub(keys.sim_status_key(s), express=False)
+        self._scene_pub = self._pub(keys.scene_key(s))
+        self._metrics_pub = self._pub(keys.metrics_key(s))
+        self._diag_sub = transport.declare_subscriber(self.session, keys.all_diags_key(s), self._on_diag)
         self._queryable = self.session.declare_queryable(keys.config_key(s), self._on_query)
         self._cmd_sub = transport.declare_subscriber(self.session, keys.all_cmds_key(s), self._on_cmd)
         self._alive_sub = transport.declare_liveliness_subscriber(
@@ -253,7 +340,7 @@ class SimNode:
         self._token = transport.declare_token(self.session, keys.alive_sim_key(s))
 
     def _undeclare(self) -> None:
-        for entity in (self._cmd_sub, self._alive_sub, self._queryable, self._token):
+        for entity in (self._cmd_sub, self._diag_sub, self._alive_sub, self._queryable, self._token):
             try:
                 entity.undeclare()
             except zenoh.ZError:
@@ -318,6 +405,43 @@ class SimNode:
             if self.clock == "lockstep" and self._members <= self._got:
                 self._cond.notify_all()
 
+    def _on_diag(self, sample: zenoh.Sample) -> None:
+        msg = self.rejections.decode_on_key("diag", str(sample.key_expr), sample.payload.to_bytes(),
+                                            n_agents=self.n)
+        if msg is None:
+            return
+        with self._cond:
+            self._view.hear(msg["id"], msg["tick"], msg["neighbours"], msg["links"])
+            self._cond.notify_all()
+
+    # -- the view --
+
+    def _hold_view(self, k: int, t: float, msgs: Mapping[str, Any]) -> None:
+        if k % self._record_every == 0:
+            with self._cond:
+                members = frozenset(self._members)
+            self._view.pending.append(_ViewTick(k, t, msgs["tel_rows"], msgs["intr_rows"], self._metrics,
+                                                members))
+
+    def _publish_views(self, before: int, wait: float) -> None:
+        """Publish the held views of ticks before ``before``, each once its diagnostics are in or
+        after ``wait`` seconds (then with each agent's newest)."""
+        while True:
+            with self._cond:
+                if not self._view.pending or self._view.pending[0].tick >= before:
+                    return
+                view = self._view.pending[0]
+                deadline = time.monotonic() + wait
+                while not self._view.ready(view, self._members) and not self.stop.is_set():
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        break
+                    self._cond.wait(min(left, 0.2))
+                self._view.pending.popleft()
+                data, metrics = self._view.frame(view)
+            self._scene_pub.put(data)
+            self._metrics_pub.put(metrics)
+
     # -- presence --
 
     def _note(self, text: str, ident: int, kind: str) -> None:
@@ -373,11 +497,12 @@ class SimNode:
     def _tick_messages(self, k: int, t: float, changes: Mapping[str, float]) -> dict[str, Any]:
         tel = self.sim.telemetry().tolist()
         out: dict[str, Any] = {"tel": [wire.encode_own(telemetry_message(i, k, t, row))
-                                       for i, row in enumerate(tel)]}
+                                       for i, row in enumerate(tel)], "tel_rows": tel, "intr_rows": []}
         if self.k_intruders:
             rows, _ = self.sim.intruders()
+            out["intr_rows"] = rows.tolist()
             out["intr"] = [wire.encode_own(intruder_message(j, k, t, row))
-                           for j, row in enumerate(rows.tolist())]
+                           for j, row in enumerate(out["intr_rows"])]
         else:
             out["intr"] = []
         out["params"] = wire.encode("Params", params_message(k, t, changes)) if changes else None
@@ -516,6 +641,9 @@ class SimNode:
                     self._realtime_step_due(k - 1)
                     self.sim.step(self._cmd)
             t, msgs = self._begin_tick(k)
+            if self.clock == "realtime":
+                self._publish_views(k - 1, 0.0)
+            self._hold_view(k, t, msgs)
             if k == self.ticks:
                 # The final state is published for the log; nobody answers it (no decision at the
                 # last tick, as in the batch engine).
@@ -525,6 +653,7 @@ class SimNode:
                     self._intr_pubs[j].put(data)
                 if msgs["params"] is not None:
                     self._params_pub.put(msgs["params"])
+                self._publish_views(k + 1, VIEW_WAIT)
                 return True
             clock = self._clock_bytes(k, t)
             self._publish_tick(k, t, msgs, clock)
@@ -534,6 +663,8 @@ class SimNode:
                 self._tick_walls.append(time.monotonic())
                 if self.stop.is_set():
                     return False
+                # Every agent that answered tick k sent its diagnostics of tick k - 1 before.
+                self._publish_views(k, VIEW_WAIT)
                 self.sim.step(self._cmd)
         return True
 
