@@ -28,6 +28,7 @@ import flockz
 from flockz.bus import keys, transport, wire
 from flockz.logs import mcap as mcaplog
 from flockz.logs.runlog import batch_to_mcap, link_report, result_from_mcap
+from flockz.model import scene
 from flockz.model.batch import RunResult
 from flockz.model.scenario import Scenario
 from flockz.runtime.launcher import check_recording
@@ -87,8 +88,8 @@ def test_recording_holds_every_message_every_process_published(up_run: UpRun) ->
             assert check.recorded[topic] == sent, topic
     states = [t for t in check.published if t.endswith("/state")]
     assert sum(check.published[t] - check.recorded[t] for t in states) == check.replays_rejected
-    kinds = {keys.parse_key(t).kind for t in check.recorded}
-    assert kinds == {"telemetry", "clock", "sim_status", "state", "cmd", "diag"}
+    kinds = {keys.view_kind(t) or keys.parse_key(t).kind for t in check.recorded}
+    assert kinds == {"telemetry", "clock", "sim_status", "state", "cmd", "diag", "scene", "metrics"}
     meta = mcaplog.summarize_log(up_run.record).metadata
     assert json.loads(meta["flockz.recorder"]["lost_agents"]) == []
     assert meta["flockz.run"]["scenario"] == "demo" and meta["flockz.run"]["seed"] == "4"
@@ -96,16 +97,36 @@ def test_recording_holds_every_message_every_process_published(up_run: UpRun) ->
 
 def test_every_channel_decodes_with_a_reader_that_does_not_import_flockz(up_run: UpRun) -> None:
     script = textwrap.dedent("""
-        import json, sys
+        import json, sys, warnings
         from mcap.reader import make_reader
+        from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, unknown_fields
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            from foxglove.messages import SceneUpdate
         try:
             import jsonschema
         except ImportError:
             jsonschema = None
-        counts, validators = {}, {}
+        counts, validators, scenes = {}, {}, 0
+        published = SceneUpdate.get_schema()  # Foxglove's own, from the installed SDK
         with open(sys.argv[1], "rb") as f:
             reader = make_reader(f)
             for schema, channel, message in reader.iter_messages():
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                if channel.message_encoding == "protobuf":
+                    assert (schema.name, schema.encoding, schema.data) == (
+                        published.name, published.encoding, published.data)
+                    if "cls" not in validators:
+                        pool = descriptor_pool.DescriptorPool()
+                        for proto in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+                            pool.Add(proto)
+                        validators["cls"] = message_factory.GetMessageClass(
+                            pool.FindMessageTypeByName(schema.name))
+                    scene = validators["cls"].FromString(message.data)
+                    assert not len(unknown_fields.UnknownFieldSet(scene))
+                    assert sum(e.id.startswith("drone/") for e in scene.entities) == 10
+                    scenes += 1
+                    continue
                 assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
                 assert schema.name.startswith("flockz.")
                 msg = json.loads(message.data)
@@ -113,8 +134,8 @@ def test_every_channel_decodes_with_a_reader_that_does_not_import_flockz(up_run:
                     if schema.id not in validators:
                         validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
                     validators[schema.id].validate(msg)
-                counts[channel.topic] = counts.get(channel.topic, 0) + 1
             attachments = [a.name for a in reader.iter_attachments()]
+        assert scenes == 61, scenes
         assert "flockz" not in sys.modules and not any(m.startswith("flockz.") for m in sys.modules)
         print(json.dumps({"counts": counts, "attachments": attachments}))
     """)
@@ -125,6 +146,25 @@ def test_every_channel_decodes_with_a_reader_that_does_not_import_flockz(up_run:
     summary = mcaplog.summarize_log(up_run.record)
     assert found["counts"] == summary.topics
     assert found["attachments"] == [mcaplog.SCENARIO_ATTACHMENT]
+
+
+def test_the_scene_shows_each_drone_where_its_telemetry_of_the_same_tick_puts_it(up_run: UpRun) -> None:
+    telemetry: dict[float, dict[int, list[float]]] = {}
+    for topic, _log, _pub, msg in mcaplog.read_log(up_run.record):
+        if keys.view_kind(topic) is None and keys.parse_key(topic).kind == keys.TELEMETRY:
+            telemetry.setdefault(msg["t"], {})[msg["id"]] = msg["pos"]
+    scenes = list(mcaplog.iter_scenes(up_run.record))
+    assert len(scenes) == len(telemetry) == round(DURATION / 0.5) + 1
+    for _log, view in scenes:
+        t = scene.scene_time(view)
+        assert scene.positions_of(view) == {i: tuple(p) for i, p in telemetry[t].items()}
+        # Each agent's two chosen neighbours are lines (at the last tick, where nobody decides,
+        # those of the tick before).
+        lines = next(e for e in view["entities"] if e["id"] == "neighbours")["lines"]
+        assert len(lines[0]["indices"]) == 2 * 2 * AGENTS
+    metrics = [m for topic, _l, _p, m in mcaplog.read_log(up_run.record) if topic == "/flockz/metrics"]
+    assert [m["t"] for m in metrics] == sorted(telemetry)
+    assert metrics[-1]["delivered"] == 90 * 60 and metrics[-1]["dropped"] == 0
 
 
 def test_analyze_computes_the_metrics_and_draws_the_figure_from_the_log(up_run: UpRun,
@@ -227,7 +267,7 @@ def test_the_batch_engine_writes_the_recording_of_the_same_run(up_run: UpRun, tm
     swarm = up_log.metadata["flockz.run"]["swarm"]
     # The same channels with the same schemas; only presence events need processes.
     assert {t.replace(f"/{swarm}/", "/batch/"): s for t, s in up_log.schemas.items()
-            if keys.parse_key(t).kind != keys.EVENTS} == batch_log.schemas
+            if keys.view_kind(t) or keys.parse_key(t).kind != keys.EVENTS} == batch_log.schemas
     assert batch_log.attachments.get(mcaplog.SCENARIO_ATTACHMENT, 0) > 0
 
 
@@ -238,8 +278,13 @@ def test_a_batch_log_with_intruder_and_schedule_reads_back_into_the_run(tmp_path
     sc = Scenario.from_dict(doc)
     batch = flockz.simulate(sc, 4, messages=True)
     path = batch_to_mcap(batch, tmp_path / "batch.mcap")
-    kinds = {keys.parse_key(t).kind for t in mcaplog.summarize_log(path).topics}
-    assert kinds == {"telemetry", "intruder", "params", "clock", "sim_status", "state", "cmd", "diag"}
+    kinds = {keys.view_kind(t) or keys.parse_key(t).kind for t in mcaplog.summarize_log(path).topics}
+    assert kinds == {"telemetry", "intruder", "params", "clock", "sim_status", "state", "cmd", "diag",
+                     "scene", "metrics"}
+    # The intruder is in the scene while it is in play, and deleted from it before.
+    seen = [any(e["id"] == "intruder/0" for e in view.get("entities", []))
+            for _, view in mcaplog.iter_scenes(path)]
+    assert seen == [bool(a >= 0) for a in batch.series["intruder_approach"]] and any(seen)
     back, info = result_from_mcap(path)
     assert not info["resampled"]
     assert np.array_equal(back.pos, batch.pos) and np.array_equal(back.vel, batch.vel)

@@ -1,4 +1,5 @@
-"""Commands that read a run back: ``flockz analyze`` (a recording) and ``flockz movie`` (any run)."""
+"""Commands that read a run back: ``flockz analyze`` (a recording), ``flockz movie`` and ``flockz view``
+(any run)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from flockz.exitcodes import EXIT_OK, EXIT_USAGE
+from flockz.exitcodes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
@@ -59,6 +60,33 @@ def cmd_movie(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    from flockz.logs.reader import LogError, open_log
+    from flockz.logs.runlog import load_run
+
+    source = Path(args.run)
+    try:
+        if source.suffix != ".npz" and open_log(source).truncated:
+            print(f"flockz view: note: {source} is truncated (the writer did not finish): shown up to "
+                  "the cut", file=sys.stderr)
+        run = load_run(source)
+    except LogError as exc:
+        print(f"flockz view: {exc}", file=sys.stderr)
+        return exc.exit_code
+    try:
+        from flockz.model.page import write_page
+    except ImportError as exc:
+        print(f"flockz view: needs plotly ({exc}): pip install 'flockz[viewer]'", file=sys.stderr)
+        return EXIT_FAILED
+    try:
+        out = write_page(run, args.output, title=args.title)
+    except ValueError as exc:
+        print(f"flockz view: {source}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    print(out)
+    return EXIT_OK
+
+
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "analyze", help="metrics and figures of a recorded run (MCAP)",
@@ -87,3 +115,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--start", type=float, help="first time to show, s (default: the start)")
     p.add_argument("--stop", type=float, help="last time to show, s (default: the end)")
     p.set_defaults(func=cmd_movie)
+
+    p = sub.add_parser("view", help="a run as one web page: the swarm in 3D over time, P, D and d_min",
+                       description="Write one self-contained HTML file (plotly, its JavaScript inside: no "
+                       "network needed) with the swarm in 3D animated over time, tails, a time slider with "
+                       "play, pause and speeds, and the P, D and d_min curves with a cursor at the current "
+                       "time. RUN is an .npz written by `flockz sim` or `flockz up`, or an .mcap log.")
+    p.add_argument("run", metavar="RUN", help="an .npz from `flockz sim`/`flockz up` or an .mcap log")
+    p.add_argument("-o", "--output", default="run.html", help="HTML file to write (default run.html)")
+    p.add_argument("--title", help="the page's title (default: scenario, N and seed)")
+    p.set_defaults(func=cmd_view)

@@ -129,8 +129,8 @@ class _Series:
         }
 
 
-#: Seconds the sim waits, after a tick's commands are all in, for the same agents' diagnostics of
-#: the tick before (sent before those commands, so in practice already there).
+#: Seconds the view's thread waits for a tick's diagnostics once the sim has moved two ticks on
+#: (they are sent right after each command, so in practice they are there long before).
 VIEW_WAIT = 2.0
 
 
@@ -314,6 +314,8 @@ class SimNode:
         self._tick_walls: list[float] = []
         self._record_every = max(1, int(scenario.record_every))
         self._view = _View(self.n, self.ticks, scene.arena_shape(params))
+        self._view_done = False
+        self._view_thread = threading.Thread(target=self._serve_views, name="sim-view", daemon=True)
 
     # -- Zenoh side --
 
@@ -419,28 +421,45 @@ class SimNode:
     def _hold_view(self, k: int, t: float, msgs: Mapping[str, Any]) -> None:
         if k % self._record_every == 0:
             with self._cond:
-                members = frozenset(self._members)
-            self._view.pending.append(_ViewTick(k, t, msgs["tel_rows"], msgs["intr_rows"], self._metrics,
-                                                members))
+                self._view.pending.append(_ViewTick(k, t, msgs["tel_rows"], msgs["intr_rows"], self._metrics,
+                                                    frozenset(self._members)))
+                self._cond.notify_all()
 
-    def _publish_views(self, before: int, wait: float) -> None:
-        """Publish the held views of ticks before ``before``, each once its diagnostics are in or
-        after ``wait`` seconds (then with each agent's newest)."""
+    def _serve_views(self) -> None:
+        """The view's thread: publish each held tick once its diagnostics are in (off the sim's
+        path: the sim never waits for it), or once the sim is two ticks on and ``VIEW_WAIT`` has
+        passed (then with each agent's newest), and the rest when the run is over."""
+        overdue: float | None = None
         while True:
             with self._cond:
-                if not self._view.pending or self._view.pending[0].tick >= before:
-                    return
-                view = self._view.pending[0]
-                deadline = time.monotonic() + wait
-                while not self._view.ready(view, self._members) and not self.stop.is_set():
-                    left = deadline - time.monotonic()
-                    if left <= 0:
+                while True:
+                    pending = self._view.pending
+                    if not pending:
+                        if self._view_done:
+                            return
+                        self._cond.wait(0.2)
+                        continue
+                    view = pending[0]
+                    if self._view.ready(view, self._members) or self.stop.is_set():
                         break
-                    self._cond.wait(min(left, 0.2))
-                self._view.pending.popleft()
+                    if self._tick >= view.tick + 2 or self._view_done:
+                        now = time.monotonic()
+                        overdue = now + (0.0 if self.clock == "realtime" else VIEW_WAIT) \
+                            if overdue is None else overdue
+                        if now >= overdue:
+                            break
+                    self._cond.wait(0.05)
+                overdue = None
+                pending.popleft()
                 data, metrics = self._view.frame(view)
             self._scene_pub.put(data)
             self._metrics_pub.put(metrics)
+
+    def _finish_views(self, timeout: float) -> None:
+        with self._cond:
+            self._view_done = True
+            self._cond.notify_all()
+        self._view_thread.join(timeout)
 
     # -- presence --
 
@@ -611,7 +630,11 @@ class SimNode:
                 return self._outcome(EXIT_INTERRUPTED if self.stop.is_set() else EXIT_FAILED, reason,
                                      None, wall0)
             self._start_wall = time.monotonic()
-            completed = self._fly()
+            self._view_thread.start()
+            try:
+                completed = self._fly()
+            finally:
+                self._finish_views(VIEW_WAIT + 5.0)
             if not completed:
                 self._publish_status(max(self._tick, 0), "failed", force=True)
                 return self._outcome(EXIT_INTERRUPTED, f"interrupted at tick {self._tick}", None, wall0)
@@ -641,8 +664,6 @@ class SimNode:
                     self._realtime_step_due(k - 1)
                     self.sim.step(self._cmd)
             t, msgs = self._begin_tick(k)
-            if self.clock == "realtime":
-                self._publish_views(k - 1, 0.0)
             self._hold_view(k, t, msgs)
             if k == self.ticks:
                 # The final state is published for the log; nobody answers it (no decision at the
@@ -653,7 +674,6 @@ class SimNode:
                     self._intr_pubs[j].put(data)
                 if msgs["params"] is not None:
                     self._params_pub.put(msgs["params"])
-                self._publish_views(k + 1, VIEW_WAIT)
                 return True
             clock = self._clock_bytes(k, t)
             self._publish_tick(k, t, msgs, clock)
@@ -663,8 +683,6 @@ class SimNode:
                 self._tick_walls.append(time.monotonic())
                 if self.stop.is_set():
                     return False
-                # Every agent that answered tick k sent its diagnostics of tick k - 1 before.
-                self._publish_views(k, VIEW_WAIT)
                 self.sim.step(self._cmd)
         return True
 
