@@ -13,9 +13,13 @@ pytestmark = [needs_processes, pytest.mark.slow]
 def test_distributed_bench_measures_every_figure_in_small() -> None:
     result = run_distributed_bench(lockstep_agents=3, lockstep_duration=10.0, realtime_agents=3,
                                    realtime_duration=4.0, recorder_messages=2000, fanout_subscribers=3,
-                                   mesh_periods=4, progress=False)
-    for key in ("lockstep", "lockstep_recorded", "realtime", "recorder", "fanout", "mesh"):
+                                   mesh_periods=4, page_duration=10.0, progress=False)
+    for key in ("lockstep", "lockstep_live", "lockstep_recorded", "realtime", "realtime_live", "recorder",
+                "fanout", "mesh", "page"):
         assert result[key]["ok"], (key, result[key])
+    assert result["lockstep_live"]["bit_identical_to_batch"]
+    assert result["lockstep_live"]["live_served"] + result["lockstep_live"]["live_dropped"] > 0
+    assert result["realtime_live"]["view_frames_published"] > 0
     assert result["lockstep"]["bit_identical_to_batch"]
     assert result["lockstep_recorded"]["lossless"]
     assert result["recorder"]["lossless"]
@@ -25,5 +29,5 @@ def test_distributed_bench_measures_every_figure_in_small() -> None:
     assert result["mesh"]["received"] == result["mesh"]["expected"] == 3 * 2 * 4
     text = format_report(result)
     for words in ("real time", "missed ticks", "latency p99", "resident memory", "msgs/s", "fan-out floor",
-                  "mesh floor", "load average"):
+                  "mesh floor", "load average", "view frames served", "frames dropped", "headless chromium"):
         assert words in text

@@ -19,6 +19,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -47,17 +48,71 @@ def _bit_identical(result: Any, scenario: Scenario, seed: int) -> bool:
                for k in ("t", "pos", "vel", "phi_r", "P", "D", "dmin"))
 
 
+class _Viewer:
+    """A Foxglove WebSocket client on a thread: subscribes to every channel ``flockz live``
+    advertises and reads every frame until closed (what a connected viewer costs the swarm)."""
+
+    PROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+    def __init__(self, port: int) -> None:
+        from websockets.sync.client import connect
+
+        self.frames = 0
+        self._ws = connect(f"ws://127.0.0.1:{port}", subprotocols=self.PROTOCOLS,  # type: ignore[arg-type]
+                           open_timeout=30, max_size=None)
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        import json
+
+        try:
+            while True:
+                data = self._ws.recv()
+                if isinstance(data, str):
+                    msg = json.loads(data)
+                    if msg.get("op") == "advertise":
+                        subs = [{"id": c["id"], "channelId": c["id"]} for c in msg["channels"]]
+                        self._ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                else:
+                    self.frames += 1
+        except Exception:  # closed
+            return
+
+    def close(self) -> int:
+        self._ws.close()
+        self._thread.join(10.0)
+        return self.frames
+
+
+def _live_port(swarm: Swarm, timeout: float = 60.0) -> int:
+    log = swarm.children["live"].log_path
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        text = log.read_text(errors="replace")
+        if "ws://" in text:
+            return int(text.split("ws://")[1].split()[0].rsplit(":", 1)[1])
+        time.sleep(0.05)
+    raise RuntimeError("flockz live did not say where it serves")
+
+
 def lockstep_figures(agents: int = 10, duration: float = 300.0, record: bool = False, seed: int = 1,
-                     workdir: Path | None = None) -> dict[str, Any]:
-    """One lockstep run of the demo scenario with ``agents`` agent processes."""
+                     workdir: Path | None = None, live: bool = False) -> dict[str, Any]:
+    """One lockstep run of the demo scenario with ``agents`` agent processes (with ``live``:
+    ``flockz live`` too, and a viewer connected to it that reads every frame)."""
     sc = demo_scenario(agents, duration)
     with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp:
         work = Path(workdir or tmp)
         rec = work / "bench.mcap" if record else None
-        spec = SwarmSpec(scenario=sc, workdir=work, seed=seed, status=False, record=rec, timeout=900.0)
+        spec = SwarmSpec(scenario=sc, workdir=work, seed=seed, status=False, record=rec, timeout=900.0,
+                         live="127.0.0.1:0" if live else None)
+        viewer: _Viewer | None = None
         with Swarm(spec) as swarm:
             swarm.start()
+            if live:
+                viewer = _Viewer(_live_port(swarm))
             out = swarm.wait()
+        frames = viewer.close() if viewer is not None else 0
         if out.result is None or out.sim_stats is None:
             return {"ok": False, "reason": out.reason}
         s = out.sim_stats
@@ -78,18 +133,36 @@ def lockstep_figures(agents: int = 10, duration: float = 300.0, record: bool = F
         if rec is not None:
             check = check_recording(rec, [out.sim_stats, *out.agent_stats.values()])
             figures.update(recorded=sum(check.recorded.values()), published=check.total_published,
-                           lossless=check.lossless)
+                           lossless=check.lossless, record_kb=rec.stat().st_size / 1024)
+        if live:
+            figures.update(_live_stats(work), viewer_frames=frames)
         return figures
 
 
-def realtime_figures(agents: int = 50, duration: float = 120.0, seed: int = 1) -> dict[str, Any]:
-    """One realtime run of the demo scenario (2 Hz control) with ``agents`` agent processes."""
+def _live_stats(work: Path) -> dict[str, Any]:
+    import json
+
+    try:
+        stats = json.loads((work / "stats" / "live.json").read_text())
+    except (OSError, ValueError):
+        return {"live_served": -1, "live_dropped": -1}
+    return {"live_served": stats["served"], "live_dropped": stats["dropped"]}
+
+
+def realtime_figures(agents: int = 50, duration: float = 120.0, seed: int = 1, live: bool = False
+                     ) -> dict[str, Any]:
+    """One realtime run of the demo scenario (2 Hz control) with ``agents`` agent processes (with
+    ``live``: ``flockz live`` and a viewer reading every frame, whose drops are counted)."""
     sc = demo_scenario(agents, duration)
     with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp:
         spec = SwarmSpec(scenario=sc, workdir=Path(tmp), seed=seed, clock="realtime", status=False,
-                         timeout=duration + 600.0, sim_args=["--wait", "600"], agent_args=["--wait", "600"])
+                         timeout=duration + 600.0, sim_args=["--wait", "600"], agent_args=["--wait", "600"],
+                         live="127.0.0.1:0" if live else None)
+        viewer: _Viewer | None = None
         with Swarm(spec) as swarm:
             swarm.start()
+            if live:
+                viewer = _Viewer(_live_port(swarm))
             started = time.monotonic()
             if not swarm.wait_until(lambda st: st.state == "running", 600.0):
                 swarm.stop(graceful=False)
@@ -97,6 +170,10 @@ def realtime_figures(agents: int = 50, duration: float = 120.0, seed: int = 1) -
             startup = time.monotonic() - started
             rss = _sample_rss(swarm, after=min(30.0, duration / 2))
             out = swarm.wait()
+        frames = viewer.close() if viewer is not None else 0
+        live_figures = {**_live_stats(Path(tmp)), "viewer_frames": frames,
+                        "view_frames_published": sum(n for k, n in out.sim_stats["published"].items()
+                                                     if "/view/" in k)} if live and out.sim_stats else {}
         if out.sim_stats is None or out.result is None:
             return {"ok": False, "reason": out.reason}
         s = out.sim_stats
@@ -119,7 +196,51 @@ def realtime_figures(agents: int = 50, duration: float = 120.0, seed: int = 1) -
             "agent_rss_mb_now": rss,
             "agent_rss_mb_peak_mean": statistics.mean(peak_rss) if peak_rss else float("nan"),
             "agent_rss_mb_peak_max": max(peak_rss, default=float("nan")),
+            **live_figures,
         }
+
+
+def page_figures(agents: int = 10, duration: float = 300.0, seed: int = 1) -> dict[str, Any]:
+    """``flockz view``'s page of a batch run, opened from disk in headless chromium: its size and
+    the time from the navigation to the plot drawn (None without chromium or selenium)."""
+    import shutil
+
+    from flockz.model.page import write_page
+
+    chromium, driver_path = shutil.which("chromium"), shutil.which("chromedriver")
+    if chromium is None or driver_path is None:
+        return {"ok": False, "reason": "chromium and chromedriver are not installed"}
+    try:
+        from selenium import webdriver
+        from selenium.webdriver.chrome.service import Service
+    except ImportError:
+        return {"ok": False, "reason": "selenium is not installed"}
+    run = simulate(demo_scenario(agents, duration), seed)
+    with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp:
+        started = time.perf_counter()
+        page = write_page(run, Path(tmp) / "run.html")
+        write_s = time.perf_counter() - started
+        opts = webdriver.ChromeOptions()
+        opts.binary_location = chromium
+        for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1400,900",
+                    "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
+            opts.add_argument(arg)
+        driver = webdriver.Chrome(service=Service(driver_path), options=opts)
+        try:
+            opens = []
+            for _ in range(3):
+                driver.get("about:blank")
+                started = time.perf_counter()
+                driver.get(page.as_uri())
+                while not driver.execute_script("const g = document.querySelector('.js-plotly-plot');"
+                                                "return !!(g && g._fullLayout);"):
+                    time.sleep(0.01)
+                opens.append(time.perf_counter() - started)
+        finally:
+            driver.quit()
+        return {"ok": True, "agents": agents, "sim_s": duration, "frames": len(run.series["t"]),
+                "page_mb": page.stat().st_size / 1e6, "write_s": write_s, "open_s": opens,
+                "open_s_median": statistics.median(opens)}
 
 
 def _sample_rss(swarm: Swarm, after: float) -> float:
@@ -363,12 +484,14 @@ def _wait_token(session: Any, key: str, timeout: float) -> bool:
 def run_distributed_bench(quick: bool = False, *, lockstep_agents: int = 10, lockstep_duration: float = 300.0,
                           realtime_agents: int = 50, realtime_duration: float = 120.0,
                           recorder_messages: int = 50_000, fanout_subscribers: int = 49,
-                          mesh_periods: int = 80, progress: bool = True) -> dict[str, Any]:
+                          mesh_periods: int = 80, page_duration: float = 300.0, progress: bool = True
+                          ) -> dict[str, Any]:
     """Measure the distributed runtime; ``quick`` shrinks every run (a smoke test, not figures)."""
     from flockz.bench.engine import machine
 
     if quick:
         lockstep_duration, realtime_agents, realtime_duration, recorder_messages = 60.0, 10, 20.0, 10_000
+        page_duration = 60.0
         fanout_subscribers, mesh_periods = 10, 20
 
     def say(text: str) -> None:
@@ -380,10 +503,16 @@ def run_distributed_bench(quick: bool = False, *, lockstep_agents: int = 10, loc
     result["load_before"] = os.getloadavg()
     say(f"lockstep, {lockstep_agents} agent processes, {lockstep_duration:g} s of flight")
     result["lockstep"] = lockstep_figures(lockstep_agents, lockstep_duration)
+    say("lockstep again, with flockz live and a viewer reading every frame")
+    result["lockstep_live"] = lockstep_figures(lockstep_agents, lockstep_duration, live=True)
     say("lockstep again, with the recorder")
     result["lockstep_recorded"] = lockstep_figures(lockstep_agents, lockstep_duration, record=True)
     say(f"realtime, {realtime_agents} agent processes, {realtime_duration:g} s at 2 Hz")
     result["realtime"] = realtime_figures(realtime_agents, realtime_duration)
+    say("realtime again, with flockz live and a viewer reading every frame")
+    result["realtime_live"] = realtime_figures(realtime_agents, realtime_duration, live=True)
+    say("flockz view: the page of a 300-s, 10-drone run, opened in headless chromium")
+    result["page"] = page_figures(10, page_duration)
     say(f"recorder throughput, {recorder_messages} messages")
     result["recorder"] = recorder_figures(recorder_messages)
     say(f"fan-out floor, 1 publisher to {fanout_subscribers} do-nothing subscriber processes")
@@ -402,7 +531,8 @@ def format_report(result: dict[str, Any]) -> str:
         tail = f"  ({note})" if note else ""
         lines.append(f"  {name:<58} {value:>12.4g} {unit}{tail}")
 
-    for label, key in (("lockstep", "lockstep"), ("lockstep + recorder", "lockstep_recorded")):
+    for label, key in (("lockstep", "lockstep"), ("lockstep + live + viewer", "lockstep_live"),
+                       ("lockstep + recorder", "lockstep_recorded")):
         r = result.get(key, {})
         if not r.get("ok"):
             lines.append(f"  {label}: failed: {r.get('reason', 'not run')}")
@@ -412,7 +542,15 @@ def format_report(result: dict[str, Any]) -> str:
              f"bit-identical to batch: {'yes' if r['bit_identical_to_batch'] else 'NO'}")
         if "lossless" in r:
             line(f"{label}: messages recorded", r["recorded"], "msgs",
-                 f"{r['published']} published, {'nothing lost' if r['lossless'] else 'LOSS'}")
+                 f"{r['published']} published, {'nothing lost' if r['lossless'] else 'LOSS'}, "
+                 f"{r['record_kb']:.0f} kB")
+        if "live_served" in r:
+            line(f"{label}: view frames served", r["live_served"], "frames",
+                 f"{r['live_dropped']} dropped, {r['viewer_frames']} read by the viewer")
+    base, with_live = result.get("lockstep", {}), result.get("lockstep_live", {})
+    if base.get("ok") and with_live.get("ok"):
+        line("lockstep with live + viewer / without (same bench run)",
+             with_live["flight_wall_s"] / base["flight_wall_s"], "x", "goal: at most 1.1")
     r = result.get("realtime", {})
     if r.get("ok"):
         line(f"realtime, N={r['agents']}, 2 Hz, {r['sim_s']:g} s: missed ticks", 100 * r["missed_fraction"],
@@ -424,6 +562,21 @@ def format_report(result: dict[str, Any]) -> str:
              f"peak {r['agent_rss_mb_peak_mean']:.0f} MB mean, {r['agent_rss_mb_peak_max']:.0f} MB max")
     else:
         lines.append(f"  realtime: failed: {r.get('reason', 'not run')}")
+    r = result.get("realtime_live", {})
+    if r.get("ok"):
+        line(f"realtime + live + viewer, N={r['agents']}: view frames dropped", r.get("live_dropped", -1),
+             "frames", f"{r.get('live_served', -1)} served of {r.get('view_frames_published', -1)} "
+             "published, "
+             f"{r.get('viewer_frames', -1)} read; missed ticks {100 * r['missed_fraction']:.2f} %")
+    else:
+        lines.append(f"  realtime + live: failed: {r.get('reason', 'not run')}")
+    r = result.get("page", {})
+    if r.get("ok"):
+        line(f"flockz view page, N={r['agents']}, {r['sim_s']:g} s: open in headless chromium",
+             r["open_s_median"], "s", f"median of {len(r['open_s'])}, {r['page_mb']:.1f} MB, "
+             f"{r['frames']} frames, written in {r['write_s']:.1f} s")
+    else:
+        lines.append(f"  flockz view page: not measured: {r.get('reason', 'not run')}")
     r = result.get("recorder", {})
     if r.get("ok"):
         line("recorder: messages written per second", r["msgs_per_s"], "msgs/s",
