@@ -39,3 +39,26 @@ def test_a_batch_log_carries_the_scene_in_foxglove_s_schema_and_the_metrics(tmp_
     assert len(views) == len(telemetry) == 21
     for view in views:
         assert scene.positions_of(view) == telemetry[scene.scene_time(view)]
+
+
+def test_the_shipped_foxglove_layout_names_the_channels_and_fields_a_recording_has() -> None:
+    import json
+
+    from flockz.bus import wire
+
+    layout = json.loads((Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / "flockz-layout.json")
+                        .read_text())
+    panels = layout["configById"]
+    assert set(panels["3D!flockz"]["topics"]) == {keys.VIEW_TOPICS[keys.SCENE]}
+    assert panels["3D!flockz"]["followTf"] == scene.FRAME
+    fields = set(wire.TYPES["Metrics"].field_names)
+    paths = [p["value"] for name, cfg in panels.items() if name.startswith("Plot!") for p in cfg["paths"]]
+    assert {p.split(".", 1)[1] for p in paths} == {"P", "chi_P", "D", "dmin"} <= fields
+    assert all(p.split(".", 1)[0] == keys.VIEW_TOPICS[keys.METRICS] for p in paths)
+    assert panels["Table!links"]["topicPath"] == keys.VIEW_TOPICS[keys.METRICS]
+    assert {"delivered", "dropped", "late"} <= fields
+
+    def leaves(node: object) -> set[str]:
+        return {node} if isinstance(node, str) else leaves(node["first"]) | leaves(node["second"])  # type: ignore[index]
+
+    assert leaves(layout["layout"]) == set(panels)

@@ -17,10 +17,13 @@ from flockz.model.batch import RunResult
 from flockz.model.scene import arena_shape, drone_rgba
 
 #: At most this many animation frames (a longer run is shown every n-th recorded tick).
-MAX_FRAMES = 600
+MAX_FRAMES = 300
 #: Seconds of past positions a tail shows, and the speed-ups the play buttons offer.
 TAIL_SECONDS = 10.0
 SPEEDS = (1, 4, 16)
+
+
+_HOVER = "drone %{text}<br>x %{x} m<br>y %{y} m<br>z %{z} m<extra></extra>"
 
 
 def _rgb(ident: int) -> str:
@@ -33,13 +36,10 @@ def _round(a: np.ndarray) -> list[Any]:
     return [None if not math.isfinite(x) else x for x in np.round(a, 2).tolist()]
 
 
-def _tails(pos: np.ndarray, t: np.ndarray, k: int) -> tuple[list[Any], list[Any], list[Any]]:
+def _tail(pos: np.ndarray, t: np.ndarray, k: int, i: int) -> tuple[list[Any], list[Any], list[Any]]:
     first = int(np.searchsorted(t, t[k] - TAIL_SECONDS - 1e-9))
-    seg = pos[first: k + 1]  # (T, N, 3)
-    n = pos.shape[1]
-    pad = np.full((1, n, 3), np.nan)
-    path = np.concatenate([seg, pad], axis=0).transpose(1, 0, 2).reshape(-1, 3)
-    return _round(path[:, 0]), _round(path[:, 1]), _round(path[:, 2])
+    seg = pos[first: k + 1, i]  # (T, 3)
+    return _round(seg[:, 0]), _round(seg[:, 1]), _round(seg[:, 2])
 
 
 def build_figure(run: RunResult, *, title: str | None = None) -> Any:
@@ -86,40 +86,47 @@ def build_figure(run: RunResult, *, title: str | None = None) -> Any:
     lows = [float(np.nanmin(s[name])) for name, _ in curves]
     highs = [float(np.nanmax(s[name])) for name, _ in curves]
 
-    def moving(k: int) -> list[Any]:
-        tx, ty, tz = _tails(pos, t, k)
+    def moving(k: int, full: bool) -> list[Any]:
+        # A frame carries only what moves: the styles stay those of the first traces.
         head = pos[k] + 1.5 * vel[k]
         hx = np.stack([pos[k, :, 0], head[:, 0], np.full(n, np.nan)], axis=1).ravel()
         hy = np.stack([pos[k, :, 1], head[:, 1], np.full(n, np.nan)], axis=1).ravel()
         hz = np.stack([pos[k, :, 2], head[:, 2], np.full(n, np.nan)], axis=1).ravel()
-        tail_colors = [c for c in colors for _ in range(len(tx) // n)]
-        out = [
-            go.Scatter3d(x=tx, y=ty, z=tz, mode="lines", hoverinfo="skip", showlegend=False,
-                         line={"color": tail_colors, "width": 3}),
-            go.Scatter3d(x=_round(hx), y=_round(hy), z=_round(hz), mode="lines", hoverinfo="skip",
-                         showlegend=False, line={"color": "rgb(60,60,60)", "width": 4}),
+        def style(**kw: Any) -> dict[str, Any]:
+            return kw if full else {}
+
+        out = []
+        for i in range(n):
+            tx, ty, tz = _tail(pos, t, k, i)
+            out.append(go.Scatter3d(x=tx, y=ty, z=tz,
+                                    **style(mode="lines", hoverinfo="skip", showlegend=False,
+                                            line={"color": colors[i], "width": 3})))
+        out += [
+            go.Scatter3d(x=_round(hx), y=_round(hy), z=_round(hz),
+                         **style(mode="lines", hoverinfo="skip", showlegend=False,
+                                 line={"color": "rgb(60,60,60)", "width": 4})),
             go.Scatter3d(x=_round(pos[k, :, 0]), y=_round(pos[k, :, 1]), z=_round(pos[k, :, 2]),
-                         mode="markers+text", text=[str(i) for i in range(n)], textposition="top center",
-                         marker={"size": 5, "color": colors}, showlegend=False,
-                         hovertemplate="drone %{text}<br>x %{x} m<br>y %{y} m<br>z %{z} m<extra></extra>"),
+                         **style(mode="markers+text", text=[str(i) for i in range(n)],
+                                 textposition="top center", marker={"size": 5, "color": colors},
+                                 showlegend=False, hovertemplate=_HOVER)),
             go.Scatter3d(x=_round(intruder[k:k + 1, 0]), y=_round(intruder[k:k + 1, 1]),
-                         z=_round(intruder[k:k + 1, 2]), mode="markers", showlegend=False,
-                         marker={"size": 8, "color": "rgb(217,26,26)", "symbol": "diamond"},
-                         hovertemplate="intruder<extra></extra>"),
+                         z=_round(intruder[k:k + 1, 2]),
+                         **style(mode="markers", showlegend=False, hovertemplate="intruder<extra></extra>",
+                                 marker={"size": 8, "color": "rgb(217,26,26)", "symbol": "diamond"})),
         ]
         for r in range(3):
-            out.append(go.Scatter(x=[round(t[k], 2)] * 2, y=[lows[r], highs[r]], mode="lines",
-                                  showlegend=False, hoverinfo="skip",
-                                  line={"color": "rgb(217,26,26)", "width": 1.5}))
+            out.append(go.Scatter(x=[round(t[k], 2)] * 2, y=[lows[r], highs[r]],
+                                  **style(mode="lines", showlegend=False, hoverinfo="skip",
+                                          line={"color": "rgb(217,26,26)", "width": 1.5})))
         return out
 
-    first = moving(shown[0])
-    for trace in first[:4]:
+    first = moving(shown[0], True)
+    for trace in first[:-3]:
         fig.add_trace(trace, row=1, col=1)
-    for r, trace in enumerate(first[4:], start=1):
+    for r, trace in enumerate(first[-3:], start=1):
         fig.add_trace(trace, row=r, col=2)
     moving_ids = list(range(static, len(fig.data)))
-    fig.frames = [go.Frame(name=f"{t[k]:.2f}", data=moving(k), traces=moving_ids) for k in shown]
+    fig.frames = [go.Frame(name=f"{t[k]:.2f}", data=moving(k, False), traces=moving_ids) for k in shown]
 
     lo = np.nanmin(pos.reshape(-1, 3), axis=0)
     hi = np.nanmax(pos.reshape(-1, 3), axis=0)
