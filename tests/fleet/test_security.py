@@ -385,6 +385,23 @@ def test_recorder_subscribes_but_cannot_publish(open_member: Callable[..., zenoh
     token.undeclare()
 
 
+def test_viewer_subscribes_to_the_view_but_cannot_publish(open_member: Callable[..., zenoh.Session]) -> None:
+    viewer = open_member("viewer")
+    seen = subscribe(viewer, keys.view_keys(SWARM))
+    sim = open_member("sim")
+    heard_by_sim = subscribe(sim, keys.all_keys(SWARM))
+    for key in (keys.metrics_key(SWARM), keys.clock_key(SWARM), keys.cmd_key(SWARM, 0)):
+        viewer.put(key, valid_message(key))
+    time.sleep(1.0)
+    metrics = wire.encode("Metrics", {**wire.example("Metrics"), "tick": 99})
+    sentinel_after(sim, seen, keys.metrics_key(SWARM), metrics)  # the sim's view reaches the viewer
+    time.sleep(SETTLE)
+    # The sim heard its own sentinel and nothing the viewer put.
+    assert set(heard_by_sim.keys()) == {keys.metrics_key(SWARM)}
+    assert not heard_by_sim.has(keys.metrics_key(SWARM), valid_message(keys.metrics_key(SWARM)))
+    assert seen.has(keys.metrics_key(SWARM), metrics)
+
+
 def config_replies(session: zenoh.Session) -> list[bytes]:
     """Every answer to a query of the run's setup (all queryables, no consolidation)."""
     replies = session.get(
@@ -458,7 +475,7 @@ def test_acl_denies_by_default_and_lists_every_member() -> None:
     acl = secure.acl_config("demo", 3)
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
-    assert subjects["members"] == ["agent-0", "agent-1", "agent-2", "sim", "recorder"]
+    assert subjects["members"] == ["agent-0", "agent-1", "agent-2", "sim", "recorder", "viewer"]
     assert subjects["agent-1"] == ["agent-1"] and subjects["routers"] == ["router"]
     rules = {r["id"]: r for r in acl["rules"]}
     assert rules["agent-1-publish"]["key_exprs"] == [
@@ -471,6 +488,9 @@ def test_acl_denies_by_default_and_lists_every_member() -> None:
     assert rules["recorder-token"]["key_exprs"] == ["flockz/demo/alive/recorder"]
     policy_rules = {p["id"]: p["rules"] for p in acl["policies"]}
     assert set(policy_rules["recorder"]) == {"recorder-token"}
+    # The viewer (flockz live) may only listen: no rule of its own, not even a token.
+    assert "viewer" not in policy_rules and not any(r.startswith("viewer-") for r in rules)
+    assert rules["sim-publish"]["key_exprs"][-2:] == ["flockz/demo/view/scene", "flockz/demo/view/metrics"]
     # Every policy names rules and subjects that exist.
     for policy in acl["policies"]:
         assert set(policy["rules"]) <= set(rules) and set(policy["subjects"]) <= set(subjects)
@@ -634,6 +654,7 @@ def test_certs_commands_make_a_swarm_and_its_configs(
         "agent-1.json5",
         "sim.json5",
         "recorder.json5",
+        "viewer.json5",
     }
     for path in out.glob("*.json5"):
         zenoh.Config.from_file(str(path))

@@ -188,8 +188,9 @@ def acl_config(
                 }
             )
             rule_ids += [f"{name}-serve", f"{name}-asked"]
-        subjects.append({"id": name, "cert_common_names": [name]})
-        policies.append({"id": name, "rules": rule_ids, "subjects": [name]})
+        if rule_ids:  # a role that may only listen (the viewer) has the members' rules alone
+            subjects.append({"id": name, "cert_common_names": [name]})
+            policies.append({"id": name, "rules": rule_ids, "subjects": [name]})
 
     for ident in ids:
         speaker("agent", certs.common_name("agent", ident), ident)
