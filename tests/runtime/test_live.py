@@ -148,3 +148,49 @@ def test_a_port_in_use_is_said_clearly(tmp_path: Path) -> None:
     assert "Address already in use" in up.stderr and "Traceback" not in up.stderr
     bad = cli(["live", "--listen", "localhost", "--swarm", "nobody"], cwd=tmp_path)
     assert bad.returncode == 2 and "is not HOST:PORT" in bad.stderr
+
+
+def test_replay_serves_a_recording_s_view_to_a_foxglove_client(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    import flockz
+    from flockz.logs.runlog import batch_to_mcap
+    from flockz.runtime.launcher import child_env
+
+    sc = scenario(duration=20.0, agents=4)
+    batch = flockz.simulate(sc, 1, messages=True)
+    log = batch_to_mcap(batch, tmp_path / "run.mcap")
+    port = transport.free_port("127.0.0.1")
+    argv = [sys.executable, "-m", "flockz", "replay", str(log), "--rate", "2", "--wait-matching", "0",
+            "--live", f"127.0.0.1:{port}"]
+    proc = subprocess.Popen(argv, env=child_env(), stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                ws, _info, channels = _connect(port)
+                break
+            except OSError:
+                assert time.monotonic() < deadline and proc.poll() is None, "the replay never served"
+                time.sleep(0.1)
+        cls = _scene_class(channels["/flockz/scene"])
+        subscription = {"id": 3, "channelId": channels["/flockz/scene"]["id"]}
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [subscription]}))
+        got = _scenes(ws, 3, cls, 5)
+        ws.close()
+        _out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert len(got) == 5 and "view frames served to Foxglove" in err
+    for msg in got:
+        drones = {int(e.id.split("/")[1]): e.arrows[0].pose.position
+                  for e in msg.entities if e.id.startswith("drone/")}
+        t = msg.entities[0].timestamp.seconds + msg.entities[0].timestamp.nanos * 1e-9
+        row = int(np.argmin(np.abs(batch.t - t)))
+        assert {i: (p.x, p.y, p.z) for i, p in drones.items()} == {
+            i: tuple(batch.series["telemetry"][row, i, :3]) for i in range(4)}
