@@ -389,12 +389,12 @@ def iter_raw(path: str | Path, *, strict: bool = True) -> Iterator[RawMessage]:
 def read_log(path: str | Path, *, strict: bool = True) -> Iterator[tuple[str, int, int, dict[str, Any]]]:
     """``(topic, log_time_ns, publish_time_ns, message)`` for every message, in file order.
 
-    Messages are parsed as strict JSON (see :func:`flockz.bus.wire.loads`); channels of another
-    encoding (the protobuf scene: :func:`iter_scenes`) are left out. See :func:`iter_raw` for
+    Messages are parsed as strict JSON (see :func:`flockz.bus.wire.loads`); the protobuf channel
+    of the scene is left out (:func:`iter_scenes`). See :func:`iter_raw` for
     ``strict``.
     """
     for raw in iter_raw(path, strict=strict):
-        if raw.message_encoding == MESSAGE_ENCODING:
+        if raw.message_encoding != SCENE_ENCODING:
             yield raw.topic, raw.log_time, raw.publish_time, wire.loads(raw.data)
 
 
