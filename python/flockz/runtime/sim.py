@@ -2,10 +2,11 @@
 
 It drives one Rust ``World`` (``flockz._core.Sim``: vehicle dynamics, wind, GPS noise, intruders,
 the gain schedule). Per control tick it publishes the schedule's changes, every vehicle's
-telemetry, every intruder's track and the clock; in lockstep it waits for every agent's command
-before integrating, in realtime it integrates on the wall clock with the newest commands. It
-waits for the agents' liveliness tokens, notices lost ones, answers the run-config query, and at
-the end saves the truth as a :class:`flockz.model.batch.RunResult` with the engine's summary.
+telemetry, every intruder's track and the clock, and per recorded tick the view's scene and
+metrics (from the agents' diagnostics, on a thread of its own); in lockstep it waits for every
+agent's command before integrating, in realtime it integrates on the wall clock with the newest
+commands. It waits for the agents' liveliness tokens, notices lost ones, answers the run-config
+query, and at the end saves the truth as a :class:`flockz.model.batch.RunResult` with the engine's summary.
 The protocol (order of messages, resends, presence) is in docs/architecture.md.
 """
 
