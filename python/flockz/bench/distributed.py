@@ -4,10 +4,11 @@ Real OS processes on an embedded loopback router: the lockstep flight (10 agents
 without the recorder, and with ``flockz live`` and a viewer, checked bit-identical to the batch
 engine); the realtime swarm (50 agents, 2 minutes: missed ticks, broadcast delivery latency,
 memory per process; again with the live viewer, its dropped frames); the ``flockz view`` page's
-open time in headless chromium; the recorder's throughput; and two floors measured in the same run, one publisher to 49 do-nothing processes and
-the mesh of 50 processes broadcasting at the agents' phases and doing nothing else, which say how
-much of the realtime tail is the machine's. Figures are measurements of this run, never
-constants; nothing here asserts a speed (docs/performance.md keeps the record).
+open time in headless chromium; the recorder's throughput; and two floors measured in the same
+run, one publisher to 49 do-nothing processes and the mesh of 50 processes broadcasting at the
+agents' phases and doing nothing else, which say how much of the realtime tail is the machine's.
+Figures are measurements of this run, never constants; nothing here asserts a speed
+(docs/performance.md keeps the record).
 """
 
 from __future__ import annotations
