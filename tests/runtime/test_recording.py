@@ -227,8 +227,9 @@ def test_replay_republishes_every_recorded_message(up_run: UpRun) -> None:
         proc = cli(["replay", str(up_run.record), "--rate", "0", "--connect", router.endpoint],
                    cwd=up_run.out)
         assert proc.returncode == 0, proc.stderr
-        expected = {t: n for t, n in mcaplog.summarize_log(up_run.record).topics.items()
-                    if not t.endswith("/events")}
+        # On the keys they were heard on: the view's channels go back to the swarm's view keys.
+        recorded = mcaplog.summarize_log(up_run.record).topics
+        expected = {keys.key_of_topic(t, swarm): n for t, n in recorded.items() if not t.endswith("/events")}
         deadline = 30.0
         start = time.monotonic()
         while time.monotonic() - start < deadline:
