@@ -283,6 +283,16 @@ class Swarm:
                 *self._session_args("viewer")]
         return self.spawn("live", args)
 
+    def live_url(self) -> str | None:
+        """Where ``flockz live`` serves (``ws://HOST:PORT``, from its log), None without it."""
+        live = self.children.get("live")
+        if live is None:
+            return None
+        for word in live.log_path.read_text(errors="replace").split():
+            if word.startswith("ws://"):
+                return word
+        return None
+
     def start_sim(self) -> Child:
         args = ["sim-node", str(self.scenario_path), "--seed", str(self.spec.seed), "--swarm", self.swarm,
                 "--clock", self.spec.clock, "--rate", repr(self.spec.rate), "--result", str(self.result_path),
@@ -657,7 +667,7 @@ def main(args: argparse.Namespace) -> int:
             print(f"flockz up: swarm {swarm.swarm} on {', '.join(swarm.endpoints)}; logs in {out / 'logs'}",
                   file=sys.stderr)
             if args.live is not None:
-                print(f"flockz up: live view for Foxglove on ws://{args.live} (Open connection, "
+                print(f"flockz up: live view for Foxglove on {swarm.live_url()} (Open connection, "
                       "Foxglove WebSocket; layout deploy/foxglove/flockz-layout.json)", file=sys.stderr)
             outcome = swarm.wait(interrupt)
     except KeyboardInterrupt:
