@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from flockz.exitcodes import EXIT_OK
+from flockz.exitcodes import EXIT_OK, EXIT_USAGE
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -15,7 +15,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                if k not in ("func", "command", "experiment", "out", "quick")}
     # Unset common options mean "as the paper did"; unset experiment options take their defaults.
     options = {k: v for k, v in options.items() if v is not None or k in ("agents", "seeds", "arena")}
-    files = run_experiment(args.experiment, args.out, args.quick, argv=sys.argv, **options)
+    try:
+        files = run_experiment(args.experiment, args.out, args.quick, argv=sys.argv, **options)
+    except ValueError as exc:  # a bad option value (ScenarioError is one): named, no traceback
+        print(f"flockz experiment {args.experiment}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     for f in files:
         print(f)
     return EXIT_OK

@@ -46,6 +46,8 @@ class Context:
     out: Path
     quick: bool
     progress: bool = True
+    #: The parameter preset the campaign runs (``--preset``; the paper's is paper-sim).
+    preset: str = "paper-sim"
     argv: Sequence[str] = field(default_factory=lambda: list(sys.argv))
     started: float = field(default_factory=time.perf_counter)
     files: list[Path] = field(default_factory=list)

@@ -67,7 +67,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     on = True if arena is None else arena
     seed_list = seeds_for(ctx.quick, FULL_SEEDS, QUICK_SEEDS, seeds)
     g_list = [0.025, 0.1, 0.3] if ctx.quick else list(TRANSECT_G_ALI)
-    sc = campaign_scenario(n, on, ctx.quick)
+    sc = campaign_scenario(n, on, ctx.quick).replace(preset=ctx.preset)
     rows: list[dict[str, Any]] = []
     # One chunk per g_ali: the 900-s series of 200 runs (about 0.3 GB) are reduced, then dropped.
     for g in progress_iter(g_list, "intruder campaign", ctx.progress):
@@ -86,7 +86,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
                        f"g_ali, {len(rows)} approaches, seeds {seed_list[0]}..{seed_list[-1]}; "
                        "error bars: standard error")
     _plot_response(ctx, summary, g_list, text)
-    ex_sc = example_scenario(n, on, ctx.quick)
+    ex_sc = example_scenario(n, on, ctx.quick).replace(preset=ctx.preset)
     ex = simulate(ex_sc, 0)
     ex.save(ctx.path("intruder_example.npz"))
     ctx.files.append(ctx.path("intruder_example.npz"))

@@ -74,7 +74,7 @@ def _lines(g_ali: list[float], g_att: list[float], p: np.ndarray, chi: np.ndarra
 
 def run_one(ctx: Context, n: int, arena: bool, seed_list: list[int], n_boot: int) -> int:
     g_ali, g_att = grids(ctx.quick)
-    base = Scenario.preset("paper-sim", agents=n, arena=arena,
+    base = Scenario.preset(ctx.preset, agents=n, arena=arena,
                            duration=120.0 if ctx.quick else 300.0)
     if ctx.quick:
         base = base.with_params(t_skip=30.0)
@@ -224,5 +224,5 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     n_boot = boot or (100 if ctx.quick else 1000)
     runs = sum(run_one(ctx, n, on, seed_list, n_boot) for n in sizes)
     g_ali, g_att = grids(ctx.quick)
-    ctx.meta(seeds=seed_list, runs=runs, agents=sizes, preset="paper-sim", arena=on,
+    ctx.meta(seeds=seed_list, runs=runs, agents=sizes, preset=ctx.preset, arena=on,
              g_ali=g_ali, g_att=g_att, duration=120.0 if ctx.quick else 300.0)

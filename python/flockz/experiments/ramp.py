@@ -140,7 +140,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     n = agents or 10
     on = True if arena is None else arena
     seed_list = seeds_for(ctx.quick, FULL_SEEDS, QUICK_SEEDS, seeds)
-    sc = scenario(n, on, ctx.quick)
+    sc = scenario(n, on, ctx.quick).replace(preset=ctx.preset)
     results = sweep(sc, None, seed_list, series=True, progress=ctx.progress)
     ex = results[0]
     s = ex.series

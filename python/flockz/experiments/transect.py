@@ -85,7 +85,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     on = True if arena is None else arena
     ga = 0.5 if g_att is None else g_att
     seed_list = seeds_for(ctx.quick, FULL_SEEDS, QUICK_SEEDS, seeds)
-    base = base_scenario(n, on, ctx.quick, ga)
+    base = base_scenario(n, on, ctx.quick, ga, preset=ctx.preset)
     g = grid(ctx.quick)
     trs = [run_transect(base, g, seed_list, condition=c, intruder=c == "intruder",
                         progress=ctx.progress) for c in ("baseline", "intruder")]
