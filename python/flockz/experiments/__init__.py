@@ -6,6 +6,7 @@
 ``phase-diagram`` (figure 2, supplementary figure 1), ``transect`` (figure 3 B/D/F), ``tau``
 (how far the calibrated vehicle moves the transition), ``ramp`` (figure 4), ``switching``
 (figure 5), ``intruder`` (figures 6-8), ``sim-to-real`` (figure 3 A/C/E against B/D/F),
+``sensitivity`` (which parameters decide the claims; long, so ``all`` leaves it out),
 ``report`` (REPRODUCTION.md) and ``all``.
 """
 
@@ -24,12 +25,14 @@ from flockz.experiments import (
     phase_diagram,
     ramp,
     report,
+    sensitivity,
     sim_to_real,
     switching,
     tau,
     transect,
 )
 from flockz.experiments._common import DEFAULT_ROOT, Context
+from flockz.model.scenario import PRESETS
 
 #: Experiment name -> module with ``DESCRIPTION``, ``run(ctx, **options)`` and optionally
 #: ``add_arguments(parser)``. In the order "all" runs them (the report last).
@@ -41,8 +44,12 @@ EXPERIMENTS: dict[str, ModuleType] = {
     "switching": switching,
     "intruder": intruder,
     "sim-to-real": sim_to_real,
+    "sensitivity": sensitivity,
     "report": report,
 }
+#: Experiments ``all`` does not run: the sensitivity analysis takes about half an hour (run it
+#: on its own, then ``report``).
+NOT_IN_ALL: frozenset[str] = frozenset({"sensitivity"})
 
 __all__ = ["DEFAULT_ROOT", "EXPERIMENTS", "add_arguments", "main", "names", "run_experiment"]
 
@@ -57,7 +64,8 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
 
     The common options are added by :func:`add_common_arguments`; the CLI may add them itself.
     """
-    mods = list(EXPERIMENTS.values()) if name == "all" else [_module(name)]
+    mods = ([m for n, m in EXPERIMENTS.items() if n not in NOT_IN_ALL] if name == "all"
+            else [_module(name)])
     seen: set[str] = set()
     for mod in mods:
         hook = getattr(mod, "add_arguments", None)
@@ -82,6 +90,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--agents", type=int, default=None, help="swarm size N")
     parser.add_argument("--seeds", type=int, default=None,
                         help="runs per condition: seeds 0..S-1 (default: the paper's count)")
+    parser.add_argument("--preset", default=None, choices=sorted(PRESETS),
+                        help="parameter preset of the campaign (default paper-sim, the authors' "
+                             "configuration; the report reads a second preset's data from "
+                             "OUT/<preset>/)")
     parser.add_argument("--arena", action=argparse.BooleanOptionalAction, default=None,
                         help="fly inside the 50-m arena (default: as the paper did for this "
                              "experiment)")
@@ -96,26 +108,30 @@ def _module(name: str) -> ModuleType:
 
 def run_experiment(name: str, out_dir: str | Path = DEFAULT_ROOT, quick: bool = False, *,
                    agents: int | None = None, seeds: int | None = None,
-                   arena: bool | None = None, progress: bool = True,
+                   arena: bool | None = None, progress: bool = True, preset: str | None = None,
                    argv: Sequence[str] | None = None, **options: Any) -> list[Path]:
     """Run experiment ``name`` into ``<out_dir>/<name>/`` and return the files it wrote.
 
     ``agents``, ``seeds`` (a count: seeds 0..S-1) and ``arena`` override the experiment's
     defaults (None: as the paper did); ``options`` are the experiment's own (see
     :func:`add_arguments`; dashes in option names become underscores). ``argv`` is the command
-    line recorded in meta.json (default ``sys.argv``). ``all`` runs every experiment in order and
-    then the report, forwarding to each only the options it accepts.
+    line recorded in meta.json (default ``sys.argv``). ``preset`` is the parameter preset the
+    campaigns run (default paper-sim). ``all`` runs every experiment in order and then the report
+    (not for another preset: the report is paper-sim's, with the other preset beside it),
+    forwarding to each only the options it accepts.
     """
     root = Path(out_dir)
     if name == "all":
         files: list[Path] = []
-        for sub in EXPERIMENTS:
+        skip = NOT_IN_ALL | ({"report"} if preset not in (None, "paper-sim") else set())
+        for sub in (n for n in EXPERIMENTS if n not in skip):
             files += run_experiment(sub, root, quick, agents=agents, seeds=seeds, arena=arena,
-                                    progress=progress, argv=argv, **_accepted(sub, options))
+                                    progress=progress, argv=argv, preset=preset,
+                                    **_accepted(sub, options))
         return files
     mod = _module(name)
     ctx = Context(name=name, out=root / name, quick=quick, progress=progress,
-                  argv=list(sys.argv if argv is None else argv))
+                  argv=list(sys.argv if argv is None else argv), preset=preset or "paper-sim")
     mod.run(ctx, agents=agents, seeds=seeds, arena=arena, **options)
     return ctx.files
 
