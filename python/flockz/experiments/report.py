@@ -26,7 +26,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 import flockz
-from flockz import Scenario
+from flockz.experiments import _sensitivity_report as sens
 from flockz.experiments._common import Context
 from flockz.model.table import read_csv
 
@@ -43,7 +43,11 @@ SOURCES: dict[str, str] = {
     "switching": "figure 5",
     "intruder": "figures 6, 7, 8",
     "sim-to-real": "figure 3 A, C, E vs B, D, F",
+    "sensitivity": "all claims (parameter sensitivity)",
 }
+#: The calibrated preset whose campaigns, run with ``--preset paper-fit --out <root>/paper-fit``,
+#: give the report's second column of verdicts.
+FIT_PRESET = "paper-fit"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -241,9 +245,9 @@ def claim_saturation(data: Data) -> Claim:
     fast = _tau_at(data, 0.1, bool(meta.get("arena", True)))
     shift = ""
     if fast:
-        shift = (f"; with a fast vehicle (tau = 0.1 s) the same transect saturates at "
-                 f"{f(fast['saturation'])} with its chi_P peak at {f(fast['chi_peak'])}, so the "
-                 f"calibrated tau = 1.119 s is the most likely cause of the shift")
+        shift = (f"; with a fast vehicle (tau = 0.1 s, outside the range the paper's calibration "
+                 f"allows) the same transect saturates at {f(fast['saturation'])} with its chi_P "
+                 f"peak at {f(fast['chi_peak'])}")
     if c.verdict == AGREE:
         c.why = f"Both locators fall within one grid step ({STEP}) of the paper's values{shift}."
     else:
@@ -320,12 +324,10 @@ def claim_slope(data: Data) -> Claim:
     if c.verdict == AGREE:
         c.why = "The N = 20 boundary is about twice as steep in g_ali per unit g_att."
     else:
-        frag = (f"; at low g_ali the unbounded N = 20 swarm fragments (mean D {f(b['mean_d_low'], 1)} m "
-                f"at g_ali = 0 vs {f(a['mean_d_low'], 1)} m for N = 10), which blurs its boundary"
+        frag = (f"; at g_ali = 0 the unbounded N = 20 swarm is more spread (mean D "
+                f"{f(b['mean_d_low'], 1)} m vs {f(a['mean_d_low'], 1)} m for N = 10)"
                 if b.get("mean_d_low", 0) > a.get("mean_d_low", 0) else "")
-        c.why = (f"The slope ratio is {f(r, 2)}, not 2: with k = 2 influential neighbours each "
-                 f"drone's interactions do not depend on N, so the boundary moves little with N"
-                 f"{frag}.")
+        c.why = f"The slope ratio is {f(r, 2)}, not 2{frag}."
     return c
 
 
@@ -358,9 +360,7 @@ def claim_shift(data: Data) -> Claim:
     up = [x > 1.15 for x in (rp, rs)]
     c.verdict = AGREE if all(ok) else PARTLY if any(ok) or all(up) else DISAGREE
     c.why = (f"The fluctuation peak moves by x{f(rp, 2)} and the saturation by x{f(rs, 2)}, while "
-             f"the halfway crossing barely moves (x{f(rh, 2)})"
-             + ("; the late saturation of N = 20 comes from occasional fragmentation in unbounded "
-                "space rather than a shifted transition." if rs > 1.5 and rh < 1.3 else "."))
+             f"the halfway crossing barely moves (x{f(rh, 2)}).")
     return c
 
 
@@ -419,9 +419,7 @@ def claim_dmin(data: Data) -> Claim:
         c.why = "The largest d_min lies within one grid step of the critical region."
     elif i_min < len(g) and reg.critical[0] - STEP <= g[i_min] <= reg.critical[-1] + STEP:
         c.why = ("Here d_min is smallest, not largest, in the critical region and grows into the "
-                 f"schooling lattice{extra}: in this model the fluctuating critical swarm brings "
-                 "drones closest, and the most likely reason for the difference is how the paper "
-                 "averaged its minimum distance (not specified beyond eq. 21-23).")
+                 f"schooling lattice{extra}.")
     else:
         c.why = f"The largest d_min lies outside the critical region{extra}."
     return c
@@ -450,13 +448,8 @@ def claim_intruder_saturation(data: Data) -> Claim:
     si, sb = float(i["saturation"]), float(b["saturation"])
     c.verdict = AGREE if si >= 0.25 - 1e-9 else PARTLY if si > sb + 1e-9 or chi_i > 1.5 * chi_b \
         else DISAGREE
-    params = Scenario.preset("paper-sim").params
     c.why = (f"The intruder raises the fluctuations in the schooling range x{f(chi_i / chi_b, 1)} "
-             f"but moves the saturation only from {f(sb)} to {f(si)}; most likely because its "
-             f"repulsion reaches only l_rep = {params['l_rep']:g} m, so of each 25-m window "
-             f"(about {2 * 25 / float(params['v_i']):.0f} s at V_I = {params['v_i']:g} m/s) only "
-             "a few seconds perturb the swarm and a schooling swarm keeps P high through most of "
-             "the window."
+             f"but moves the saturation only from {f(sb)} to {f(si)}."
              if c.verdict != AGREE else "The saturation moves to about 0.3 under attack.")
     return c
 
@@ -761,13 +754,25 @@ def _copy_figures(data: Data, figures: list[str], dest: Path) -> dict[str, str]:
 def build(data: Data, report: Path) -> tuple[str, list[Path]]:
     """The markdown text and the figure files copied for it."""
     claims = [fn(data) for fn in CLAIMS]
+    for c in claims:
+        if c.verdict in (PARTLY, DISAGREE):
+            extra = [sens.cause(data, c.number)]
+            if c.number == 6:
+                extra.append(sens.dmin_definitions(data))
+            if c.number in (7, 8):
+                extra.append(sens.window_definitions(data, c.number))
+            c.why = " ".join([c.why, *(e for e in extra if e)])
+    fit_data = Data(data.root / FIT_PRESET)
+    fit = [fn(fit_data) for fn in CLAIMS] if fit_data.has("transect") else None
+    sens_text, sens_figs = sens.section(data)
     tau_text, tau_figs = tau_section(data)
     s2r_text, s2r_figs = sim_to_real_section(data)
     extra_figs = ["phase-diagram/phase_N10.png", "phase-diagram/phase_N20.png",
                   "transect/transect.png", "ramp/ramp.png", "switching/switching.png",
                   "intruder/intruder_response.png", "intruder/intruder_example.png",
                   "intruder/intruder_altitude.png"]
-    all_figs = [fig for c in claims for fig in c.figures] + tau_figs + s2r_figs + extra_figs
+    all_figs = ([fig for c in claims for fig in c.figures] + tau_figs + s2r_figs + sens_figs
+                + extra_figs)
     fig_dir = report.parent / "docs" / "figures"
     names = _copy_figures(data, all_figs, fig_dir)
     rel_dir = "docs/figures"
@@ -804,14 +809,26 @@ def build(data: Data, report: Path) -> tuple[str, list[Path]]:
     if quick:
         out += ["> **These are `--quick` results** (few runs, short): smoke-test numbers, not the "
                 "reproduction.", ""]
+    if fit:
+        fit_counts = {v: sum(1 for c in fit if c.verdict == v) for v in (AGREE, PARTLY, DISAGREE)}
+        table = ["| # | claim | verdict (paper-sim) | verdict (paper-fit) |", "|---|---|---|---|",
+                 *[f"| {c.number} | {c.title} | **{c.verdict}** | {c2.verdict} |"
+                   for c, c2 in zip(claims, fit, strict=True)]]
+        fit_line = [f"The second column is the calibrated preset `{FIT_PRESET}` (not the authors' "
+                    f"configuration; see the sensitivity section), from the same campaigns run "
+                    f"with `--preset {FIT_PRESET}` into `{fit_data.root}/`: {fit_counts[AGREE]} "
+                    f"agree, {fit_counts[PARTLY]} partly, {fit_counts[DISAGREE]} disagree.", ""]
+    else:
+        table = ["| # | claim | verdict |", "|---|---|---|",
+                 *[f"| {c.number} | {c.title} | **{c.verdict}** |" for c in claims]]
+        fit_line = []
     out += [
         f"**Summary:** {counts[AGREE]} claims agree, {counts[PARTLY]} partly, {counts[DISAGREE]} "
         f"disagree, {counts[MISSING]} not measured, of {len(claims)}.",
         "",
-        "| # | claim | verdict |",
-        "|---|---|---|",
-        *[f"| {c.number} | {c.title} | **{c.verdict}** |" for c in claims],
+        *table,
         "",
+        *fit_line,
         "## Campaigns",
         "",
         "Seeds are explicit: seeds `a..b` are the integers a to b, the same at every grid point "
@@ -841,7 +858,9 @@ def build(data: Data, report: Path) -> tuple[str, list[Path]]:
             if rel not in {f2 for c2 in claims[:c.number - 1] for f2 in c2.figures}:
                 out.append(embed(rel, f"{rel} (claim {c.number})"))
         out.append("")
-    out += ["## How far tau = 1.119 s moves the transition (docs/model.md section 2)", "",
+    out += ["## Which parameters decide the claims (sensitivity analysis)", "",
+            sens_text, *[embed(r, r) for r in sens_figs], "",
+            "## How far tau = 1.119 s moves the transition (docs/model.md section 2)", "",
             "Baseline transects g_att = 0.5, N = 10, for five vehicle time constants.", "",
             tau_text, *[embed(r, r) for r in tau_figs], "",
             "## Sim-to-real: the field preset (figure 3 A, C, E against B, D, F)", "",
