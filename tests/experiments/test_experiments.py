@@ -16,7 +16,14 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from flockz.experiments import EXPERIMENTS, add_arguments, add_common_arguments, names, run_experiment
+from flockz.experiments import (
+    EXPERIMENTS,
+    NOT_IN_ALL,
+    add_arguments,
+    add_common_arguments,
+    names,
+    run_experiment,
+)
 from flockz.experiments.report import CLAIMS, Data
 from flockz.logs import reader
 from flockz.logs.runlog import load_run
@@ -177,7 +184,9 @@ def test_movie_and_analysis_from_an_mcap_log(tmp_path: Path) -> None:
 
 
 def test_registry_and_argument_hooks() -> None:
-    assert set(EXPECTED) | {"report"} == set(EXPERIMENTS)
+    # The sensitivity analysis (tests/experiments/test_sensitivity.py) is left out of "all".
+    assert set(EXPECTED) | {"report", "sensitivity"} == set(EXPERIMENTS)
+    assert NOT_IN_ALL == {"sensitivity"}
     assert names()[-1] == "all"
     with pytest.raises(ValueError, match="unknown experiment"):
         run_experiment("nope", "/tmp/x")

@@ -22,7 +22,7 @@ from scipy.optimize import differential_evolution
 
 from flockz.experiments import _claim_quantities as cq
 from flockz.experiments import _metric_definitions as md
-from flockz.experiments._common import Context, progress_iter
+from flockz.experiments._common import Context, command_line, progress_iter
 from flockz.model.scenario import DEFAULTS, preset_params
 
 DESCRIPTION = "global sensitivity of the claims' quantities: Morris, Sobol, causes, paper-fit"
@@ -69,6 +69,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Sobol base sample size, a power of 2 (default 16; quick 4)")
     parser.add_argument("--params", default=None,
                         help="comma-separated parameters to screen (default: all of RANGES)")
+    parser.add_argument("--calibrate", default=None,
+                        help="comma-separated parameters to calibrate (default: those whose "
+                             "one-at-a-time scan fixed an open claim, then the Sobol ones; 5 at most)")
+    parser.add_argument("--de-maxiter", type=int, default=None,
+                        help="differential-evolution generations (default 1; quick 0)")
+    parser.add_argument("--de-popsize", type=int, default=None,
+                        help="differential-evolution population per parameter (default 3; quick 1)")
+    parser.add_argument("--calibration-only", action="store_true",
+                        help="rerun only the calibration into an existing sensitivity output "
+                             "(its other files are kept; meta.json records both runs)")
 
 
 def problem(names: Sequence[str], ranges: Mapping[str, tuple[float, float]] = RANGES
@@ -234,7 +244,7 @@ def oat_scans(ev: Evaluator, morris_rows: list[dict[str, Any]], center: Mapping[
     return rows
 
 
-def calibrate(ev: Evaluator, names: Sequence[str], center: Mapping[str, float], maxiter: int,
+def fit_parameters(ev: Evaluator, names: Sequence[str], center: Mapping[str, float], maxiter: int,
               popsize: int, progress: bool) -> dict[str, Any]:
     """scipy differential evolution of the summed claim penalties over ``names`` (others at
     paper-sim), started from paper-sim; the best set is re-measured on fresh seeds."""
@@ -298,10 +308,17 @@ def definitions(size: cq.Size, seeds: int, preset: str) -> list[dict[str, Any]]:
 
 def run(ctx: Context, *, seeds: int | None = None, arena: bool | None = None,
         morris_r: int | None = None, sobol_n: int | None = None, params: str | None = None,
-        **_: Any) -> None:
+        calibrate: str | None = None, de_maxiter: int | None = None,
+        de_popsize: int | None = None, calibration_only: bool = False, **_: Any) -> None:
     plan = dict(QUICK_PLAN if ctx.quick else FULL_PLAN)
     plan["morris_r"] = morris_r or plan["morris_r"]
     plan["sobol_n"] = sobol_n or plan["sobol_n"]
+    plan["de_maxiter"] = plan["de_maxiter"] if de_maxiter is None else de_maxiter
+    plan["de_popsize"] = de_popsize or plan["de_popsize"]
+    chosen = [p.strip() for p in calibrate.split(",")] if calibrate else None
+    bad = [p for p in chosen or [] if p not in RANGES]
+    if bad:
+        raise ValueError(f"--calibrate: unknown {', '.join(bad)}; allowed: {', '.join(RANGES)}")
     size = cq.QUICK if ctx.quick else cq.FULL
     if seeds is not None:
         size = cq.Size(**{**size.__dict__, "seeds": seeds})
@@ -315,6 +332,9 @@ def run(ctx: Context, *, seeds: int | None = None, arena: bool | None = None,
     ev = Evaluator(size, base_preset, fixed)
     defaults = preset_params(base_preset)
     center = {n: float(defaults[n]) for n in names}
+    if calibration_only:
+        _calibration_only(ctx, ev, center, chosen, plan)
+        return
     ctx.csv("sensitivity_ranges.csv", [{"parameter": n, "default": defaults[n], "lo": RANGES[n][0],
                                         "hi": RANGES[n][1]} for n in names])
     stage_t: dict[str, float] = {}
@@ -345,11 +365,10 @@ def run(ctx: Context, *, seeds: int | None = None, arena: bool | None = None,
     oat = timed("oat", lambda: oat_scans(ev, m_rows, center, open_claims, plan["oat_per_claim"],
                                          plan["oat_levels"], ctx.progress))
     ctx.csv("sensitivity_oat.csv", oat)
-    cal_names = list(dict.fromkeys([*top, *(r["parameter"] for r in oat
-                                            if any(r[f"claim_{c}"] == cq.AGREE
-                                                   for c in open_claims))]))[:max(plan["sobol_k"], 2) + 2]
-    cal = timed("calibration", lambda: calibrate(ev, cal_names, center, plan["de_maxiter"],
-                                                 plan["de_popsize"], ctx.progress))
+    fixers = [r["parameter"] for r in oat if any(r[f"claim_{c}"] == cq.AGREE for c in open_claims)]
+    cal_names = chosen or list(dict.fromkeys([*fixers, *top]))[:max(plan["sobol_k"], 2) + 2]
+    cal = timed("calibration", lambda: fit_parameters(ev, cal_names, center, plan["de_maxiter"],
+                                                      plan["de_popsize"], ctx.progress))
     ctx.csv("sensitivity_calibration.csv", cal.pop("history"))
     ctx.json("sensitivity_calibration.json", cal)
     defs = timed("definitions", lambda: definitions(size, plan["definition_seeds"], base_preset))
@@ -366,6 +385,38 @@ def run(ctx: Context, *, seeds: int | None = None, arena: bool | None = None,
              parameter_sets=len(ev._cache), runs_per_set=size.runs(), stage_seconds=stage_t,
              reduced_campaign_seconds=round(ev.seconds, 1), sampling_seed=SAMPLING_SEED,
              center_verdicts=center_v, open_claims=open_claims)
+
+
+def _calibration_only(ctx: Context, ev: Evaluator, center: Mapping[str, float],
+                      chosen: list[str] | None, plan: dict[str, Any]) -> None:
+    """The calibration stage again, into the files of an earlier full run."""
+    import json
+
+    from flockz.model.table import read_csv
+
+    meta_path = ctx.path("meta.json")
+    if not meta_path.is_file():
+        raise ValueError(f"--calibration-only: no earlier sensitivity run in {ctx.out}")
+    meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    names = chosen or list(meta["calibration_parameters"])
+    t0 = time.perf_counter()
+    cal = fit_parameters(ev, names, center, plan["de_maxiter"], plan["de_popsize"], ctx.progress)
+    seconds = round(time.perf_counter() - t0, 1)
+    ctx.csv("sensitivity_calibration.csv", cal.pop("history"))
+    ctx.json("sensitivity_calibration.json", cal)
+    old = read_csv(ctx.path("sensitivity_points.csv")) if ctx.path("sensitivity_points.csv").is_file() \
+        else []
+    ctx.csv("sensitivity_points.csv", [r for r in old if not str(r["stage"]).startswith("calibration")]
+            + ev.points)
+    runs_new = len(ev._cache) * ev.size.runs()
+    meta.update(calibration_parameters=names, runs=meta["runs"] + runs_new,
+                parameter_sets=meta["parameter_sets"] + len(ev._cache),
+                wall_time_s=round(meta["wall_time_s"] + seconds, 2),
+                reduced_campaign_seconds=round(meta["reduced_campaign_seconds"] + ev.seconds, 1))
+    meta["plan"].update(de_maxiter=plan["de_maxiter"], de_popsize=plan["de_popsize"])
+    meta["stage_seconds"]["calibration_rerun"] = seconds
+    meta.setdefault("commands", [meta["command"]]).append(command_line(ctx.argv))
+    ctx.json("meta.json", meta)
 
 
 def _combined(m_rows: list[dict[str, Any]], s_rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
