@@ -63,10 +63,11 @@ def _center_verdicts(data: Any) -> dict[int, str]:
     return {int(k): v for k, v in (meta.get("center_verdicts") or {}).items()}
 
 
-def cause(data: Any, claim: int) -> str:
+def cause(data: Any, claim: int, agree_now: Sequence[int]) -> str:
     """The measured cause of a claim not in "agree": which parameters move its deciding
-    quantity, which one-at-a-time values turn it into "agree" and at what cost, how many sampled
-    parameter sets agree; "" when the sensitivity campaign has not run."""
+    quantity, which one-at-a-time values turn it into "agree" and at what cost to the claims
+    ``agree_now`` (the report's), how many sampled parameter sets agree; "" when the sensitivity
+    campaign has not run."""
     if not available(data):
         return ""
     meta = data.meta(NAME)
@@ -84,9 +85,10 @@ def cause(data: Any, claim: int) -> str:
                          for r in ranked)
              + f" first, against {_f(floor)} for seed noise alone"]
     center = _center_verdicts(data)
-    agree_now = [c for c, v in center.items() if v == AGREE and c != claim]
-    oat = [r for r in data.csv(NAME, "sensitivity_oat.csv") or []
-           if claim in [int(x) for x in str(r["for_claims"]).split(",") if x]]
+    judged = set(center)
+    agree_now = [c for c in agree_now if c in judged and c != claim]
+    # Every scan counts, whichever claim it was run for: a fix found for another claim is a fix.
+    oat = data.csv(NAME, "sensitivity_oat.csv") or []
     fixes = [r for r in oat if r[f"claim_{claim}"] == AGREE]
     scanned = sorted({r["parameter"] for r in oat})
     if fixes:
@@ -95,12 +97,18 @@ def cause(data: Any, claim: int) -> str:
             rows = [r for r in fixes if r["parameter"] == p]
             best = min(rows, key=lambda r: sum(r[f"claim_{c}"] != AGREE for c in agree_now))
             broken = [c for c in agree_now if best[f"claim_{c}"] != AGREE]
+            worse = [c for c, v in center.items() if v == "partly" and c != claim
+                     and best[f"claim_{c}"] == "disagree"]
             texts.append(f"{p} = {_g(best['value'])} ({q} {_f(best[q])}; "
                          + (f"breaks claim{'s' if len(broken) > 1 else ''} "
                             f"{', '.join(map(str, broken))}" if broken else
-                            "no claim that agrees now breaks") + ")")
+                            "no claim that agrees now breaks")
+                         + (f", claim{'s' if len(worse) > 1 else ''} "
+                            f"{', '.join(map(str, worse))} fall{'' if len(worse) > 1 else 's'} "
+                            "from partly to disagree" if worse else "") + ")")
         parts.append("one parameter changed alone within its plausible range turns it into "
-                     "\"agree\": " + "; ".join(texts))
+                     f"\"agree\" in the reduced campaign (one {meta['size']['seeds']}-seed measurement each, "
+                     "to be read against the seed noise above): " + "; ".join(texts))
     elif scanned:
         parts.append("no single parameter changed alone within its plausible range turns it "
                      "into \"agree\" (scanned: " + ", ".join(scanned) + ")")
@@ -110,13 +118,32 @@ def cause(data: Any, claim: int) -> str:
         ok = [r for r in pts if r.get(f"claim_{claim}") == AGREE]
         vals = np.array([float(r[q]) for r in pts], dtype=float)
         vals = vals[np.isfinite(vals)]
+        keep = [r for r in ok if all(r.get(f"claim_{c}") == AGREE for c in agree_now)]
         parts.append(f"over the {len(pts)} parameter sets sampled across the ranges (Morris, "
                      f"Sobol and calibration) {q} spans {_f(vals.min())}-{_f(vals.max())} and "
-                     f"the claim agrees in {len(ok)}")
+                     f"the claim agrees in {len(ok)}, of which {len(keep)} keep claims "
+                     f"{', '.join(map(str, agree_now))} agreeing" + (
+                         f" (for example {_departures(data, keep) or 'paper-sim itself'};"
+                         f" each set is measured on {meta['size']['seeds']} seeds, so a few "
+                         "agreeing sets are within the reduced campaign's seed noise)" if keep else ""))
         if not ok and not fixes:
             parts.append("so no plausible parameter change makes it agree: the difference lies in "
                          "the model's form or in the paper's analysis")
     return "; ".join(parts) + "."
+
+
+def _departures(data: Any, rows: list[dict[str, Any]], n: int = 3) -> str:
+    """The ``n`` largest departures from paper-sim (relative to each range) of the set whose
+    claims 1, 3-11 agree most, among ``rows``."""
+    ranges = {r["parameter"]: r for r in data.csv(NAME, "sensitivity_ranges.csv") or []}
+    best = max(rows, key=lambda r: sum(str(r.get(f"claim_{c}")) == AGREE for c in HEADLINE))
+    # A stage that varied only some parameters left the others at paper-sim (an empty cell).
+    value = {p: float(best[p]) if best.get(p, "") != "" else float(r["default"])
+             for p, r in ranges.items()}
+    dist = {p: abs(value[p] - float(r["default"])) / (float(r["hi"]) - float(r["lo"]))
+            for p, r in ranges.items()}
+    top = [p for p in sorted(dist, key=lambda p: -dist[p])[:n] if dist[p] > 0]
+    return ", ".join(f"{p} {_g(value[p])} (paper-sim {_g(ranges[p]['default'])})" for p in top)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -193,8 +220,8 @@ def window_definitions(data: Any, claim: int) -> str:
                          f"(critical {'+' if dm_c >= 0 else ''}{_f(dm_c, 2)} m)")
             if dr > 1.1 and dm > 0.5:
                 match.append(w)
-    want = ("a saturation near 0.3" if claim == 7 else
-            "a marked schooling expansion with d_min up by about 1 m")
+    want = ("saturation near 0.3" if claim == 7 else
+            "marked schooling expansion with d_min up by about 1 m")
     return ("*Intruder windows side by side* (" + "; ".join(parts) + "). "
             + (f"The paper's {want} matches {', '.join(match)}." if match else
                f"None gives the paper's {want}, so the choice of window does not explain the "
@@ -251,6 +278,9 @@ def section(data: Any) -> tuple[str, list[str]]:
         broken = [c for c in vp if vp[c] == AGREE and vb[c] != AGREE]
         gained = [c for c in vp if vp[c] != AGREE and vb[c] == AGREE]
         best = ", ".join(f"{p} = {_g(cal['best'][p])}" for p in cal["parameters"])
+        hist = data.csv(NAME, "sensitivity_calibration.csv") or []
+        pen0 = {int(c): float(v) for c, v in cal["penalty_paper_sim"].items()}
+        same = cal["objective"] >= cal["objective_paper_sim"] - 1e-12
         lines.append(
             f"Calibration: scipy differential evolution ({cal['evaluations']} evaluations) of the "
             f"summed distance of the claims from \"agree\" over {', '.join(cal['parameters'])}, "
@@ -258,5 +288,20 @@ def section(data: Any) -> tuple[str, list[str]]:
             f"(objective {_f(cal['objective'], 2)}). Re-measured on fresh seeds "
             f"({cal['check_seed0']}..): {n_b} of {len(vb)} judged claims agree against {n_p} at "
             f"paper-sim; gained {', '.join(gained) or 'none'}, broken {', '.join(broken) or 'none'}.")
+        if same or not gained or broken:
+            alts = sorted((r for r in hist if float(r["objective"]) > cal["objective_paper_sim"]
+                           + 1e-12), key=lambda r: float(r["objective"]))[:3]
+            texts = []
+            for r in alts:
+                fixed = [c for c in pen0 if pen0[c] > 0 and float(r[f"penalty_{c}"]) == 0]
+                lost = [c for c in pen0 if pen0[c] == 0 and float(r[f"penalty_{c}"]) > 0]
+                texts.append(", ".join(f"{p} {_g(r[p])}" for p in cal["parameters"])
+                             + f" (objective {_f(r['objective'], 2)}: fixes claim(s) "
+                             f"{', '.join(map(str, fixed)) or 'none'}, breaks "
+                             f"{', '.join(map(str, lost)) or 'none'})")
+            lines[-1] += (" **No calibrated preset is shipped:** no parameter set found within "
+                          "the ranges makes more claims agree without breaking one"
+                          + ("; the search's best is paper-sim itself" if same else "")
+                          + (". The closest others: " + "; ".join(texts) if texts else "") + ".")
         lines.append("")
     return "\n".join(lines) + "\n", [f"{NAME}/sensitivity.png"]

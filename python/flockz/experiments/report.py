@@ -754,9 +754,10 @@ def _copy_figures(data: Data, figures: list[str], dest: Path) -> dict[str, str]:
 def build(data: Data, report: Path) -> tuple[str, list[Path]]:
     """The markdown text and the figure files copied for it."""
     claims = [fn(data) for fn in CLAIMS]
+    agree_now = [c.number for c in claims if c.verdict == AGREE]
     for c in claims:
         if c.verdict in (PARTLY, DISAGREE):
-            extra = [sens.cause(data, c.number)]
+            extra = [sens.cause(data, c.number, agree_now)]
             if c.number == 6:
                 extra.append(sens.dmin_definitions(data))
             if c.number in (7, 8):
