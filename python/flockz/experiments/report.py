@@ -15,6 +15,7 @@ import argparse
 import json
 import math
 import os
+import shlex
 import shutil
 import time
 from collections.abc import Callable, Sequence
@@ -27,7 +28,7 @@ from scipy.stats import spearmanr
 
 import flockz
 from flockz.experiments import _sensitivity_report as sens
-from flockz.experiments._common import Context
+from flockz.experiments._common import Context, command_line
 from flockz.model.table import read_csv
 
 DESCRIPTION = "REPRODUCTION.md from the experiments' data"
@@ -732,7 +733,9 @@ def campaigns_table(data: Data) -> str:
         lines.append(f"| {name} | {fig} | {m['runs']} | {agents} | {m['preset']} | {arena} | "
                      f"{m['seeds']} | {_fmt_time(float(m['wall_time_s']))} | "
                      f"{'yes' if m.get('quick') else 'no'} | {m.get('engine_sha256', '?')} | "
-                     f"`{m['command']}` |")
+                     + " then ".join(f"`{command_line(shlex.split(cmd))}`"
+                                     for cmd in m.get("commands", [m["command"]]))
+                     + " |")
     lines.append(f"| **total** | | | | | | | **{_fmt_time(total)}** | | | |")
     return "\n".join(lines) + "\n"
 
