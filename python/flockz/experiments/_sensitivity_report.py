@@ -84,6 +84,14 @@ def cause(data: Any, claim: int, agree_now: Sequence[int]) -> str:
              + ", ".join(f"{r['parameter']} (mu* {_f(r['mu_star'])} ± {_f(r['mu_star_conf'])})"
                          for r in ranked)
              + f" first, against {_f(floor)} for seed noise alone"]
+    sd, at = float(noise.get("seed_std", math.nan)), float(noise.get("paper_sim", math.nan))
+    if math.isfinite(sd) and math.isfinite(at) and sd >= 0.25 * abs(at):
+        part = {3: "scale_seeds", 4: "scale_seeds", 9: "switch_seeds", 10: "attack_seeds",
+                11: "attack_seeds"}.get(claim, "seeds")
+        parts.append(f"with {meta['size'][part]} seeds "
+                     f"the reduced campaign measures {q} too noisily (± {_f(sd)} against "
+                     f"{_f(at)}) for its single-set verdicts to decide this claim; its ranking "
+                     "stands, the verdicts below are indicative only")
     center = _center_verdicts(data)
     judged = set(center)
     agree_now = [c for c in agree_now if c in judged and c != claim]
