@@ -5,17 +5,22 @@ from __future__ import annotations
 import argparse
 import sys
 
-from flockz.exitcodes import EXIT_OK
+from flockz.exitcodes import EXIT_FAILED, EXIT_OK
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
+    from flockz.cluster import ClusterError
     from flockz.experiments import run_experiment
 
     options = {k: v for k, v in vars(args).items()
                if k not in ("func", "command", "experiment", "out", "quick")}
     # Unset common options mean "as the paper did"; unset experiment options take their defaults.
     options = {k: v for k, v in options.items() if v is not None or k in ("agents", "seeds", "arena")}
-    files = run_experiment(args.experiment, args.out, args.quick, argv=sys.argv, **options)
+    try:
+        files = run_experiment(args.experiment, args.out, args.quick, argv=sys.argv, **options)
+    except ClusterError as e:
+        print(f"flockz experiment {args.experiment}: {e}", file=sys.stderr)
+        return EXIT_FAILED
     for f in files:
         print(f)
     return EXIT_OK

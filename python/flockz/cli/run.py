@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from flockz.cluster import add_cluster_arguments
 from flockz.exitcodes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 from flockz.model import table
 from flockz.model.batch import format_summary
@@ -51,16 +52,21 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    from flockz.cluster import ClusterError, on_cluster
     from flockz.model.batch import summary_table, sweep
 
     try:
         sc = scenario_from_args(args)
         axes = {"g_ali": args.g_ali or [sc.params["g_ali"]], "g_att": args.g_att or [sc.params["g_att"]]}
-        results = sweep(sc, axes, seeds=range(args.seed0, args.seed0 + args.seeds),
-                        threads=args.threads, progress=not args.no_progress)
+        with on_cluster(args.cluster, timeout=args.cluster_timeout):
+            results = sweep(sc, axes, seeds=range(args.seed0, args.seed0 + args.seeds),
+                            threads=args.threads, progress=not args.no_progress)
     except ScenarioError as e:
         print(f"flockz sweep: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except ClusterError as e:
+        print(f"flockz sweep: {e}", file=sys.stderr)
+        return EXIT_FAILED
     rows = summary_table(results)
     out = table.write_csv(args.out, rows)
     grid = table.aggregate(rows, ("g_ali", "g_att"), SWEEP_FIGURES)
@@ -97,6 +103,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--seeds", type=int, default=10, help="runs per grid point (default 10)")
     p.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--threads", type=int, help="worker threads (default: all cores)")
+    add_cluster_arguments(p)
     p.add_argument("--out", default="out/sweep.csv", help="CSV table to write (default out/sweep.csv)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sweep)

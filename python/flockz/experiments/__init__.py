@@ -18,7 +18,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from flockz.exitcodes import EXIT_OK
+from flockz.cluster import ClusterError, add_cluster_arguments, on_cluster
+from flockz.exitcodes import EXIT_FAILED, EXIT_OK
 from flockz.experiments import (
     intruder,
     phase_diagram,
@@ -74,7 +75,7 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--quick``, ``--out``, ``--agents``, ``--seeds``, ``--arena/--no-arena``."""
+    """``--quick``, ``--out``, ``--agents``, ``--seeds``, ``--arena/--no-arena``, ``--cluster``."""
     parser.add_argument("--quick", action="store_true",
                         help="fewer runs, shorter: a smoke test (what the test suite runs)")
     parser.add_argument("--out", type=Path, default=DEFAULT_ROOT,
@@ -85,6 +86,7 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arena", action=argparse.BooleanOptionalAction, default=None,
                         help="fly inside the 50-m arena (default: as the paper did for this "
                              "experiment)")
+    add_cluster_arguments(parser)
 
 
 def _module(name: str) -> ModuleType:
@@ -97,25 +99,34 @@ def _module(name: str) -> ModuleType:
 def run_experiment(name: str, out_dir: str | Path = DEFAULT_ROOT, quick: bool = False, *,
                    agents: int | None = None, seeds: int | None = None,
                    arena: bool | None = None, progress: bool = True,
-                   argv: Sequence[str] | None = None, **options: Any) -> list[Path]:
+                   argv: Sequence[str] | None = None, cluster: str | None = None,
+                   cluster_timeout: float = 10.0, **options: Any) -> list[Path]:
     """Run experiment ``name`` into ``<out_dir>/<name>/`` and return the files it wrote.
 
     ``agents``, ``seeds`` (a count: seeds 0..S-1) and ``arena`` override the experiment's
     defaults (None: as the paper did); ``options`` are the experiment's own (see
     :func:`add_arguments`; dashes in option names become underscores). ``argv`` is the command
-    line recorded in meta.json (default ``sys.argv``). ``all`` runs every experiment in order and
-    then the report, forwarding to each only the options it accepts.
+    line recorded in meta.json (default ``sys.argv``). ``cluster`` (a Dask scheduler address) runs
+    every sweep there (``flockz.cluster``; the same bits). ``all`` runs every experiment in order
+    and then the report, forwarding to each only the options it accepts.
     """
+    if cluster is not None:
+        with on_cluster(cluster, timeout=cluster_timeout, announce=progress) as runner:
+            assert runner is not None
+            return run_experiment(name, out_dir, quick, agents=agents, seeds=seeds, arena=arena,
+                                  progress=progress, argv=argv, where=runner.describe(), **options)
     root = Path(out_dir)
+    where = str(options.pop("where", "this process"))
     if name == "all":
         files: list[Path] = []
         for sub in EXPERIMENTS:
             files += run_experiment(sub, root, quick, agents=agents, seeds=seeds, arena=arena,
-                                    progress=progress, argv=argv, **_accepted(sub, options))
+                                    progress=progress, argv=argv, where=where,
+                                    **_accepted(sub, options))
         return files
     mod = _module(name)
     ctx = Context(name=name, out=root / name, quick=quick, progress=progress,
-                  argv=list(sys.argv if argv is None else argv))
+                  argv=list(sys.argv if argv is None else argv), where=where)
     mod.run(ctx, agents=agents, seeds=seeds, arena=arena, **options)
     return ctx.files
 
@@ -143,9 +154,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     name = args.pop("name")
     out = args.pop("out")
     quick = args.pop("quick")
-    files = run_experiment(name, out, quick, argv=["flockz", "experiment", *args_list],
-                           **{k: v for k, v in args.items() if v is not None or k in
-                              ("agents", "seeds", "arena")})
+    try:
+        files = run_experiment(name, out, quick, argv=["flockz", "experiment", *args_list],
+                               **{k: v for k, v in args.items() if v is not None or k in
+                                  ("agents", "seeds", "arena")})
+    except ClusterError as e:
+        print(f"flockz experiment {name}: {e}", file=sys.stderr)
+        return EXIT_FAILED
     for f in files:
         print(f)
     return EXIT_OK

@@ -47,6 +47,8 @@ class Context:
     quick: bool
     progress: bool = True
     argv: Sequence[str] = field(default_factory=lambda: list(sys.argv))
+    #: Where the sweeps ran: "this process", or the cluster's description.
+    where: str = "this process"
     started: float = field(default_factory=time.perf_counter)
     files: list[Path] = field(default_factory=list)
     software: dict[str, str] = field(default_factory=dict, init=False)
@@ -91,6 +93,7 @@ class Context:
             "python": platform.python_version(),
             "machine": f"{platform.machine()} {platform.system()}",
             "wall_time_s": round(wall, 2),
+            "ran_on": self.where,
             "command": command_line(self.argv),
             "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
             **extra,
@@ -103,17 +106,11 @@ def software() -> dict[str, str]:
     """What ran the campaign: flockz version, git commit of the work tree (with "+dirty" when it
     had uncommitted changes) and a hash of the compiled engine, which identifies the Rust code
     even when the work tree is not a git checkout."""
-    import hashlib
     import subprocess
 
-    from flockz import _core
+    from flockz.model.identity import identity
 
-    out = {"flockz_version": flockz.__version__}
-    try:
-        engine = Path(_core.__file__).read_bytes()
-        out["engine_sha256"] = hashlib.sha256(engine).hexdigest()[:16]
-    except (OSError, AttributeError, TypeError):
-        out["engine_sha256"] = "unknown"
+    out = dict(identity())
     try:
         here = Path(flockz.__file__).resolve().parent
         commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=here,

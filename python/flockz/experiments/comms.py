@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from flockz.exitcodes import EXIT_OK, EXIT_USAGE
+from flockz.exitcodes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 from flockz.model import table
 from flockz.model.scenario import Scenario, ScenarioError
 
@@ -166,6 +166,7 @@ def run_comms_study(base: Scenario, latencies: Sequence[float], losses: Sequence
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``flockz study comms``."""
+    from flockz.cluster import add_cluster_arguments
     from flockz.model.options import SCENARIO_HELP, parse_grid
 
     p.add_argument("scenario", nargs="?", default="demo", help=SCENARIO_HELP + "; default demo")
@@ -181,19 +182,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--distributed", action="store_true",
                    help="run every point through agent processes (lockstep) instead of the batch engine")
     p.add_argument("--threads", type=int, help="batch worker threads (default: all cores)")
+    add_cluster_arguments(p)
     p.add_argument("--out", default="out/study-comms", help="output directory (default out/study-comms)")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
 
 
 def main(args: argparse.Namespace) -> int:
     """``flockz study comms``."""
+    from flockz.cluster import ClusterError, on_cluster
     from flockz.model.options import scenario_from_args
 
+    if args.cluster is not None and args.distributed:
+        print("flockz study comms: --cluster runs the batch engine on a Dask cluster; it cannot be "
+              "combined with --distributed (agent processes)", file=sys.stderr)
+        return EXIT_USAGE
     try:
         base = scenario_from_args(args)
-        output = run_comms_study(base, args.latency, args.loss, range(args.seed0, args.seed0 + args.seeds),
-                                 out=args.out, distributed=args.distributed, threads=args.threads,
-                                 progress=not args.no_progress)
+        with on_cluster(args.cluster, timeout=args.cluster_timeout):
+            output = run_comms_study(base, args.latency, args.loss,
+                                     range(args.seed0, args.seed0 + args.seeds), out=args.out,
+                                     distributed=args.distributed, threads=args.threads,
+                                     progress=not args.no_progress)
+    except ClusterError as exc:
+        print(f"flockz study comms: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except (ScenarioError, ValueError, RuntimeError) as exc:
         print(f"flockz study comms: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -2,17 +2,21 @@
 
 Both hand the scenario to the Rust engine as JSON and get numpy arrays back; the GIL is released
 while Rust works, and a sweep spreads its runs over all cores with rayon. Results never depend on
-the thread count (docs/model.md section 6: every random draw is counter-based).
+the thread count (docs/model.md section 6: every random draw is counter-based). Where the runs of
+a sweep execute is a :class:`Runner`: in this process (:class:`LocalRunner`, the default) or on a
+cluster (``flockz.cluster``), chosen per call or with :func:`use_runner`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import itertools
 import json
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -111,32 +115,128 @@ def grid(axes: Mapping[str, Sequence[float]]) -> list[dict[str, float]]:
             for values in itertools.product(*(axes[n] for n in names))]
 
 
-def sweep(base: Scenario | str, axes: Mapping[str, Sequence[float]] | None = None,
-          seeds: Iterable[int] = range(10), *, agents: int | None = None,
-          threads: int | None = None, series: bool = False,
-          progress: bool | Callable[[int, int], None] = True) -> list[RunResult]:
-    """Run ``base`` for every point of the parameter grid ``axes`` and every seed, in parallel.
+#: One run of a sweep: a scenario and a seed.
+Job = tuple[Scenario, int]
+#: Keeps what a caller needs of one finished run (a module-level function, so that it travels to
+#: cluster workers, where it runs next to the engine and only its output crosses the network).
+Reduce = Callable[[RunResult], RunResult]
+#: Told the number of runs finished so far.
+Progress = Callable[[int], None]
 
-    Each result's scenario holds its grid point; summaries come back always, the time series only
-    with ``series=True`` (a phase diagram needs only the summaries). ``progress`` shows a tqdm bar
-    (with its estimate of the time left) or calls ``progress(done, total)``.
+#: Bytes of time series a local sweep with a ``reduce`` holds at once (it runs in chunks of that).
+LOCAL_CHUNK_BYTES = 512 * 2**20
+
+
+@runtime_checkable
+class Runner(Protocol):
+    """Where the runs of a sweep execute. ``run`` returns one result per job, in job order, each
+    the same bits whatever runner computed it."""
+
+    def run(self, jobs: Sequence[Job], *, series: bool = False, reduce: Reduce | None = None,
+            progress: Progress | None = None) -> list[RunResult]: ...
+
+
+def series_bytes(scenario: Scenario) -> int:
+    """An upper estimate of the bytes of time series one run of ``scenario`` returns."""
+    p = scenario.params
+    rows = int(scenario.duration / (float(p["dt_c"]) * max(1, scenario.record_every))) + 2
+    per_row = scenario.agents * (3 + 3 + 1 + int(p["k"])) + 16
+    return rows * per_row * 8
+
+
+def run_jobs(jobs: Sequence[Job], *, threads: int | None = None, series: bool = False,
+             reduce: Reduce | None = None, progress: Progress | None = None) -> list[RunResult]:
+    """Run ``jobs`` with the engine in this process on ``threads`` threads (None: all cores).
+
+    With ``reduce`` each run is reduced as soon as its chunk finishes; chunks are sized so that at
+    most :data:`LOCAL_CHUNK_BYTES` of series are held at once. The chunking changes no result.
     """
+    if not jobs:
+        return []
+    size = len(jobs)
+    if reduce is not None and series:
+        size = max(1, min(size, LOCAL_CHUNK_BYTES // max(series_bytes(j[0]) for j in jobs)))
+    out: list[RunResult] = []
+    for start in range(0, len(jobs), size):
+        chunk = jobs[start:start + size]
+        cb = None
+        if progress is not None:
+            def cb(done: int, base: int = start, report: Progress = progress) -> None:
+                report(base + done)
+        raw = _core.sweep([j[0].to_json() for j in chunk], [int(j[1]) for j in chunk],
+                          threads=threads, states=series, metrics=series, progress=cb)
+        results = [_result(j[0], int(j[1]), r) for j, r in zip(chunk, raw, strict=True)]
+        out.extend(results if reduce is None else [reduce(r) for r in results])
+    return out
+
+
+@dataclass(frozen=True)
+class LocalRunner:
+    """The engine in this process, on ``threads`` threads (None: all cores)."""
+
+    threads: int | None = None
+
+    def run(self, jobs: Sequence[Job], *, series: bool = False, reduce: Reduce | None = None,
+            progress: Progress | None = None) -> list[RunResult]:
+        return run_jobs(jobs, threads=self.threads, series=series, reduce=reduce, progress=progress)
+
+
+_RUNNER: contextvars.ContextVar[Runner | None] = contextvars.ContextVar("flockz_runner", default=None)
+
+
+def current_runner() -> Runner | None:
+    """The runner :func:`use_runner` set, or None (sweeps run in this process)."""
+    return _RUNNER.get()
+
+
+@contextlib.contextmanager
+def use_runner(runner: Runner | None) -> Iterator[None]:
+    """Every :func:`sweep` inside the block that names no runner runs on ``runner``."""
+    token = _RUNNER.set(runner)
+    try:
+        yield
+    finally:
+        _RUNNER.reset(token)
+
+
+def sweep_jobs(base: Scenario | str, axes: Mapping[str, Sequence[float]] | None = None,
+               seeds: Iterable[int] = range(10), *, agents: int | None = None) -> list[Job]:
+    """The jobs of :func:`sweep`: every grid point (last axis fastest), every seed within it."""
     sc = Scenario.builtin(base) if isinstance(base, str) else base
     if agents is not None:
         sc = sc.replace(agents=agents)
     points = grid(axes or {})
     seed_list = [int(s) for s in seeds]
-    jobs: list[tuple[Scenario, int]] = []
+    jobs: list[Job] = []
     for point in points:
         at = sc.with_params(**point) if point else sc
         jobs.extend((at, s) for s in seed_list)
+    return jobs
+
+
+def sweep(base: Scenario | str, axes: Mapping[str, Sequence[float]] | None = None,
+          seeds: Iterable[int] = range(10), *, agents: int | None = None,
+          threads: int | None = None, series: bool = False,
+          progress: bool | Callable[[int, int], None] = True, runner: Runner | None = None,
+          reduce: Reduce | None = None) -> list[RunResult]:
+    """Run ``base`` for every point of the parameter grid ``axes`` and every seed, in parallel.
+
+    Each result's scenario holds its grid point; summaries come back always, the time series only
+    with ``series=True`` (a phase diagram needs only the summaries). ``progress`` shows a tqdm bar
+    (with its estimate of the time left) or calls ``progress(done, total)``. ``runner`` says where
+    the runs execute (default: the one :func:`use_runner` set, else this process on ``threads``
+    threads); ``reduce`` is applied to every run where it ran (see :data:`Reduce`).
+    """
+    jobs = sweep_jobs(base, axes, seeds, agents=agents)
+    where: Runner = runner or current_runner() or LocalRunner(threads)
     total = len(jobs)
-    callback: Callable[[int], None] | None = None
+    callback: Progress | None = None
     bar = None
     if progress is True:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, unit="run", desc=f"sweep {sc.name}", leave=False)
+        name = jobs[0][0].name if jobs else str(base)
+        bar = tqdm(total=total, unit="run", desc=f"sweep {name}", leave=False)
 
         def callback(done: int) -> None:
             bar.update(done - bar.n)
@@ -146,12 +246,10 @@ def sweep(base: Scenario | str, axes: Mapping[str, Sequence[float]] | None = Non
         def callback(done: int) -> None:
             user(done, total)
     try:
-        raw = _core.sweep([j[0].to_json() for j in jobs], [j[1] for j in jobs], threads=threads,
-                          states=series, metrics=series, progress=callback)
+        return where.run(jobs, series=series, reduce=reduce, progress=callback)
     finally:
         if bar is not None:
             bar.close()
-    return [_result(j[0], j[1], r) for j, r in zip(jobs, raw, strict=True)]
 
 
 def summary_table(results: Sequence[RunResult], columns: Sequence[str] = ("g_ali", "g_att")

@@ -1,0 +1,102 @@
+"""Reaching a Dask scheduler and vouching for its workers before any work is sent.
+
+:func:`connect` opens a ``distributed.Client`` (a clear :class:`ClusterError` when the scheduler
+does not answer in time); :func:`check_workers` asks every worker, on the worker, for its flockz
+version, engine hash, threads and resources, and refuses a cluster where any differs from here.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Any
+
+from flockz.model.identity import identity
+
+#: A scheduler address: ``tcp://host:port`` (or ``tls://``, ``ws://``, ``wss://``, ``inproc://``).
+ADDRESS = re.compile(r"^(tcp|tls|ws|wss|inproc)://[^\s/]+(:\d{1,5})?$")
+#: The worker resource that marks one engine slot: a worker started with ``--resources engine=1``
+#: runs one chunk at a time, on all its threads (docs/architecture.md, "Sweeps on a cluster").
+ENGINE_RESOURCE = "engine"
+
+
+class ClusterError(RuntimeError):
+    """The cluster cannot run the sweep; the message says why and what to do."""
+
+
+def check_address(address: str) -> str:
+    """``address`` if it is a scheduler address, else a :class:`ClusterError` naming it."""
+    if not ADDRESS.match(address):
+        raise ClusterError(f"--cluster: {address!r} is not a Dask scheduler address; "
+                           "expected tcp://HOST:PORT (for example tcp://127.0.0.1:8786)")
+    return address
+
+
+def connect(address: str, timeout: float = 10.0) -> Any:
+    """A ``distributed.Client`` on the scheduler at ``address``, or a :class:`ClusterError`."""
+    check_address(address)
+    try:
+        from distributed import Client
+    except ImportError as e:  # pragma: no cover - the cluster extra is not installed
+        raise ClusterError("--cluster needs dask.distributed: pip install 'flockz[cluster]'") from e
+    try:
+        return Client(address, timeout=f"{timeout}s", set_as_default=False)
+    except (OSError, TimeoutError) as e:
+        raise ClusterError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s "
+                           f"({type(e).__name__}: {e}); is `dask scheduler` running there and the "
+                           "port open?") from None
+
+
+def worker_facts(dask_worker: Any) -> dict[str, Any]:
+    """Run on a worker (``Client.run`` passes it): its identity, threads and resources, as that
+    worker's process sees them."""
+    return {**identity(), "nthreads": int(dask_worker.state.nthreads),
+            "resources": dict(dask_worker.state.total_resources)}
+
+
+@dataclass(frozen=True)
+class Workers:
+    """The workers a sweep may use: how many engine slots they offer and how chunks use them."""
+
+    facts: dict[str, dict[str, Any]]
+    #: True when every worker declares the engine resource: one chunk per worker at a time, on
+    #: all its threads; otherwise Dask runs one single-thread chunk per worker thread.
+    engine_resource: bool
+
+    @property
+    def slots(self) -> int:
+        if self.engine_resource:
+            return sum(int(f["resources"][ENGINE_RESOURCE]) for f in self.facts.values())
+        return sum(int(f["nthreads"]) for f in self.facts.values())
+
+    @property
+    def threads(self) -> int:
+        return sum(int(f["nthreads"]) for f in self.facts.values())
+
+
+def mismatches(facts: dict[str, dict[str, Any]], here: dict[str, str]) -> list[str]:
+    """One line per worker whose version or engine differs from ``here``."""
+    lines = []
+    for addr, f in sorted(facts.items()):
+        diffs = [f"{key} {f.get(key)!s} (here {here[key]})" for key in ("flockz_version", "engine_sha256")
+                 if f.get(key) != here[key]]
+        if diffs:
+            lines.append(f"worker {addr}: " + ", ".join(diffs))
+    return lines
+
+
+def check_workers(client: Any, address: str, wait: float = 10.0) -> Workers:
+    """The cluster's workers once at least one is there and all run this flockz and engine."""
+    try:
+        client.wait_for_workers(1, timeout=wait)
+    except (TimeoutError, OSError):
+        raise ClusterError(f"the Dask scheduler at {address} has no worker (waited {wait:g} s); "
+                           f"start one with `dask worker {address}`") from None
+    facts: dict[str, dict[str, Any]] = client.run(worker_facts)
+    bad = mismatches(facts, identity())
+    if bad:
+        raise ClusterError("workers run another flockz or engine, so their results would not be "
+                           "the bits of a local run; install the same build on them:\n  "
+                           + "\n  ".join(bad))
+    with_resource = all(ENGINE_RESOURCE in f["resources"] for f in facts.values())
+    return Workers(facts=facts, engine_resource=with_resource)

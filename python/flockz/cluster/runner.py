@@ -1,0 +1,178 @@
+"""A :class:`flockz.model.batch.Runner` on a Dask cluster: chunks as tasks, results by job index.
+
+The chunks of a sweep are submitted at once as pure tasks with deterministic keys; results are
+put back in job order as they complete (``distributed.as_completed``), so they are the bits of a
+local sweep whatever the number of workers and the order chunks finish in. A worker that dies has
+its chunks rerun by Dask; this runner resubmits nothing and counts each chunk once. Clear errors:
+an unreachable scheduler, a worker with another build, a cluster that has lost every worker.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import pickle
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from flockz.cluster.chunks import Chunk, plan, run_chunk
+from flockz.cluster.client import ENGINE_RESOURCE, ClusterError, Workers, check_workers, connect, mismatches
+from flockz.model.batch import Job, Progress, Reduce, RunResult
+from flockz.model.identity import identity
+
+
+def _task_key(chunk_jobs: Sequence[Job], series: bool, reduce: Reduce | None, threads: int | None) -> str:
+    """The same key for the same work, so that the task is pure: an identical chunk submitted twice
+    is computed once."""
+    h = hashlib.sha256()
+    h.update(identity()["engine_sha256"].encode())
+    h.update(pickle.dumps(([(sc.to_json(), int(s)) for sc, s in chunk_jobs], series,
+                           None if reduce is None else f"{reduce.__module__}.{reduce.__qualname__}",
+                           threads)))
+    return f"flockz-chunk-{h.hexdigest()[:32]}"
+
+
+class ClusterRunner:
+    """Runs sweeps on the Dask scheduler at ``address`` (``tcp://host:port``).
+
+    ``timeout``: seconds to reach the scheduler and to wait for a first worker; ``lost_after``:
+    seconds the cluster may have no worker at all before the sweep fails (Dask reruns a lost
+    worker's chunks as soon as any worker is there).
+    """
+
+    def __init__(self, address: str, *, timeout: float = 10.0, lost_after: float = 60.0) -> None:
+        self.address = address
+        self.timeout = timeout
+        self.lost_after = lost_after
+        self._client: Any = None
+        self.workers: Workers | None = None
+        self.last_chunks: list[Chunk] = []
+
+    def __enter__(self) -> ClusterRunner:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> Workers:
+        """Connect and check the workers (done by the first :meth:`run` otherwise)."""
+        if self._client is None:
+            self._client = connect(self.address, self.timeout)
+        try:
+            self.workers = check_workers(self._client, self.address, self.timeout)
+        except ClusterError:
+            self.close()
+            raise
+        return self.workers
+
+    def close(self) -> None:
+        if self._client is not None:
+            try:
+                self._client.close(timeout=self.timeout)
+            except Exception:  # noqa: BLE001 - closing a client of a dead cluster may fail any way
+                pass
+            self._client = None
+
+    def describe(self) -> str:
+        w = self.workers
+        if w is None:
+            return f"Dask cluster at {self.address}"
+        mode = "one chunk per worker on all its threads" if w.engine_resource else \
+            "one single-thread chunk per worker thread"
+        return (f"Dask cluster at {self.address}: {len(w.facts)} workers, {w.threads} threads "
+                f"({mode})")
+
+    def run(self, jobs: Sequence[Job], *, series: bool = False, reduce: Reduce | None = None,
+            progress: Progress | None = None) -> list[RunResult]:
+        if not jobs:
+            return []
+        workers = self.open()
+        client = self._client
+        threads = None if workers.engine_resource else 1
+        resources = {ENGINE_RESOURCE: 1} if workers.engine_resource else None
+        chunks = plan(jobs, workers.slots)
+        self.last_chunks = chunks
+        futures = []
+        by_key: dict[str, Chunk] = {}
+        for c in chunks:
+            part = list(jobs[c.start:c.stop])
+            key = _task_key(part, series, reduce, threads)
+            by_key[key] = c
+            # Larger chunks first, so that the last ones to finish are the short ones.
+            futures.append(client.submit(run_chunk, part, series, reduce, threads, key=key, pure=True,
+                                         resources=resources, priority=int(c.cost * 1000)))
+        try:
+            out = self._collect(futures, by_key, jobs, progress)
+        except BaseException:
+            client.cancel(futures)
+            raise
+        return out
+
+    def _collect(self, futures: list[Any], by_key: dict[str, Chunk], jobs: Sequence[Job],
+                 progress: Progress | None) -> list[RunResult]:
+        from distributed import as_completed
+
+        client = self._client
+        here = identity()
+        results: list[RunResult | None] = [None] * len(jobs)
+        seen: set[int] = set()
+        done = 0
+        queue = as_completed(futures, loop=client.loop)
+        no_worker_since: float | None = None
+        next_check = 0.0
+        while len(seen) < len(by_key):
+            batch = queue.next_batch(block=False) if queue.has_ready() else []
+            for fut in batch:
+                chunk = by_key[fut.key]
+                if chunk.index in seen:  # a key Dask reports twice is still one chunk
+                    continue
+                payload = self._result(fut, chunk)
+                bad = mismatches({payload["worker"]: payload["identity"]}, here)
+                if bad:
+                    raise ClusterError("a worker that joined after the check runs another build: "
+                                       + "; ".join(bad))
+                for offset, (summary, series) in enumerate(payload["runs"]):
+                    sc, seed = jobs[chunk.start + offset]
+                    results[chunk.start + offset] = RunResult(scenario=sc, seed=int(seed),
+                                                              summary=dict(summary), series=series)
+                seen.add(chunk.index)
+                done += chunk.runs
+                if progress is not None:
+                    progress(done)
+            if batch:
+                continue
+            now = time.monotonic()
+            if now >= next_check:
+                next_check = now + 1.0
+                no_worker_since = self._watch(no_worker_since, now)
+            time.sleep(0.02)
+        assert all(r is not None for r in results)
+        return [r for r in results if r is not None]
+
+    def _result(self, fut: Any, chunk: Chunk) -> dict[str, Any]:
+        from distributed.scheduler import KilledWorker
+
+        try:
+            payload = fut.result()
+        except KilledWorker as e:
+            raise ClusterError(f"chunk {chunk.index} (runs {chunk.start}..{chunk.stop - 1}) was on "
+                               f"several workers that all died ({e}); the runs may exhaust the "
+                               "workers' memory, or the workers are being killed") from None
+        return dict(payload)
+
+    def _watch(self, since: float | None, now: float) -> float | None:
+        """Fail when the cluster has had no worker for ``lost_after`` seconds."""
+        try:
+            n = len(self._client.nthreads())
+        except (OSError, TimeoutError) as e:
+            raise ClusterError(f"lost the Dask scheduler at {self.address} ({e})") from None
+        if n > 0:
+            return None
+        if since is None:
+            return now
+        if now - since >= self.lost_after:
+            raise ClusterError(f"the Dask cluster at {self.address} has lost every worker (none for "
+                               f"{self.lost_after:g} s); the sweep cannot finish. Start workers with "
+                               f"`dask worker {self.address}` and run it again")
+        return since

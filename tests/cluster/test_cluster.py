@@ -1,0 +1,171 @@
+"""Sweeps on a real Dask cluster on loopback: a ``dask scheduler`` and ``dask worker`` processes.
+
+A sweep through the cluster is the local sweep bit for bit; a worker killed with SIGKILL mid-sweep
+costs nothing (Dask reruns its chunk elsewhere, nothing is counted twice); an unreachable
+scheduler, a worker whose engine file differs, and a cluster that loses every worker are clear
+errors. Timings are never asserted.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flockz import Scenario
+from flockz.cluster import ClusterError, ClusterRunner
+from flockz.cluster.loopback import LoopbackCluster, free_port
+from flockz.model.batch import RunResult, sweep
+from harness import cli
+
+pytestmark = pytest.mark.slow
+
+pytest.importorskip("distributed")
+
+G_ALI = [0.0, 0.05, 0.1, 0.2, 0.4]
+
+
+def assert_same_bits(a: list[RunResult], b: list[RunResult]) -> None:
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert x.scenario == y.scenario and x.seed == y.seed
+        assert x.summary == y.summary
+        assert sorted(x.series) == sorted(y.series)
+        for k in x.series:
+            assert np.array_equal(x.series[k], y.series[k], equal_nan=True), k
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LoopbackCluster]:
+    with LoopbackCluster(workers=2, nthreads=1, log_dir=tmp_path_factory.mktemp("dask")) as c:
+        yield c
+
+
+def test_a_sweep_through_the_cluster_is_the_local_sweep_bit_for_bit(cluster: LoopbackCluster) -> None:
+    # Two swarm sizes in one job list: chunks of different cost, finishing in any order.
+    base = Scenario.preset("paper-sim", agents=10, duration=60.0, arena=False).with_params(t_skip=20.0)
+    jobs_a = sweep(base, {"g_ali": G_ALI}, range(6), series=True, progress=False)
+    with ClusterRunner(cluster.address) as runner:
+        seen: list[int] = []
+        remote = sweep(base, {"g_ali": G_ALI}, range(6), series=True, runner=runner,
+                       progress=lambda done, total: seen.append(done))
+        assert len(runner.last_chunks) >= 2  # really split over the workers
+        assert seen[-1] == len(remote) and seen == sorted(seen)
+        big = base.replace(agents=20)
+        summaries = sweep(big, {"g_att": [0.3, 0.8], "g_ali": G_ALI}, range(4), progress=False,
+                          runner=runner)
+    assert_same_bits(jobs_a, remote)
+    assert_same_bits(sweep(big, {"g_att": [0.3, 0.8], "g_ali": G_ALI}, range(4), progress=False,
+                           threads=1), summaries)
+
+
+def test_the_command_line_sweep_on_the_cluster_writes_the_local_table(cluster: LoopbackCluster,
+                                                                      tmp_path: Path) -> None:
+    args = ["sweep", "paper-sim", "--g-ali", "0:0.4:0.1", "--seeds", "4", "--duration", "60",
+            "--no-progress"]
+    here = cli([*args, "--out", str(tmp_path / "local.csv")], tmp_path)
+    there = cli([*args, "--out", str(tmp_path / "cluster.csv"), "--cluster", cluster.address], tmp_path)
+    assert here.returncode == 0 and there.returncode == 0, there.stderr
+    assert "2 workers" in there.stderr
+    assert (tmp_path / "local.csv").read_bytes() == (tmp_path / "cluster.csv").read_bytes()
+    assert (tmp_path / "local-means.csv").read_bytes() == (tmp_path / "cluster-means.csv").read_bytes()
+
+
+def test_the_comms_study_on_the_cluster_writes_the_local_table(cluster: LoopbackCluster,
+                                                               tmp_path: Path) -> None:
+    args = ["study", "comms", "paper-sim", "--latency", "0,0.5", "--loss", "0,0.3", "--seeds", "2",
+            "--duration", "60", "--no-progress"]
+    here = cli([*args, "--out", str(tmp_path / "local")], tmp_path)
+    there = cli([*args, "--out", str(tmp_path / "cluster"), "--cluster", cluster.address], tmp_path)
+    assert here.returncode == 0 and there.returncode == 0, there.stderr
+    for name in ("runs.csv", "grid.csv"):
+        assert (tmp_path / "local" / name).read_bytes() == (tmp_path / "cluster" / name).read_bytes()
+
+
+def test_a_worker_killed_mid_sweep_loses_and_doubles_nothing(tmp_path: Path) -> None:
+    base = Scenario.preset("paper-sim", agents=20, duration=300.0, arena=False)
+    axes = {"g_ali": [round(0.025 * i, 4) for i in range(17)]}
+    local = sweep(base, axes, range(30), progress=False)
+    with LoopbackCluster(workers=2, nthreads=1, log_dir=tmp_path / "dask") as c, \
+            ClusterRunner(c.address) as runner, c.client() as watcher:
+        names = {addr: info["name"] for addr, info in watcher.scheduler_info()["workers"].items()}
+        reports: list[int] = []
+        killed: list[tuple[str, int]] = []
+
+        def progress(done: int, total: int) -> None:
+            reports.append(done)
+            if killed:
+                return
+            # Kill a worker that is computing a chunk right now.
+            for addr, keys in watcher.processing().items():
+                if keys:
+                    victim = int(str(names[addr]).removeprefix("w"))
+                    c.kill_worker(victim)
+                    killed.append((addr, len(keys)))
+                    return
+
+        remote = sweep(base, axes, range(30), progress=progress, runner=runner)
+        assert killed, "no worker was busy when the first chunk finished"
+        assert c.worker_procs[int(str(names[killed[0][0]]).removeprefix("w"))].poll() is not None
+        assert c.live_workers() == 1
+    assert len(runner.last_chunks) >= 4
+    assert_same_bits(local, remote)
+    # Every chunk counted once: the reports climb to the total and never past it.
+    assert reports == sorted(reports) and reports[-1] == len(local)
+    assert len(reports) == len(runner.last_chunks)
+
+
+def test_a_cluster_that_loses_every_worker_fails_clearly(tmp_path: Path) -> None:
+    base = Scenario.preset("paper-sim", agents=40, duration=300.0, arena=False, r_init=10.0)
+    with LoopbackCluster(workers=1, nthreads=1, log_dir=tmp_path / "dask") as c, \
+            ClusterRunner(c.address, lost_after=3.0) as runner:
+        timer = threading.Timer(1.5, c.kill_worker, args=(0,))
+        timer.start()
+        try:
+            with pytest.raises(ClusterError, match="lost every worker"):
+                sweep(base, {"g_ali": [0.05, 0.1, 0.2]}, range(200), progress=False, runner=runner)
+        finally:
+            timer.cancel()
+
+
+def test_an_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:
+    address = f"tcp://127.0.0.1:{free_port()}"  # nothing listens there
+    start = time.monotonic()
+    with pytest.raises(ClusterError, match=r"cannot reach the Dask scheduler at tcp://127\.0\.0\.1"):
+        ClusterRunner(address, timeout=2.0).open()
+    assert time.monotonic() - start < 60  # it gave up rather than hanging
+    run = cli(["sweep", "paper-sim", "--seeds", "2", "--cluster", address, "--cluster-timeout", "2",
+               "--out", str(tmp_path / "x.csv")], tmp_path)
+    assert run.returncode == 1
+    assert "cannot reach the Dask scheduler" in run.stderr and "Traceback" not in run.stderr
+    bad = cli(["experiment", "transect", "--quick", "--cluster", "127.0.0.1:8786"], tmp_path)
+    assert bad.returncode == 2 and "not a Dask scheduler address" in bad.stderr
+
+
+def test_a_worker_with_another_engine_file_is_refused(tmp_path: Path) -> None:
+    # A real copy of the package whose engine file differs by trailing bytes: it loads and runs,
+    # so only the identity check (which hashes, on the worker, the file that worker loaded) can
+    # tell. The version string is the engine's own, so here only the hash differs.
+    import flockz
+
+    copy = tmp_path / "other"
+    shutil.copytree(Path(flockz.__file__).parent, copy / "flockz",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    engine = next((copy / "flockz").glob("_core*.so"))
+    with engine.open("ab") as f:
+        f.write(b"\0another build")
+    other_hash = hashlib.sha256(engine.read_bytes()).hexdigest()[:16]
+    with LoopbackCluster(workers=1, nthreads=1, log_dir=tmp_path / "dask") as c:
+        c.add_worker({"PYTHONPATH": str(copy)})
+        c.wait_for_workers(2)
+        with pytest.raises(ClusterError, match="another flockz or engine") as err:
+            ClusterRunner(c.address).open()
+        text = str(err.value)
+        assert f"engine_sha256 {other_hash}" in text
+        assert text.count("worker tcp://") == 1  # only the odd one is named
