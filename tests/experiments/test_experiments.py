@@ -58,11 +58,27 @@ EXPECTED: dict[str, dict[str, list[str]]] = {
     "sim-to-real": {"sim_to_real_points.csv": ["condition", "g_ali", "mean_p", "chi_p"],
                     "sim_to_real_transitions.csv": ["condition", "halfway", "chi_peak"],
                     "sim_to_real.png": [], "sim_to_real_factors.png": []},
+    "finite-size": {"finite_size_points.csv": ["agents", "duration", "g_ali", "runs", "mean_p", "chi_p",
+                                               "binder", "clusters", "largest", "p_largest", "tau_p"],
+                    "finite_size_runs.csv": ["agents", "g_ali", "seed", "mean_p", "m2", "m4", "chi_p",
+                                             "first_half_p", "second_half_p", "clusters", "largest"],
+                    "finite_size_scaling.csv": ["agents", "duration", "chi_peak", "chi_max", "halfway",
+                                                "saturation", "largest_at_low_g"],
+                    "finite_size_equilibration.csv": ["agents", "duration", "stage", "equilibrated",
+                                                      "worst_drift", "window_over_tau"],
+                    "finite_size_fits.csv": ["observable", "exponent", "supported"],
+                    "finite_size_costs.csv": ["agents", "engine_s_per_sim_s"],
+                    "finite_size.png": []},
 }
 #: Columns that may hold NaN legitimately (a swarm that had not recovered before the next pass;
 #: a switch P never crossed; a ratio with a single run).
 MAY_BE_NAN = {"half_recovery", "t50", "t90", "std_mean_p", "sem_p", "sem_chi_p", "half_recovery_std",
-              "half_recovery_sem", "half_recovery_mean"}
+              "half_recovery_sem", "half_recovery_mean",
+              # finite-size: a perfectly ordered run has no fluctuation to correlate; a fit or a
+              # crossing the few quick sizes do not support is NaN, and so are its bounds.
+              "tau_p", "sem_tau_p", "binder_cross_prev", "binder_cross_prev_lo", "binder_cross_prev_hi",
+              "exponent", "exponent_std", "prefactor", "chi2_red", "halfway_lo", "halfway_hi",
+              "halfway", "saturation_lo", "saturation_hi", "saturation"}
 
 
 @pytest.fixture(scope="module")
@@ -104,6 +120,20 @@ def test_values_are_physical(quick_root: Path) -> None:
         assert r["angle"] in {0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0}
     ups = [r for r in read_csv(quick_root / "switching" / "switches.csv") if r["direction"] == "up"]
     assert ups and all(r["level_after"] > r["level_before"] for r in ups)
+    fs = read_csv(quick_root / "finite-size" / "finite_size_points.csv")
+    assert {r["agents"] for r in fs} == {10, 20, 40}
+    for r in fs:
+        assert 0 <= r["mean_p"] <= 1 and r["chi_p"] >= 0 and 1 <= r["clusters"] <= r["agents"]
+        assert 1 / r["agents"] <= r["largest"] <= 1 and 0 <= r["p_largest"] <= 1
+        assert r["binder"] <= 2 / 3 + 1e-9  # 1 - <P^4>/3<P^2>^2 <= 2/3 for any P
+    # Every N has its length from the rule: pilot rows, then one row for all its runs.
+    eq = read_csv(quick_root / "finite-size" / "finite_size_equilibration.csv")
+    for n in (10, 20, 40):
+        rows = [r for r in eq if r["agents"] == n]
+        assert rows[0]["stage"] == "pilot" and rows[-1]["stage"] == "all runs"
+        assert rows[-1]["duration"] == rows[-2]["duration"]
+        durations = [r["duration"] for r in rows[:-1]]
+        assert durations == sorted(durations) and all(b == 2 * a for a, b in zip(durations, durations[1:]))
 
 
 @pytest.mark.parametrize("name", list(EXPECTED))
@@ -141,6 +171,8 @@ def test_report_lists_every_claim_and_embeds_figures(quick_root: Path) -> None:
         rel = line.split("](")[1].rstrip(")")
         assert (report.parent / rel).is_file(), rel
     assert " missing)*" not in text  # no missing figure
+    assert "## Finite-size scaling: does the transition move with N?" in text
+    assert "Finite-size scaling, N = 10, 20, 40" in text  # claim 4 uses it
 
 
 def test_movie_from_a_saved_run(quick_root: Path, tmp_path: Path) -> None:

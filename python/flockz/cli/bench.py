@@ -1,4 +1,5 @@
-"""The measurements: ``flockz bench`` (engine, campaign, distributed runtime) and ``flockz soak``."""
+"""The measurements: ``flockz bench`` (engine, campaign, distributed runtime, Dask cluster) and
+``flockz soak``."""
 
 from __future__ import annotations
 
@@ -18,6 +19,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from flockz.bench.distributed import format_report, run_distributed_bench
 
         print(format_report(run_distributed_bench(quick=args.quick)))
+    if args.cluster:
+        from flockz.bench.cluster import format_report as cluster_report
+        from flockz.bench.cluster import run_cluster_bench
+
+        print(cluster_report(run_cluster_bench(quick=args.quick)))
     if args.json:
         payload = {"machine": result["machine"],
                    "figures": [f.__dict__ for f in result["figures"]]}
@@ -40,6 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="also time the paper's whole simulation campaign")
     p.add_argument("--distributed", action="store_true",
                    help="also measure the distributed runtime (agent processes over Zenoh)")
+    p.add_argument("--cluster", action="store_true",
+                   help="also run the 2000-run transect through a loopback Dask cluster against "
+                        "in-process, and estimate the finite-size campaign for W workers")
     p.add_argument("--quick", action="store_true", help="shorter runs (a smoke test, noisier figures)")
     p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     p.set_defaults(func=cmd_bench)

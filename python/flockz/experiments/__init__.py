@@ -6,7 +6,7 @@
 ``phase-diagram`` (figure 2, supplementary figure 1), ``transect`` (figure 3 B/D/F), ``tau``
 (how far the calibrated vehicle moves the transition), ``ramp`` (figure 4), ``switching``
 (figure 5), ``intruder`` (figures 6-8), ``sim-to-real`` (figure 3 A/C/E against B/D/F),
-``report`` (REPRODUCTION.md) and ``all``.
+``finite-size`` (the transition against N, 10 ... 320), ``report`` (REPRODUCTION.md) and ``all``.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from typing import Any
 from flockz.cluster import ClusterError, add_cluster_arguments, on_cluster
 from flockz.exitcodes import EXIT_FAILED, EXIT_OK
 from flockz.experiments import (
+    finite_size,
     intruder,
     phase_diagram,
     ramp,
@@ -42,6 +43,7 @@ EXPERIMENTS: dict[str, ModuleType] = {
     "switching": switching,
     "intruder": intruder,
     "sim-to-real": sim_to_real,
+    "finite-size": finite_size,
     "report": report,
 }
 

@@ -43,6 +43,7 @@ SOURCES: dict[str, str] = {
     "switching": "figure 5",
     "intruder": "figures 6, 7, 8",
     "sim-to-real": "figure 3 A, C, E vs B, D, F",
+    "finite-size": "figure 2D, supplementary figure 1D, N = 10 and up",
 }
 
 
@@ -326,6 +327,19 @@ def claim_slope(data: Data) -> Claim:
         c.why = (f"The slope ratio is {f(r, 2)}, not 2: with k = 2 influential neighbours each "
                  f"drone's interactions do not depend on N, so the boundary moves little with N"
                  f"{frag}.")
+    sc = scaling(data)
+    if sc is not None and math.isfinite(float(a.get("halfway_slope", math.nan))):
+        # A line that doubles its slope with each doubling of N moves its point at g_att = 0.5
+        # two-fold too (the measured lines pass near the origin): test that on the N series.
+        hr, hs = sc.per_doubling("halfway")
+        c.measured += (f". Finite-size scaling at g_att = 0.5, N = {', '.join(map(str, sc.sizes))}: "
+                       f"the halfway point moves x{pm(hr, hs, 2)} per doubling of N")
+        c.runs += f"; finite-size: {_runs_text(data, 'finite-size')}"
+        c.figures = [*c.figures, "finite-size/finite_size.png"]
+        if not 1.5 <= hr <= 2.67:
+            c.verdict = DISAGREE if hr < 1.15 else PARTLY
+            c.why += (f" Over N = {sc.sizes[0]}-{sc.sizes[-1]} the boundary at g_att = 0.5 moves "
+                      f"x{f(hr, 2)} per doubling, where a doubled slope would move it about x2.")
     return c
 
 
@@ -361,6 +375,18 @@ def claim_shift(data: Data) -> Claim:
              f"the halfway crossing barely moves (x{f(rh, 2)})"
              + ("; the late saturation of N = 20 comes from occasional fragmentation in unbounded "
                 "space rather than a shifted transition." if rs > 1.5 and rh < 1.3 else "."))
+    sc = scaling(data)
+    if sc is not None:
+        # The finite-size campaign settles it: many sizes, equilibrated runs, many seeds.
+        (pr, ps), (sr, ss2), (hr, hs) = (sc.per_doubling(k) for k in ("chi_peak", "saturation", "halfway"))
+        c.measured += (f". Finite-size scaling, N = {', '.join(map(str, sc.sizes))}: per doubling of "
+                       f"N the chi_P peak moves x{pm(pr, ps, 2)}, the saturation x{pm(sr, ss2, 2)}, "
+                       f"the halfway point x{pm(hr, hs, 2)} (power-law fits, bootstrap std)")
+        c.runs += f"; finite-size: {_runs_text(data, 'finite-size')}"
+        c.figures = [*c.figures, "finite-size/finite_size.png"]
+        two = [1.5 <= x <= 2.67 for x in (pr, sr)]
+        c.verdict = AGREE if all(two) else PARTLY if any(two) else DISAGREE
+        c.why = ("Over the whole range of N: " + finite_size_answer(sc))
     return c
 
 
@@ -623,6 +649,133 @@ CLAIMS: tuple[Callable[[Data], Claim], ...] = (
 
 
 # --------------------------------------------------------------------------------------------------
+# Finite-size scaling (claims 3 and 4 and their own section)
+
+
+@dataclass
+class Scaling:
+    """What ``finite-size`` measured: one row per N, the fits, the run lengths and verdicts."""
+
+    rows: list[dict[str, Any]]
+    fits: dict[str, dict[str, Any]]
+    shift: dict[str, Any] | None
+    meta: dict[str, Any]
+
+    @property
+    def sizes(self) -> list[int]:
+        return [int(r["agents"]) for r in self.rows]
+
+    def per_doubling(self, key: str) -> tuple[float, float]:
+        """The factor by which ``key`` grows when N doubles, 2^b, from the power-law fit."""
+        fit = self.fits.get(key)
+        if not fit or not math.isfinite(float(fit["exponent"])):
+            return math.nan, math.nan
+        b, sb = float(fit["exponent"]), float(fit["exponent_std"])
+        return 2.0 ** b, 2.0 ** b * math.log(2) * sb
+
+
+def scaling(data: Data) -> Scaling | None:
+    rows = data.csv("finite-size", "finite_size_scaling.csv")
+    fits = data.csv("finite-size", "finite_size_fits.csv")
+    meta = data.meta("finite-size")
+    if not rows or not fits or not meta or len(rows) < 2:
+        return None
+    return Scaling(rows=rows, fits={str(r["observable"]): r for r in fits},
+                   shift=data.json("finite-size", "finite_size_shift_fit.json"), meta=meta)
+
+
+def _fit_text(sc: Scaling, key: str, label: str) -> str:
+    fit = sc.fits[key]
+    r, s = sc.per_doubling(key)
+    ok = str(fit["supported"]) == "True"
+    return (f"{label} ~ N^{pm(fit['exponent'], fit['exponent_std'], 2)} (x{pm(r, s, 2)} per "
+            f"doubling; reduced chi^2 {f(fit['chi2_red'], 1)}: "
+            f"{'a power law fits' if ok else 'no power law: ' + str(fit['why'])})")
+
+
+def _equilibration_text(sc: Scaling) -> str:
+    eq = sc.meta.get("equilibrated", {})
+    durations = sc.meta.get("durations", {})
+    bad = [n for n, ok in eq.items() if not ok]
+    text = ("run lengths chosen by the equilibration rule (docs/model.md section 12): "
+            + ", ".join(f"{float(durations[n]):g} s (N = {n})" for n in durations))
+    if bad:
+        text += (f"; the rule was **not met** at the longest length allowed for N = {', '.join(bad)}"
+                 " (their numbers carry that caveat)")
+    return text
+
+
+def finite_size_section(data: Data) -> tuple[str, list[str]]:
+    sc = scaling(data)
+    if sc is None:
+        return "*Not measured: run `flockz experiment finite-size`.*\n", []
+    lines = ["| N | run (s) | runs/point | chi_P peak | peak height | P halfway | saturation | "
+             "largest cluster at g_ali = 0 | Binder crossing with previous N |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in sc.rows:
+        cross = r.get("binder_cross_prev")
+        cross_text = pm(cross, r.get("binder_cross_prev_boot_std")) if cross is not None and \
+            math.isfinite(float(cross)) else ("none" if cross is not None else "")
+        lines.append(f"| {int(r['agents'])} | {float(r['duration']):g} | {int(r['runs_per_point'])} | "
+                     f"{pm(r['chi_peak'], r['chi_peak_boot_std'])} | "
+                     f"{pm(r['chi_max'], r['chi_max_boot_std'], 2)} | "
+                     f"{pm(r['halfway'], r['halfway_boot_std'])} | "
+                     f"{pm(r['saturation'], r['saturation_boot_std'])} | "
+                     f"{f(100 * float(r['largest_at_low_g']), 0)} % "
+                     f"({f(r['clusters_at_low_g'], 1)} clusters) | "
+                     f"{cross_text} |")
+    text = "\n".join(lines) + "\n\n"
+    text += ("- The g_att = 0.5 transect in unbounded space, initial disc scaled to the density of "
+             f"N = 10; {_equilibration_text(sc)}. chi_P peak: vertex of the parabola through the "
+             "largest mean chi_P and its neighbours; ± = bootstrap std over seeds.\n")
+    text += ("- Fits: " + "; ".join(_fit_text(sc, k, lbl) for k, lbl in (
+        ("chi_max", "peak height"), ("chi_peak", "peak position"), ("halfway", "halfway point"),
+        ("saturation", "saturation point"))) + ".\n")
+    sh = sc.shift
+    if sh and str(sh.get("converged")) in ("True", "true") and math.isfinite(float(sh["y_inf"])):
+        text += (f"- A shifted form halfway(N) = g_inf + c N^(-1/nu) gives g_inf = "
+                 f"{pm(sh['y_inf'], sh['y_inf_std'])} and 1/nu = "
+                 f"{pm(sh['inv_nu'], sh['inv_nu_std'], 2)} "
+                 "(scipy curve_fit, weighted by the bootstrap spreads).\n")
+    low = [float(r["largest_at_low_g"]) for r in sc.rows]
+    link = f(sc.meta.get("link_distance_m", 10), 0)
+    text += (f"- Fragmentation (clusters of agents closer than {link} m): "
+             f"in the swarming phase (g_ali = 0) the largest cluster holds {f(100 * low[0], 0)} % of "
+             f"the agents at N = {sc.sizes[0]} and {f(100 * low[-1], 0)} % at N = {sc.sizes[-1]}.\n")
+    text += f"- {finite_size_answer(sc)}\n"
+    return text, ["finite-size/finite_size.png"]
+
+
+def finite_size_answer(sc: Scaling) -> str:
+    """Does the critical point move with N, how fast, and why: one paragraph from the data."""
+    peak_r, peak_s = sc.per_doubling("chi_peak")
+    half_r, half_s = sc.per_doubling("halfway")
+    sat_r, sat_s = sc.per_doubling("saturation")
+    h_fit = sc.fits["chi_max"]
+    moves = [k for k in ("chi_peak", "halfway") if str(sc.fits[k]["supported"]) == "True"]
+    first, last = sc.rows[0], sc.rows[-1]
+    parts = [f"From N = {sc.sizes[0]} to {sc.sizes[-1]} the chi_P peak goes from "
+             f"{f(first['chi_peak'])} to {f(last['chi_peak'])} (x{f(peak_r, 2)} ± {f(peak_s, 2)} "
+             f"per doubling), the halfway point from {f(first['halfway'])} to {f(last['halfway'])} "
+             f"(x{f(half_r, 2)} ± {f(half_s, 2)}) and the saturation from {f(first['saturation'])} to "
+             f"{f(last['saturation'])} (x{f(sat_r, 2)} ± {f(sat_s, 2)})"]
+    if moves:
+        parts.append("the critical point does move with N, as a power law in N for the "
+                     + " and ".join(k.replace("_", " ") for k in moves))
+    else:
+        parts.append("no locator of the critical point follows a power law in N")
+    parts.append(f"the peak height grows as N^{f(h_fit['exponent'], 2)}")
+    frag = float(first["largest_at_low_g"]) - float(last["largest_at_low_g"])
+    if frag > 0.1:
+        parts.append("the larger swarms break apart in the swarming phase (the largest cluster's "
+                     f"share falls from {f(100 * float(first['largest_at_low_g']), 0)} % to "
+                     f"{f(100 * float(last['largest_at_low_g']), 0)} %), so part of what looks like "
+                     "a later ordering at large N is fragmentation: each drone follows only k = 2 "
+                     "neighbours whatever N, so nothing holds a large unbounded swarm together")
+    return "; ".join(parts) + "."
+
+
+# --------------------------------------------------------------------------------------------------
 # Extra sections: tau, sim-to-real
 
 
@@ -763,11 +916,12 @@ def build(data: Data, report: Path) -> tuple[str, list[Path]]:
     claims = [fn(data) for fn in CLAIMS]
     tau_text, tau_figs = tau_section(data)
     s2r_text, s2r_figs = sim_to_real_section(data)
+    fs_text, fs_figs = finite_size_section(data)
     extra_figs = ["phase-diagram/phase_N10.png", "phase-diagram/phase_N20.png",
                   "transect/transect.png", "ramp/ramp.png", "switching/switching.png",
                   "intruder/intruder_response.png", "intruder/intruder_example.png",
                   "intruder/intruder_altitude.png"]
-    all_figs = [fig for c in claims for fig in c.figures] + tau_figs + s2r_figs + extra_figs
+    all_figs = [fig for c in claims for fig in c.figures] + tau_figs + s2r_figs + fs_figs + extra_figs
     fig_dir = report.parent / "docs" / "figures"
     names = _copy_figures(data, all_figs, fig_dir)
     rel_dir = "docs/figures"
@@ -850,6 +1004,11 @@ def build(data: Data, report: Path) -> tuple[str, list[Path]]:
             "imperfections alone, against `paper-sim`; does the transition move towards the "
             "0.1-0.2 measured outdoors?", "",
             s2r_text, *[embed(r, r) for r in s2r_figs], "",
+            "## Finite-size scaling: does the transition move with N? (claims 3 and 4)", "",
+            "The g_att = 0.5 transect of figure 2D for swarms of 10 and more drones, each run long "
+            "enough to equilibrate, with a fragmentation measure beside P so that ordering and "
+            "breaking apart are told apart.", "",
+            fs_text, *[embed(r, r) for r in fs_figs], "",
             "## Time series and examples (figures 4-7)", "",
             embed("ramp/ramp.png", "gain ramp, figure 4"),
             embed("switching/switching.png", "switching, figure 5"),

@@ -123,8 +123,8 @@ Reduce = Callable[[RunResult], RunResult]
 #: Told the number of runs finished so far.
 Progress = Callable[[int], None]
 
-#: Bytes of time series a local sweep with a ``reduce`` holds at once (it runs in chunks of that).
-LOCAL_CHUNK_BYTES = 512 * 2**20
+#: Bytes of time series per chunk of a local sweep with a ``reduce`` (two chunks are in memory at once).
+LOCAL_CHUNK_BYTES = 1024 * 2**20
 
 
 @runtime_checkable
@@ -148,16 +148,18 @@ def run_jobs(jobs: Sequence[Job], *, threads: int | None = None, series: bool = 
              reduce: Reduce | None = None, progress: Progress | None = None) -> list[RunResult]:
     """Run ``jobs`` with the engine in this process on ``threads`` threads (None: all cores).
 
-    With ``reduce`` each run is reduced as soon as its chunk finishes; chunks are sized so that at
-    most :data:`LOCAL_CHUNK_BYTES` of series are held at once. The chunking changes no result.
+    With ``reduce`` (and ``series``) the jobs run in chunks of at most :data:`LOCAL_CHUNK_BYTES`
+    of series, and each chunk is reduced while the engine runs the next one (the engine releases
+    the GIL). Neither the chunking nor the overlap changes a result.
     """
     if not jobs:
         return []
     size = len(jobs)
     if reduce is not None and series:
         size = max(1, min(size, LOCAL_CHUNK_BYTES // max(series_bytes(j[0]) for j in jobs)))
-    out: list[RunResult] = []
-    for start in range(0, len(jobs), size):
+    starts = list(range(0, len(jobs), size))
+
+    def engine(start: int) -> list[RunResult]:
         chunk = jobs[start:start + size]
         cb = None
         if progress is not None:
@@ -165,8 +167,21 @@ def run_jobs(jobs: Sequence[Job], *, threads: int | None = None, series: bool = 
                 report(base + done)
         raw = _core.sweep([j[0].to_json() for j in chunk], [int(j[1]) for j in chunk],
                           threads=threads, states=series, metrics=series, progress=cb)
-        results = [_result(j[0], int(j[1]), r) for j, r in zip(chunk, raw, strict=True)]
-        out.extend(results if reduce is None else [reduce(r) for r in results])
+        return [_result(j[0], int(j[1]), r) for j, r in zip(chunk, raw, strict=True)]
+
+    if reduce is None or len(starts) == 1:
+        whole = [r for start in starts for r in engine(start)]
+        return whole if reduce is None else [reduce(r) for r in whole]
+    from concurrent.futures import ThreadPoolExecutor
+
+    out: list[RunResult] = []
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(engine, starts[0])
+        for nxt in [*starts[1:], None]:
+            done = pending.result()
+            if nxt is not None:
+                pending = pool.submit(engine, nxt)
+            out.extend(reduce(r) for r in done)
     return out
 
 
