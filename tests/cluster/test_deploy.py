@@ -33,8 +33,8 @@ def exec_start(unit: str, env: dict[str, str]) -> list[str]:
     line = re.sub(r"\$\{(\w+)\}", lambda m: env[m.group(1)], line)
     line = re.sub(r"\$(?!\$)(\w+)", lambda m: env.get(m.group(1), "$" + m.group(1)), line)
     line = line.replace("$$", "$")
-    line = line.replace("/usr/local/bin/dask scheduler", f"{sys.executable} -m distributed.cli.dask_scheduler")
-    line = line.replace("/usr/local/bin/dask worker", f"{sys.executable} -m distributed.cli.dask_worker")
+    for role in ("scheduler", "worker"):
+        line = line.replace(f"/usr/local/bin/dask {role}", f"{sys.executable} -m distributed.cli.dask_{role}")
     return shlex.split(line)
 
 
