@@ -133,7 +133,7 @@ def test_values_are_physical(quick_root: Path) -> None:
         assert rows[0]["stage"] == "pilot" and rows[-1]["stage"] == "all runs"
         assert rows[-1]["duration"] == rows[-2]["duration"]
         durations = [r["duration"] for r in rows[:-1]]
-        assert durations == sorted(durations) and all(b == 2 * a for a, b in zip(durations, durations[1:], strict=False))
+        assert all(b == 2 * a for a, b in zip(durations, durations[1:], strict=False))
 
 
 @pytest.mark.parametrize("name", list(EXPECTED))
