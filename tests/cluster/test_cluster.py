@@ -9,6 +9,7 @@ errors. Timings are never asserted.
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 import threading
 import time
@@ -86,6 +87,22 @@ def test_the_comms_study_on_the_cluster_writes_the_local_table(cluster: Loopback
     assert here.returncode == 0 and there.returncode == 0, there.stderr
     for name in ("runs.csv", "grid.csv"):
         assert (tmp_path / "local" / name).read_bytes() == (tmp_path / "cluster" / name).read_bytes()
+
+
+def test_an_experiment_on_the_cluster_reduces_on_the_workers_and_matches_local(
+        cluster: LoopbackCluster, tmp_path: Path) -> None:
+    # finite-size reduces every run where it ran (positions to cluster counts): the workers run
+    # that code, and the tables are the local ones byte for byte.
+    args = ["experiment", "finite-size", "--quick", "--sizes", "10,20", "--boot", "50"]
+    here = cli([*args, "--out", str(tmp_path / "local")], tmp_path)
+    there = cli([*args, "--out", str(tmp_path / "cluster"), "--cluster", cluster.address], tmp_path)
+    assert here.returncode == 0 and there.returncode == 0, there.stderr
+    for name in ("finite_size_runs.csv", "finite_size_points.csv", "finite_size_scaling.csv",
+                 "finite_size_equilibration.csv"):
+        assert (tmp_path / "local" / "finite-size" / name).read_bytes() == \
+            (tmp_path / "cluster" / "finite-size" / name).read_bytes(), name
+    meta = json.loads((tmp_path / "cluster" / "finite-size" / "meta.json").read_text())
+    assert meta["ran_on"].startswith(f"Dask cluster at {cluster.address}: 2 workers")
 
 
 def test_a_worker_killed_mid_sweep_loses_and_doubles_nothing(tmp_path: Path) -> None:
