@@ -241,6 +241,19 @@ def crossing(g: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     return math.nan
 
 
+#: The swarm holds together when its largest cluster has at least this share of the agents.
+COHESIVE = 0.9
+
+
+def cohesion_point(g: np.ndarray, largest: np.ndarray, level: float = COHESIVE) -> float:
+    """The smallest g from which the mean largest-cluster share stays >= ``level`` (NaN if never)."""
+    ok = np.asarray(largest) >= level
+    for i in range(len(g)):
+        if ok[i:].all():
+            return float(g[i])
+    return math.nan
+
+
 def observables(size: Size, idx: np.ndarray | None = None) -> dict[str, float]:
     """Locators and heights of one N (on the seeds ``idx``, a bootstrap resample, or all)."""
     g = np.asarray(size.g)
@@ -252,6 +265,7 @@ def observables(size: Size, idx: np.ndarray | None = None) -> dict[str, float]:
             "chi_max": height,
             "halfway": analysis.transition_by_halfway(g, p, random_heading_polarization(size.n)),
             "saturation": analysis.saturation_point(g, p),
+            "cohesion": cohesion_point(g, np.nanmean(cols["largest"], axis=1)),
             "plateau_p": float(np.sort(p)[-3:].mean())}
 
 

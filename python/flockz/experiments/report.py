@@ -660,6 +660,7 @@ class Scaling:
     fits: dict[str, dict[str, Any]]
     shift: dict[str, Any] | None
     meta: dict[str, Any]
+    points: list[dict[str, Any]]
 
     @property
     def sizes(self) -> list[int]:
@@ -680,8 +681,24 @@ def scaling(data: Data) -> Scaling | None:
     meta = data.meta("finite-size")
     if not rows or not fits or not meta or len(rows) < 2:
         return None
+    points = data.csv("finite-size", "finite_size_points.csv") or []
     return Scaling(rows=rows, fits={str(r["observable"]): r for r in fits},
-                   shift=data.json("finite-size", "finite_size_shift_fit.json"), meta=meta)
+                   shift=data.json("finite-size", "finite_size_shift_fit.json"), meta=meta,
+                   points=points)
+
+
+def _cohesion_text(r: dict[str, Any]) -> str:
+    c = _num(r.get("cohesion"))
+    if c is None or not math.isfinite(c):
+        return "never on the transect"
+    return pm(c, r.get("cohesion_boot_std"))
+
+
+def _num(x: Any) -> float | None:
+    """A CSV cell as a float; None for an empty cell (a column the row does not have)."""
+    if x is None or x == "":
+        return None
+    return float(x)
 
 
 def _fit_text(sc: Scaling, key: str, label: str) -> str:
@@ -697,7 +714,7 @@ def _equilibration_text(sc: Scaling) -> str:
     eq = sc.meta.get("equilibrated", {})
     durations = sc.meta.get("durations", {})
     bad = [n for n, ok in eq.items() if not ok]
-    text = ("run lengths chosen by the equilibration rule (docs/model.md section 12): "
+    text = ("run lengths chosen by the equilibration rule (docs/model.md section 13): "
             + ", ".join(f"{float(durations[n]):g} s (N = {n})" for n in durations))
     if bad:
         text += (f"; the rule was **not met** at the longest length allowed for N = {', '.join(bad)}"
@@ -713,9 +730,9 @@ def finite_size_section(data: Data) -> tuple[str, list[str]]:
              "largest cluster at g_ali = 0 | Binder crossing with previous N |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in sc.rows:
-        cross = r.get("binder_cross_prev")
-        cross_text = pm(cross, r.get("binder_cross_prev_boot_std")) if cross is not None and \
-            math.isfinite(float(cross)) else ("none" if cross is not None else "")
+        cross = _num(r.get("binder_cross_prev"))
+        cross_text = "" if cross is None else pm(cross, r.get("binder_cross_prev_boot_std")) \
+            if math.isfinite(cross) else "none"
         lines.append(f"| {int(r['agents'])} | {float(r['duration']):g} | {int(r['runs_per_point'])} | "
                      f"{pm(r['chi_peak'], r['chi_peak_boot_std'])} | "
                      f"{pm(r['chi_max'], r['chi_max_boot_std'], 2)} | "
@@ -737,41 +754,82 @@ def finite_size_section(data: Data) -> tuple[str, list[str]]:
                  f"{pm(sh['y_inf'], sh['y_inf_std'])} and 1/nu = "
                  f"{pm(sh['inv_nu'], sh['inv_nu_std'], 2)} "
                  "(scipy curve_fit, weighted by the bootstrap spreads).\n")
-    low = [float(r["largest_at_low_g"]) for r in sc.rows]
     link = f(sc.meta.get("link_distance_m", 10), 0)
-    text += (f"- Fragmentation (clusters of agents closer than {link} m): "
-             f"in the swarming phase (g_ali = 0) the largest cluster holds {f(100 * low[0], 0)} % of "
-             f"the agents at N = {sc.sizes[0]} and {f(100 * low[-1], 0)} % at N = {sc.sizes[-1]}.\n")
+    text += (f"- Fragmentation (clusters of agents closer than {link} m): at g_ali = 0 the largest "
+             "cluster holds " + ", ".join(f"{f(100 * float(r['largest_at_low_g']), 0)} %"
+                                          for r in sc.rows)
+             + f" of the agents (N = {', '.join(map(str, sc.sizes))}); it holds at least 90 % "
+             "from g_ali = " + ", ".join(_cohesion_text(r) for r in sc.rows) + ".\n")
     text += f"- {finite_size_answer(sc)}\n"
     return text, ["finite-size/finite_size.png"]
 
 
+def _movement(sc: Scaling, key: str, label: str) -> str:
+    fit = sc.fits[key]
+    b, sb = float(fit["exponent"]), float(fit["exponent_std"])
+    r, _ = sc.per_doubling(key)
+    if not math.isfinite(b):
+        return f"the {label} cannot be fitted"
+    if not math.isfinite(sb) or abs(b) <= 2 * sb:
+        return f"the {label} does not move measurably (x{f(r, 2)} per doubling, N^{pm(b, sb, 2)})"
+    trend = "later" if b > 0 else "earlier"
+    law = "as a power law" if str(fit["supported"]) == "True" else \
+        f"but not as a single power law (reduced chi^2 {f(fit['chi2_red'], 1)})"
+    return f"the {label} moves {trend} with N, {law}: N^{pm(b, sb, 2)}, x{f(r, 2)} per doubling"
+
+
+def binder_verdict(sc: Scaling) -> str:
+    cross = [(int(r["agents"]), float(r["binder_cross_prev"]), float(r["binder_cross_prev_boot_std"]))
+             for r in sc.rows[1:] if _num(r.get("binder_cross_prev")) is not None]
+    found = [c for c in cross if math.isfinite(c[1])]
+    if not cross:
+        return ""
+    if len(found) < len(cross):
+        return (f"the Binder cumulants of successive sizes cross in {len(found)} of {len(cross)} "
+                "pairs only, so they locate no common critical point here")
+    xs = np.array([c[1] for c in found])
+    spread_g = float(xs.max() - xs.min())
+    if spread_g <= 2 * STEP:
+        return (f"the Binder cumulants of successive sizes cross at g_ali = {f(xs.min())}-{f(xs.max())}, "
+                "a common point: an informative estimate of the transition")
+    return (f"the Binder cumulant crossings of successive sizes drift from {f(xs[0])} to {f(xs[-1])}, "
+            "so they locate no common critical point")
+
+
 def finite_size_answer(sc: Scaling) -> str:
     """Does the critical point move with N, how fast, and why: one paragraph from the data."""
-    peak_r, peak_s = sc.per_doubling("chi_peak")
-    half_r, half_s = sc.per_doubling("halfway")
-    sat_r, sat_s = sc.per_doubling("saturation")
-    h_fit = sc.fits["chi_max"]
-    moves = [k for k in ("chi_peak", "halfway") if str(sc.fits[k]["supported"]) == "True"]
     first, last = sc.rows[0], sc.rows[-1]
-    parts = [f"From N = {sc.sizes[0]} to {sc.sizes[-1]} the chi_P peak goes from "
-             f"{f(first['chi_peak'])} to {f(last['chi_peak'])} (x{f(peak_r, 2)} ± {f(peak_s, 2)} "
-             f"per doubling), the halfway point from {f(first['halfway'])} to {f(last['halfway'])} "
-             f"(x{f(half_r, 2)} ± {f(half_s, 2)}) and the saturation from {f(first['saturation'])} to "
-             f"{f(last['saturation'])} (x{f(sat_r, 2)} ± {f(sat_s, 2)})"]
-    if moves:
-        parts.append("the critical point does move with N, as a power law in N for the "
-                     + " and ".join(k.replace("_", " ") for k in moves))
+    parts = [f"From N = {sc.sizes[0]} to {sc.sizes[-1]}: " + "; ".join(
+        _movement(sc, k, lbl) for k, lbl in (("chi_peak", "chi_P peak"), ("halfway", "halfway point"),
+                                              ("saturation", "saturation point")))]
+    h = sc.fits["chi_max"]
+    parts.append(f"the peak height grows as N^{pm(h['exponent'], h['exponent_std'], 2)}"
+                 + ("" if str(h["supported"]) == "True" else f" (no clean power law: {h['why']})"))
+    bv = binder_verdict(sc)
+    if bv:
+        parts.append(bv)
+    c_first, c_last = _num(first.get("cohesion")), _num(last.get("cohesion"))
+    c_first = math.nan if c_first is None else c_first
+    c_last = math.nan if c_last is None else c_last
+    sat_first, sat_last = float(first["saturation"]), float(last["saturation"])
+    if not math.isfinite(c_last) or (math.isfinite(c_first) and c_last - c_first > 2 * STEP):
+        where = "never holds together on the transect" if not math.isfinite(c_last) else \
+            f"holds together (largest cluster >= 90 %) only from g_ali = {f(c_last)}"
+        big = [p for p in sc.points if int(p["agents"]) == sc.sizes[-1]]
+        gap = max(big, key=lambda p: float(p["p_largest"]) - float(p["mean_p"])) if big else None
+        ordered = (f"; at g_ali = {f(gap['g_ali'])} the largest cluster alone has P = "
+                   f"{f(gap['p_largest'], 2)} where the whole swarm has {f(gap['mean_p'], 2)}: "
+                   "its fragments order, each its own way"
+                   if gap and float(gap["p_largest"]) - float(gap["mean_p"]) > 0.1 else "")
+        parts.append(f"why: a larger swarm breaks apart more: at N = {sc.sizes[-1]} it {where}, "
+                     f"against {f(c_first)} at N = {sc.sizes[0]}; each drone follows only its k = 2 "
+                     "most influential neighbours whatever N, so nothing ties distant parts of a "
+                     "large unbounded swarm together until the alignment is strong enough for its "
+                     "fragments to move as one, and the polarization of the whole swarm saturates "
+                     f"late (here {f(sat_first)} -> {f(sat_last)}){ordered}")
     else:
-        parts.append("no locator of the critical point follows a power law in N")
-    parts.append(f"the peak height grows as N^{f(h_fit['exponent'], 2)}")
-    frag = float(first["largest_at_low_g"]) - float(last["largest_at_low_g"])
-    if frag > 0.1:
-        parts.append("the larger swarms break apart in the swarming phase (the largest cluster's "
-                     f"share falls from {f(100 * float(first['largest_at_low_g']), 0)} % to "
-                     f"{f(100 * float(last['largest_at_low_g']), 0)} %), so part of what looks like "
-                     "a later ordering at large N is fragmentation: each drone follows only k = 2 "
-                     "neighbours whatever N, so nothing holds a large unbounded swarm together")
+        parts.append("the swarms hold together from about the same g_ali at every N "
+                     f"({f(c_first)} -> {f(c_last)}), so fragmentation does not explain a shift")
     return "; ".join(parts) + "."
 
 
