@@ -1,6 +1,6 @@
 """The unit of work on a cluster: a chunk of runs, planned by estimated cost, run by one task.
 
-:func:`plan` cuts a job list into contiguous chunks of about equal estimated engine time;
+:func:`plan` deals a job list into chunks of about equal estimated engine time;
 :func:`run_chunk` is the task a worker executes: the engine on the chunk, each run reduced there,
 only summaries and kept series sent back, stamped with the worker's identity. It is pure (same
 input, same bits), so a chunk Dask reruns after a worker died replaces nothing and adds nothing.
@@ -8,6 +8,7 @@ input, same bits), so a chunk Dask reruns after a worker died replaces nothing a
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -38,22 +39,26 @@ def run_cost(job: Job) -> float:
 
 @dataclass(frozen=True)
 class Chunk:
-    """Jobs ``start .. stop - 1`` of the job list."""
+    """The jobs at ``indices`` of the job list, and their estimated one-thread engine seconds."""
 
     index: int
-    start: int
-    stop: int
+    indices: tuple[int, ...]
     cost: float
 
     @property
     def runs(self) -> int:
-        return self.stop - self.start
+        return len(self.indices)
 
 
 def plan(jobs: Sequence[Job], slots: int, *, target_s: float = TARGET_CHUNK_S,
          min_per_slot: int = MIN_CHUNKS_PER_SLOT) -> list[Chunk]:
-    """Contiguous chunks of about equal estimated cost: a multiple of ``slots`` (at least
-    ``min_per_slot`` each), each at most about ``target_s`` of engine time, never more than jobs."""
+    """Chunks of about equal estimated cost: a multiple of ``slots`` (at least ``min_per_slot``
+    each), each at most about ``target_s`` of engine time, never more than jobs.
+
+    Jobs are dealt to the chunks in turn, the costliest first, each to the chunk with the least
+    cost so far (longest processing time first): every chunk gets the same mix of grid points, so
+    chunks whose runs differ in cost along the grid still finish together.
+    """
     if not jobs:
         return []
     costs = [run_cost(j) for j in jobs]
@@ -62,20 +67,17 @@ def plan(jobs: Sequence[Job], slots: int, *, target_s: float = TARGET_CHUNK_S,
     n = max(math.ceil(total / target_s), min_per_slot * slots)
     n = slots * math.ceil(n / slots)  # every slot gets as many chunks: no lone chunk at the end
     n = max(1, min(n, len(jobs)))
-    share = total / n
-    chunks: list[Chunk] = []
-    start, acc = 0, 0.0
-    for i, c in enumerate(costs):
-        acc += c
-        left_jobs = len(jobs) - (i + 1)
-        left_chunks = n - len(chunks) - 1
-        # Cut when this chunk holds its share, or when every remaining chunk needs one job.
-        if (acc >= share and left_chunks > 0) or (left_jobs == left_chunks and left_chunks > 0):
-            chunks.append(Chunk(len(chunks), start, i + 1, acc))
-            start, acc = i + 1, 0.0
-    if start < len(jobs):
-        chunks.append(Chunk(len(chunks), start, len(jobs), acc))
-    return chunks
+    members: list[list[int]] = [[] for _ in range(n)]
+    load = [0.0] * n
+    heap = [(0.0, k) for k in range(n)]
+    heapq.heapify(heap)
+    # Stable: equal costs are dealt in job order, round robin over the chunks.
+    for i in sorted(range(len(jobs)), key=lambda i: -costs[i]):
+        _, k = heapq.heappop(heap)
+        members[k].append(i)
+        load[k] += costs[i]
+        heapq.heappush(heap, (load[k], k))
+    return [Chunk(k, tuple(sorted(m)), load[k]) for k, m in enumerate(members) if m]
 
 
 def engine_threads(requested: int | None) -> int:

@@ -96,7 +96,7 @@ class ClusterRunner:
         futures = []
         by_key: dict[str, Chunk] = {}
         for c in chunks:
-            part = list(jobs[c.start:c.stop])
+            part = [jobs[i] for i in c.indices]
             key = _task_key(part, series, reduce, threads)
             by_key[key] = c
             # Larger chunks first, so that the last ones to finish are the short ones.
@@ -132,10 +132,10 @@ class ClusterRunner:
                 if bad:
                     raise ClusterError("a worker that joined after the check runs another build: "
                                        + "; ".join(bad))
-                for offset, (summary, series) in enumerate(payload["runs"]):
-                    sc, seed = jobs[chunk.start + offset]
-                    results[chunk.start + offset] = RunResult(scenario=sc, seed=int(seed),
-                                                              summary=dict(summary), series=series)
+                for i, (summary, series) in zip(chunk.indices, payload["runs"], strict=True):
+                    sc, seed = jobs[i]
+                    results[i] = RunResult(scenario=sc, seed=int(seed), summary=dict(summary),
+                                           series=series)
                 seen.add(chunk.index)
                 done += chunk.runs
                 if progress is not None:
@@ -156,7 +156,7 @@ class ClusterRunner:
         try:
             payload = fut.result()
         except KilledWorker as e:
-            raise ClusterError(f"chunk {chunk.index} (runs {chunk.start}..{chunk.stop - 1}) was on "
+            raise ClusterError(f"chunk {chunk.index} ({chunk.runs} runs) was on "
                                f"several workers that all died ({e}); the runs may exhaust the "
                                "workers' memory, or the workers are being killed") from None
         return dict(payload)
