@@ -102,3 +102,42 @@ def test_array_metrics_match_the_engine() -> None:
         assert s[key] == pytest.approx(r.summary[key], abs=1e-12), key
     assert s["collisions"] == r.summary["collisions"] and s["samples"] == r.summary["samples"]
     assert metrics.random_heading_polarization(10) == pytest.approx(0.2802, abs=1e-4)
+
+
+def test_a_runner_set_with_use_runner_runs_every_sweep_in_the_block() -> None:
+    from flockz.model import batch
+
+    seen: list[int] = []
+
+    class Recorder:
+        def run(self, jobs, *, series=False, reduce=None, progress=None):  # noqa: ANN001, ANN202
+            seen.append(len(jobs))
+            return batch.LocalRunner(1).run(jobs, series=series, reduce=reduce, progress=progress)
+
+    sc = flockz.Scenario.preset("paper-sim", duration=60.0)
+    assert isinstance(Recorder(), batch.Runner)
+    with batch.use_runner(Recorder()):
+        inside = batch.sweep(sc, {"g_ali": [0.1, 0.3]}, range(3), progress=False)
+    outside = batch.sweep(sc, {"g_ali": [0.1, 0.3]}, range(3), progress=False)
+    assert seen == [6] and batch.current_runner() is None
+    assert [r.summary for r in inside] == [r.summary for r in outside]
+
+
+def keep_p_mean(r):  # noqa: ANN001, ANN201 - a reduce: module level, as workers need it
+    from flockz.model.batch import RunResult
+
+    return RunResult(r.scenario, r.seed, {"p": float(r.series["P"].mean())}, {})
+
+
+def test_a_reduced_sweep_in_chunks_equals_reducing_the_whole_sweep(monkeypatch: pytest.MonkeyPatch) -> None:
+    from flockz.model import batch
+
+    sc = flockz.Scenario.preset("paper-sim", duration=60.0)
+    whole = batch.sweep(sc, {"g_ali": [0.0, 0.1, 0.3]}, range(4), series=True, progress=False)
+    # Chunks of 2 runs: the engine runs chunk k + 1 while chunk k is reduced.
+    monkeypatch.setattr(batch, "LOCAL_CHUNK_BYTES", 2 * batch.series_bytes(sc))
+    done: list[int] = []
+    reduced = batch.sweep(sc, {"g_ali": [0.0, 0.1, 0.3]}, range(4), series=True, reduce=keep_p_mean,
+                          progress=lambda d, t: done.append(d))
+    assert [r.summary for r in reduced] == [keep_p_mean(r).summary for r in whole]
+    assert all(r.series == {} for r in reduced) and done[-1] == 12 and done == sorted(done)
