@@ -77,13 +77,13 @@ class Context:
         return p
 
     def meta(self, *, seeds: Sequence[int], runs: int, agents: int | Sequence[int], preset: str,
-             arena: bool | str, **extra: Any) -> Path:
+             arena: bool | str, seeds_text: str | None = None, **extra: Any) -> Path:
         """Write ``meta.json``; call last, so that the wall time covers the whole experiment."""
         wall = time.perf_counter() - self.started
         data = {
             "experiment": self.name,
             "quick": self.quick,
-            "seeds": seed_text(seeds),
+            "seeds": seeds_text or seed_text(seeds),
             "seed_list": list(seeds),
             "runs": runs,
             "agents": agents,

@@ -28,7 +28,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from flockz import Scenario
-from flockz.experiments._common import PHASE_G_ALI, Context, fig_caption
+from flockz.experiments._common import PHASE_G_ALI, Context, fig_caption, seed_text
 from flockz.model import analysis
 from flockz.model.batch import RunResult, current_runner, simulate, sweep
 from flockz.model.metrics import polarization, random_heading_polarization
@@ -501,6 +501,7 @@ def _write(ctx: Context, sizes: list[Size], n_boot: int, costs: list[dict[str, A
         sum(min(len(s.seeds), PILOT_SEEDS if not ctx.quick else QUICK_PILOT_SEEDS) * len(g) for s in sizes)
     plot(ctx, sizes, point, reps, fits, runs)
     ctx.meta(seeds=list(range(max(len(s.seeds) for s in sizes))), runs=runs + extra_runs, agents=ns,
+             seeds_text=", ".join(f"{seed_text(s.seeds)} (N = {s.n})" for s in sizes),
              preset="paper-sim", arena=False, g_att=G_ATT, g_ali=list(g),
              durations={str(s.n): s.duration for s in sizes},
              seeds_per_size={str(s.n): len(s.seeds) for s in sizes},
