@@ -749,7 +749,12 @@ def finite_size_section(data: Data) -> tuple[str, list[str]]:
         ("chi_max", "peak height"), ("chi_peak", "peak position"), ("halfway", "halfway point"),
         ("saturation", "saturation point"))) + ".\n")
     sh = sc.shift
-    if sh and str(sh.get("converged")) in ("True", "true") and math.isfinite(float(sh["y_inf"])):
+    ok_shift = sh and str(sh.get("converged")) in ("True", "true") and math.isfinite(float(sh["y_inf"])) \
+        and float(sh["y_inf_std"]) < 0.1 and float(sh["inv_nu_std"]) < abs(float(sh["inv_nu"]))
+    if sh and not ok_shift:
+        text += ("- A shifted form halfway(N) = g_inf + c N^(-1/nu) is not constrained by these "
+                 "sizes (its parameters run to their bounds or have errors larger than themselves).\n")
+    if ok_shift and sh:
         text += (f"- A shifted form halfway(N) = g_inf + c N^(-1/nu) gives g_inf = "
                  f"{pm(sh['y_inf'], sh['y_inf_std'])} and 1/nu = "
                  f"{pm(sh['inv_nu'], sh['inv_nu_std'], 2)} "
@@ -789,6 +794,10 @@ def binder_verdict(sc: Scaling) -> str:
                 "pairs only, so they locate no common critical point here")
     xs = np.array([c[1] for c in found])
     spread_g = float(xs.max() - xs.min())
+    if xs.min() <= 2 * STEP:
+        return (f"the Binder cumulants of successive sizes cross only at g_ali = {f(xs.min())}-"
+                f"{f(xs.max())}, the start of the transect where every size is disordered, so "
+                "they do not locate the transition")
     if spread_g <= 2 * STEP:
         return (f"the Binder cumulants of successive sizes cross at g_ali = {f(xs.min())}-{f(xs.max())}, "
                 "a common point: an informative estimate of the transition")
@@ -802,6 +811,19 @@ def finite_size_answer(sc: Scaling) -> str:
     parts = [f"From N = {sc.sizes[0]} to {sc.sizes[-1]}: " + "; ".join(
         _movement(sc, k, lbl) for k, lbl in (("chi_peak", "chi_P peak"), ("halfway", "halfway point"),
                                               ("saturation", "saturation point")))]
+    cohesive = [r for r in sc.rows if _num(r.get("cohesion")) is not None
+                and math.isfinite(float(r["cohesion"]))]
+    if 2 <= len(cohesive) < len(sc.rows):
+        a, b = cohesive[0], cohesive[-1]
+        k = math.log2(float(b["agents"]) / float(a["agents"]))
+        ratios = {key: (float(b[key]) / float(a[key])) ** (1 / k)
+                  for key in ("chi_peak", "halfway", "saturation")}
+        parts.append(f"only N = {', '.join(str(int(r['agents'])) for r in cohesive)} hold together "
+                     "(largest cluster >= 90 %) somewhere on the transect; between them, per doubling, "
+                     f"the chi_P peak moves x{f(ratios['chi_peak'], 2)}, the halfway point "
+                     f"x{f(ratios['halfway'], 2)}, the saturation x{f(ratios['saturation'], 2)}; beyond, "
+                     "the whole-swarm P never reaches a plateau and its halfway and saturation points "
+                     "describe the fragments, not a transition")
     h = sc.fits["chi_max"]
     parts.append(f"the peak height grows as N^{pm(h['exponent'], h['exponent_std'], 2)}"
                  + ("" if str(h["supported"]) == "True" else f" (no clean power law: {h['why']})"))
