@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from flockz.exitcodes import EXIT_OK, EXIT_USAGE
+from flockz.exitcodes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
+    from flockz.cluster import ClusterError
     from flockz.experiments import run_experiment
 
     options = {k: v for k, v in vars(args).items()
@@ -20,6 +21,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     except ValueError as exc:  # a bad option value (ScenarioError is one): named, no traceback
         print(f"flockz experiment {args.experiment}: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except ClusterError as e:
+        print(f"flockz experiment {args.experiment}: {e}", file=sys.stderr)
+        return EXIT_FAILED
     for f in files:
         print(f)
     return EXIT_OK
@@ -37,11 +41,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("experiment", help="reproduce one of the paper's campaigns",
                        description="Run one of the paper's simulation campaigns, writing its data "
                        "(CSV), figures (PNG) and meta.json under OUT/<name>/; `report` writes "
-                       "REPRODUCTION.md from what the others wrote; `all` runs everything.")
+                       "REPRODUCTION.md from what the others wrote; `all` runs every campaign but the two long "
+                       "ones (sensitivity, finite-size), then the report.")
     exp = p.add_subparsers(dest="experiment", metavar="NAME", required=True,
                            help="the experiment: " + ", ".join(names()))
     for name in names():
-        doc = getattr(EXPERIMENTS.get(name), "DESCRIPTION", "every campaign, then the report")
+        doc = getattr(EXPERIMENTS.get(name), "DESCRIPTION",
+                      "every campaign but sensitivity and finite-size (long: run them on their own), "
+                      "then the report")
         q = exp.add_parser(name, help=doc, description=doc)
         add_common_arguments(q)
         add_arguments(name, q)

@@ -6,8 +6,9 @@
 ``phase-diagram`` (figure 2, supplementary figure 1), ``transect`` (figure 3 B/D/F), ``tau``
 (how far the calibrated vehicle moves the transition), ``ramp`` (figure 4), ``switching``
 (figure 5), ``intruder`` (figures 6-8), ``sim-to-real`` (figure 3 A/C/E against B/D/F),
-``sensitivity`` (which parameters decide the claims; long, so ``all`` leaves it out),
-``report`` (REPRODUCTION.md) and ``all``.
+``sensitivity`` (which parameters decide the claims), ``finite-size`` (the transition
+against N, 10 ... 320), ``report`` (REPRODUCTION.md) and ``all`` (every campaign but the
+two long ones, sensitivity and finite-size, then the report).
 """
 
 from __future__ import annotations
@@ -19,8 +20,10 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from flockz.exitcodes import EXIT_OK
+from flockz.cluster import ClusterError, add_cluster_arguments, on_cluster
+from flockz.exitcodes import EXIT_FAILED, EXIT_OK
 from flockz.experiments import (
+    finite_size,
     intruder,
     phase_diagram,
     ramp,
@@ -45,11 +48,12 @@ EXPERIMENTS: dict[str, ModuleType] = {
     "intruder": intruder,
     "sim-to-real": sim_to_real,
     "sensitivity": sensitivity,
+    "finite-size": finite_size,
     "report": report,
 }
-#: Experiments ``all`` does not run: the sensitivity analysis takes about half an hour (run it
-#: on its own, then ``report``).
-NOT_IN_ALL: frozenset[str] = frozenset({"sensitivity"})
+#: Experiments ``all`` does not run: the sensitivity analysis takes about half an hour and the
+#: finite-size campaign about an hour on a 2-core machine (run each on its own, then ``report``).
+NOT_IN_ALL: frozenset[str] = frozenset({"sensitivity", "finite-size"})
 
 __all__ = ["DEFAULT_ROOT", "EXPERIMENTS", "add_arguments", "main", "names", "run_experiment"]
 
@@ -82,7 +86,7 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--quick``, ``--out``, ``--agents``, ``--seeds``, ``--arena/--no-arena``."""
+    """``--quick``, ``--out``, ``--agents``, ``--seeds``, ``--arena/--no-arena``, ``--cluster``."""
     parser.add_argument("--quick", action="store_true",
                         help="fewer runs, shorter: a smoke test (what the test suite runs)")
     parser.add_argument("--out", type=Path, default=DEFAULT_ROOT,
@@ -97,6 +101,7 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arena", action=argparse.BooleanOptionalAction, default=None,
                         help="fly inside the 50-m arena (default: as the paper did for this "
                              "experiment)")
+    add_cluster_arguments(parser)
 
 
 def _module(name: str) -> ModuleType:
@@ -109,29 +114,39 @@ def _module(name: str) -> ModuleType:
 def run_experiment(name: str, out_dir: str | Path = DEFAULT_ROOT, quick: bool = False, *,
                    agents: int | None = None, seeds: int | None = None,
                    arena: bool | None = None, progress: bool = True, preset: str | None = None,
-                   argv: Sequence[str] | None = None, **options: Any) -> list[Path]:
+                   argv: Sequence[str] | None = None, cluster: str | None = None,
+                   cluster_timeout: float = 10.0, **options: Any) -> list[Path]:
     """Run experiment ``name`` into ``<out_dir>/<name>/`` and return the files it wrote.
 
     ``agents``, ``seeds`` (a count: seeds 0..S-1) and ``arena`` override the experiment's
     defaults (None: as the paper did); ``options`` are the experiment's own (see
     :func:`add_arguments`; dashes in option names become underscores). ``argv`` is the command
     line recorded in meta.json (default ``sys.argv``). ``preset`` is the parameter preset the
-    campaigns run (default paper-sim). ``all`` runs every experiment in order and then the report
-    (not for another preset: the report is paper-sim's, with the other preset beside it),
-    forwarding to each only the options it accepts.
+    campaigns run (default paper-sim). ``cluster`` (a Dask scheduler address) runs every sweep
+    there (``flockz.cluster``; the same bits). ``all`` runs every experiment in order but those
+    of :data:`NOT_IN_ALL`, then the report (not for another preset: the report is paper-sim's,
+    with the other preset beside it), forwarding to each only the options it accepts.
     """
+    if cluster is not None:
+        with on_cluster(cluster, timeout=cluster_timeout, announce=progress) as runner:
+            assert runner is not None
+            return run_experiment(name, out_dir, quick, agents=agents, seeds=seeds, arena=arena,
+                                  progress=progress, preset=preset, argv=argv, where=runner.describe(),
+                                  **options)
     root = Path(out_dir)
+    where = str(options.pop("where", "this process"))
     if name == "all":
         files: list[Path] = []
         skip = NOT_IN_ALL | ({"report"} if preset not in (None, "paper-sim") else set())
         for sub in (n for n in EXPERIMENTS if n not in skip):
             files += run_experiment(sub, root, quick, agents=agents, seeds=seeds, arena=arena,
-                                    progress=progress, argv=argv, preset=preset,
+                                    progress=progress, argv=argv, preset=preset, where=where,
                                     **_accepted(sub, options))
         return files
     mod = _module(name)
     ctx = Context(name=name, out=root / name, quick=quick, progress=progress,
-                  argv=list(sys.argv if argv is None else argv), preset=preset or "paper-sim")
+                  argv=list(sys.argv if argv is None else argv), preset=preset or "paper-sim",
+                  where=where)
     mod.run(ctx, agents=agents, seeds=seeds, arena=arena, **options)
     return ctx.files
 
@@ -159,9 +174,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     name = args.pop("name")
     out = args.pop("out")
     quick = args.pop("quick")
-    files = run_experiment(name, out, quick, argv=["flockz", "experiment", *args_list],
-                           **{k: v for k, v in args.items() if v is not None or k in
-                              ("agents", "seeds", "arena")})
+    try:
+        files = run_experiment(name, out, quick, argv=["flockz", "experiment", *args_list],
+                               **{k: v for k, v in args.items() if v is not None or k in
+                                  ("agents", "seeds", "arena")})
+    except ClusterError as e:
+        print(f"flockz experiment {name}: {e}", file=sys.stderr)
+        return EXIT_FAILED
     for f in files:
         print(f)
     return EXIT_OK

@@ -49,6 +49,8 @@ class Context:
     #: The parameter preset the campaign runs (``--preset``; the paper's is paper-sim).
     preset: str = "paper-sim"
     argv: Sequence[str] = field(default_factory=lambda: list(sys.argv))
+    #: Where the sweeps ran: "this process", or the cluster's description.
+    where: str = "this process"
     started: float = field(default_factory=time.perf_counter)
     files: list[Path] = field(default_factory=list)
     software: dict[str, str] = field(default_factory=dict, init=False)
@@ -77,13 +79,13 @@ class Context:
         return p
 
     def meta(self, *, seeds: Sequence[int], runs: int, agents: int | Sequence[int], preset: str,
-             arena: bool | str, **extra: Any) -> Path:
+             arena: bool | str, seeds_text: str | None = None, **extra: Any) -> Path:
         """Write ``meta.json``; call last, so that the wall time covers the whole experiment."""
         wall = time.perf_counter() - self.started
         data = {
             "experiment": self.name,
             "quick": self.quick,
-            "seeds": seed_text(seeds),
+            "seeds": seeds_text or seed_text(seeds),
             "seed_list": list(seeds),
             "runs": runs,
             "agents": agents,
@@ -93,6 +95,7 @@ class Context:
             "python": platform.python_version(),
             "machine": f"{platform.machine()} {platform.system()}",
             "wall_time_s": round(wall, 2),
+            "ran_on": self.where,
             "command": command_line(self.argv),
             "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
             **extra,
@@ -105,17 +108,11 @@ def software() -> dict[str, str]:
     """What ran the campaign: flockz version, git commit of the work tree (with "+dirty" when it
     had uncommitted changes) and a hash of the compiled engine, which identifies the Rust code
     even when the work tree is not a git checkout."""
-    import hashlib
     import subprocess
 
-    from flockz import _core
+    from flockz.model.identity import identity
 
-    out = {"flockz_version": flockz.__version__}
-    try:
-        engine = Path(_core.__file__).read_bytes()
-        out["engine_sha256"] = hashlib.sha256(engine).hexdigest()[:16]
-    except (OSError, AttributeError, TypeError):
-        out["engine_sha256"] = "unknown"
+    out = dict(identity())
     try:
         here = Path(flockz.__file__).resolve().parent
         commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=here,

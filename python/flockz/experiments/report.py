@@ -45,6 +45,7 @@ SOURCES: dict[str, str] = {
     "intruder": "figures 6, 7, 8",
     "sim-to-real": "figure 3 A, C, E vs B, D, F",
     "sensitivity": "all claims (parameter sensitivity)",
+    "finite-size": "figure 2D, supplementary figure 1D, N = 10 and up",
 }
 #: The calibrated preset whose campaigns, run with ``--preset paper-fit --out <root>/paper-fit``,
 #: give the report's second column of verdicts.
@@ -329,6 +330,19 @@ def claim_slope(data: Data) -> Claim:
                 f"{f(b['mean_d_low'], 1)} m vs {f(a['mean_d_low'], 1)} m for N = 10)"
                 if b.get("mean_d_low", 0) > a.get("mean_d_low", 0) else "")
         c.why = f"The slope ratio is {f(r, 2)}, not 2{frag}."
+    sc = scaling(data)
+    if sc is not None and math.isfinite(float(a.get("halfway_slope", math.nan))):
+        # A line that doubles its slope with each doubling of N moves its point at g_att = 0.5
+        # two-fold too (the measured lines pass near the origin): test that on the N series.
+        hr, hs = sc.per_doubling("halfway")
+        c.measured += (f". Finite-size scaling at g_att = 0.5, N = {', '.join(map(str, sc.sizes))}: "
+                       f"the halfway point moves x{pm(hr, hs, 2)} per doubling of N")
+        c.runs += f"; finite-size: {_runs_text(data, 'finite-size')}"
+        c.figures = [*c.figures, "finite-size/finite_size.png"]
+        if not 1.5 <= hr <= 2.67:
+            c.verdict = DISAGREE if hr < 1.15 else PARTLY
+            c.why += (f" Over N = {sc.sizes[0]}-{sc.sizes[-1]} the boundary at g_att = 0.5 moves "
+                      f"x{f(hr, 2)} per doubling, where a doubled slope would move it about x2.")
     return c
 
 
@@ -362,6 +376,20 @@ def claim_shift(data: Data) -> Claim:
     c.verdict = AGREE if all(ok) else PARTLY if any(ok) or all(up) else DISAGREE
     c.why = (f"The fluctuation peak moves by x{f(rp, 2)} and the saturation by x{f(rs, 2)}, while "
              f"the halfway crossing barely moves (x{f(rh, 2)}).")
+    sc = scaling(data)
+    if sc is not None:
+        # The finite-size campaign settles it: many sizes, equilibrated runs, many seeds.
+        (pr, ps), (sr, ss2), (hr, hs) = (sc.per_doubling(k) for k in ("chi_peak", "saturation", "halfway"))
+        saturation = (f"the saturation x{pm(sr, ss2, 2)}" if math.isfinite(sr)
+                      else "the saturation point has no fit")
+        c.measured += (f". Finite-size scaling, N = {', '.join(map(str, sc.sizes))}: per doubling of "
+                       f"N the chi_P peak moves x{pm(pr, ps, 2)}, {saturation}, "
+                       f"the halfway point x{pm(hr, hs, 2)} (power-law fits, bootstrap std)")
+        c.runs += f"; finite-size: {_runs_text(data, 'finite-size')}"
+        c.figures = [*c.figures, "finite-size/finite_size.png"]
+        two = [1.5 <= x <= 2.67 for x in (pr, sr)]
+        c.verdict = AGREE if all(two) else PARTLY if any(two) else DISAGREE
+        c.why = ("Over the whole range of N: " + finite_size_answer(sc))
     return c
 
 
@@ -617,6 +645,215 @@ CLAIMS: tuple[Callable[[Data], Claim], ...] = (
 
 
 # --------------------------------------------------------------------------------------------------
+# Finite-size scaling (claims 3 and 4 and their own section)
+
+
+@dataclass
+class Scaling:
+    """What ``finite-size`` measured: one row per N, the fits, the run lengths and verdicts."""
+
+    rows: list[dict[str, Any]]
+    fits: dict[str, dict[str, Any]]
+    shift: dict[str, Any] | None
+    meta: dict[str, Any]
+    points: list[dict[str, Any]]
+
+    @property
+    def sizes(self) -> list[int]:
+        return [int(r["agents"]) for r in self.rows]
+
+    def per_doubling(self, key: str) -> tuple[float, float]:
+        """The factor by which ``key`` grows when N doubles, 2^b, from the power-law fit."""
+        fit = self.fits.get(key)
+        if not fit or not math.isfinite(float(fit["exponent"])):
+            return math.nan, math.nan
+        b, sb = float(fit["exponent"]), float(fit["exponent_std"])
+        return 2.0 ** b, 2.0 ** b * math.log(2) * sb
+
+
+def scaling(data: Data) -> Scaling | None:
+    rows = data.csv("finite-size", "finite_size_scaling.csv")
+    fits = data.csv("finite-size", "finite_size_fits.csv")
+    meta = data.meta("finite-size")
+    if not rows or not fits or not meta or len(rows) < 2:
+        return None
+    points = data.csv("finite-size", "finite_size_points.csv") or []
+    return Scaling(rows=rows, fits={str(r["observable"]): r for r in fits},
+                   shift=data.json("finite-size", "finite_size_shift_fit.json"), meta=meta,
+                   points=points)
+
+
+def _cohesion_text(r: dict[str, Any]) -> str:
+    c = _num(r.get("cohesion"))
+    if c is None or not math.isfinite(c):
+        return "never on the transect"
+    return pm(c, r.get("cohesion_boot_std"))
+
+
+def _num(x: Any) -> float | None:
+    """A CSV cell as a float; None for an empty cell (a column the row does not have)."""
+    if x is None or x == "":
+        return None
+    return float(x)
+
+
+def _fit_text(sc: Scaling, key: str, label: str) -> str:
+    fit = sc.fits[key]
+    r, s = sc.per_doubling(key)
+    ok = str(fit["supported"]) == "True"
+    if not math.isfinite(float(fit["exponent"])):
+        return f"{label}: no fit ({fit['why']})"
+    return (f"{label} ~ N^{pm(fit['exponent'], fit['exponent_std'], 2)} (x{pm(r, s, 2)} per "
+            f"doubling; " + (f"a power law fits, reduced chi^2 {f(fit['chi2_red'], 1)}" if ok
+                             else f"no power law: {fit['why']}") + ")")
+
+
+def _equilibration_text(sc: Scaling) -> str:
+    eq = sc.meta.get("equilibrated", {})
+    durations = sc.meta.get("durations", {})
+    bad = [n for n, ok in eq.items() if not ok]
+    text = ("run lengths chosen by the equilibration rule (docs/model.md section 13): "
+            + ", ".join(f"{float(durations[n]):g} s (N = {n})" for n in durations))
+    if bad:
+        text += (f"; the rule was **not met** at the longest length allowed for N = {', '.join(bad)}"
+                 " (their numbers carry that caveat)")
+    return text
+
+
+def finite_size_section(data: Data) -> tuple[str, list[str]]:
+    sc = scaling(data)
+    if sc is None:
+        return "*Not measured: run `flockz experiment finite-size`.*\n", []
+    lines = ["| N | run (s) | runs/point | chi_P peak | peak height | P halfway | saturation | "
+             "largest cluster at g_ali = 0 | Binder crossing with previous N |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in sc.rows:
+        cross = _num(r.get("binder_cross_prev"))
+        cross_text = "" if cross is None else pm(cross, r.get("binder_cross_prev_boot_std")) \
+            if math.isfinite(cross) else "none"
+        lines.append(f"| {int(r['agents'])} | {float(r['duration']):g} | {int(r['runs_per_point'])} | "
+                     f"{pm(r['chi_peak'], r['chi_peak_boot_std'])} | "
+                     f"{pm(r['chi_max'], r['chi_max_boot_std'], 2)} | "
+                     f"{pm(r['halfway'], r['halfway_boot_std'])} | "
+                     f"{pm(r['saturation'], r['saturation_boot_std'])} | "
+                     f"{f(100 * float(r['largest_at_low_g']), 0)} % "
+                     f"({f(r['clusters_at_low_g'], 1)} clusters) | "
+                     f"{cross_text} |")
+    text = "\n".join(lines) + "\n\n"
+    text += ("- The g_att = 0.5 transect in unbounded space, initial disc scaled to the density of "
+             f"N = 10; {_equilibration_text(sc)}. chi_P peak: vertex of the parabola through the "
+             "largest mean chi_P and its neighbours; ± = bootstrap std over seeds.\n")
+    text += ("- Fits: " + "; ".join(_fit_text(sc, k, lbl) for k, lbl in (
+        ("chi_max", "peak height"), ("chi_peak", "peak position"), ("halfway", "halfway point"),
+        ("saturation", "saturation point"))) + ".\n")
+    sh = sc.shift
+    ok_shift = sh and str(sh.get("converged")) in ("True", "true") and math.isfinite(float(sh["y_inf"])) \
+        and float(sh["y_inf_std"]) < 0.1 and float(sh["inv_nu_std"]) < abs(float(sh["inv_nu"]))
+    if sh and not ok_shift:
+        text += ("- A shifted form halfway(N) = g_inf + c N^(-1/nu) is not constrained by these "
+                 "sizes (its parameters run to their bounds or have errors larger than themselves).\n")
+    if ok_shift and sh:
+        text += (f"- A shifted form halfway(N) = g_inf + c N^(-1/nu) gives g_inf = "
+                 f"{pm(sh['y_inf'], sh['y_inf_std'])} and 1/nu = "
+                 f"{pm(sh['inv_nu'], sh['inv_nu_std'], 2)} "
+                 "(scipy curve_fit, weighted by the bootstrap spreads).\n")
+    link = f(sc.meta.get("link_distance_m", 10), 0)
+    text += (f"- Fragmentation (clusters of agents closer than {link} m): at g_ali = 0 the largest "
+             "cluster holds " + ", ".join(f"{f(100 * float(r['largest_at_low_g']), 0)} %"
+                                          for r in sc.rows)
+             + f" of the agents (N = {', '.join(map(str, sc.sizes))}); it holds at least 90 % "
+             "from g_ali = " + ", ".join(_cohesion_text(r) for r in sc.rows) + ".\n")
+    text += f"- {finite_size_answer(sc)}\n"
+    return text, ["finite-size/finite_size.png"]
+
+
+def _movement(sc: Scaling, key: str, label: str) -> str:
+    fit = sc.fits[key]
+    b, sb = float(fit["exponent"]), float(fit["exponent_std"])
+    r, _ = sc.per_doubling(key)
+    if not math.isfinite(b):
+        return f"the {label} cannot be fitted"
+    if not math.isfinite(sb) or abs(b) <= 2 * sb:
+        return f"the {label} does not move measurably (x{f(r, 2)} per doubling, N^{pm(b, sb, 2)})"
+    trend = "later" if b > 0 else "earlier"
+    law = "as a power law" if str(fit["supported"]) == "True" else \
+        f"but not as a single power law (reduced chi^2 {f(fit['chi2_red'], 1)})"
+    return f"the {label} moves {trend} with N, {law}: N^{pm(b, sb, 2)}, x{f(r, 2)} per doubling"
+
+
+def binder_verdict(sc: Scaling) -> str:
+    cross = [(int(r["agents"]), float(r["binder_cross_prev"]), float(r["binder_cross_prev_boot_std"]))
+             for r in sc.rows[1:] if _num(r.get("binder_cross_prev")) is not None]
+    found = [c for c in cross if math.isfinite(c[1])]
+    if not cross:
+        return ""
+    if len(found) < len(cross):
+        return (f"the Binder cumulants of successive sizes cross in {len(found)} of {len(cross)} "
+                "pairs only, so they locate no common critical point here")
+    xs = np.array([c[1] for c in found])
+    spread_g = float(xs.max() - xs.min())
+    if xs.min() <= 2 * STEP:
+        return (f"the Binder cumulants of successive sizes cross only at g_ali = {f(xs.min())}-"
+                f"{f(xs.max())}, the start of the transect where every size is disordered, so "
+                "they do not locate the transition")
+    if spread_g <= 2 * STEP:
+        return (f"the Binder cumulants of successive sizes cross at g_ali = {f(xs.min())}-{f(xs.max())}, "
+                "a common point: an informative estimate of the transition")
+    return (f"the Binder cumulant crossings of successive sizes drift from {f(xs[0])} to {f(xs[-1])}, "
+            "so they locate no common critical point")
+
+
+def finite_size_answer(sc: Scaling) -> str:
+    """Does the critical point move with N, how fast, and why: one paragraph from the data."""
+    first, last = sc.rows[0], sc.rows[-1]
+    parts = [f"From N = {sc.sizes[0]} to {sc.sizes[-1]}: " + "; ".join(
+        _movement(sc, k, lbl) for k, lbl in (("chi_peak", "chi_P peak"), ("halfway", "halfway point"),
+                                              ("saturation", "saturation point")))]
+    cohesive = [r for r in sc.rows if _num(r.get("cohesion")) is not None
+                and math.isfinite(float(r["cohesion"]))]
+    if 2 <= len(cohesive) < len(sc.rows):
+        a, b = cohesive[0], cohesive[-1]
+        k = math.log2(float(b["agents"]) / float(a["agents"]))
+        ratios = {key: (float(b[key]) / float(a[key])) ** (1 / k)
+                  for key in ("chi_peak", "halfway", "saturation")}
+        parts.append(f"only N = {', '.join(str(int(r['agents'])) for r in cohesive)} hold together "
+                     "(largest cluster >= 90 %) somewhere on the transect; between them, per doubling, "
+                     f"the chi_P peak moves x{f(ratios['chi_peak'], 2)}, the halfway point "
+                     f"x{f(ratios['halfway'], 2)}, the saturation x{f(ratios['saturation'], 2)}; beyond, "
+                     "the whole-swarm P never reaches a plateau and its halfway and saturation points "
+                     "describe the fragments, not a transition")
+    h = sc.fits["chi_max"]
+    parts.append(f"the peak height grows as N^{pm(h['exponent'], h['exponent_std'], 2)}"
+                 + ("" if str(h["supported"]) == "True" else f" (no clean power law: {h['why']})"))
+    bv = binder_verdict(sc)
+    if bv:
+        parts.append(bv)
+    c_first, c_last = _num(first.get("cohesion")), _num(last.get("cohesion"))
+    c_first = math.nan if c_first is None else c_first
+    c_last = math.nan if c_last is None else c_last
+    sat_first, sat_last = float(first["saturation"]), float(last["saturation"])
+    if not math.isfinite(c_last) or (math.isfinite(c_first) and c_last - c_first > 2 * STEP):
+        where = "never holds together on the transect" if not math.isfinite(c_last) else \
+            f"holds together (largest cluster >= 90 %) only from g_ali = {f(c_last)}"
+        big = [p for p in sc.points if int(p["agents"]) == sc.sizes[-1]]
+        gap = max(big, key=lambda p: float(p["p_largest"]) - float(p["mean_p"])) if big else None
+        ordered = (f"; at g_ali = {f(gap['g_ali'])} the largest cluster alone has P = "
+                   f"{f(gap['p_largest'], 2)} where the whole swarm has {f(gap['mean_p'], 2)}: "
+                   "its fragments order, each its own way"
+                   if gap and float(gap["p_largest"]) - float(gap["mean_p"]) > 0.1 else "")
+        parts.append(f"why: a larger swarm breaks apart more: at N = {sc.sizes[-1]} it {where}, "
+                     f"against {f(c_first)} at N = {sc.sizes[0]}; each drone follows only its k = 2 "
+                     "most influential neighbours whatever N, so nothing ties distant parts of a "
+                     "large unbounded swarm together until the alignment is strong enough for its "
+                     "fragments to move as one, and the polarization of the whole swarm saturates "
+                     f"late (here {f(sat_first)} -> {f(sat_last)}){ordered}")
+    else:
+        parts.append("the swarms hold together from about the same g_ali at every N "
+                     f"({f(c_first)} -> {f(c_last)}), so fragmentation does not explain a shift")
+    return "; ".join(parts) + "."
+
+
+# --------------------------------------------------------------------------------------------------
 # Extra sections: tau, sim-to-real
 
 
@@ -771,12 +1008,13 @@ def build(data: Data, report: Path) -> tuple[str, list[Path]]:
     sens_text, sens_figs = sens.section(data)
     tau_text, tau_figs = tau_section(data)
     s2r_text, s2r_figs = sim_to_real_section(data)
+    fs_text, fs_figs = finite_size_section(data)
     extra_figs = ["phase-diagram/phase_N10.png", "phase-diagram/phase_N20.png",
                   "transect/transect.png", "ramp/ramp.png", "switching/switching.png",
                   "intruder/intruder_response.png", "intruder/intruder_example.png",
                   "intruder/intruder_altitude.png"]
     all_figs = ([fig for c in claims for fig in c.figures] + tau_figs + s2r_figs + sens_figs
-                + extra_figs)
+                + fs_figs + extra_figs)
     fig_dir = report.parent / "docs" / "figures"
     names = _copy_figures(data, all_figs, fig_dir)
     rel_dir = "docs/figures"
@@ -873,6 +1111,11 @@ def build(data: Data, report: Path) -> tuple[str, list[Path]]:
             "imperfections alone, against `paper-sim`; does the transition move towards the "
             "0.1-0.2 measured outdoors?", "",
             s2r_text, *[embed(r, r) for r in s2r_figs], "",
+            "## Finite-size scaling: does the transition move with N? (claims 3 and 4)", "",
+            "The g_att = 0.5 transect of figure 2D for swarms of 10 and more drones, each run long "
+            "enough to equilibrate, with a fragmentation measure beside P so that ordering and "
+            "breaking apart are told apart.", "",
+            fs_text, *[embed(r, r) for r in fs_figs], "",
             "## Time series and examples (figures 4-7)", "",
             embed("ramp/ramp.png", "gain ramp, figure 4"),
             embed("switching/switching.png", "switching, figure 5"),
