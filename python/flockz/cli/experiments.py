@@ -41,8 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("experiment", help="reproduce one of the paper's campaigns",
                        description="Run one of the paper's simulation campaigns, writing its data "
                        "(CSV), figures (PNG) and meta.json under OUT/<name>/; `report` writes "
-                       "REPRODUCTION.md from what the others wrote; `all` runs every campaign but the two long "
-                       "ones (sensitivity, finite-size), then the report.")
+                       "REPRODUCTION.md from what the others wrote; `all` runs every campaign but "
+                       "the two long ones (sensitivity, finite-size), then the report.")
     exp = p.add_subparsers(dest="experiment", metavar="NAME", required=True,
                            help="the experiment: " + ", ".join(names()))
     for name in names():
