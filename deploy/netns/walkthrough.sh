@@ -76,6 +76,7 @@ for i in $(seq 0 $((AGENTS - 1))); do
 done
 "${FLOCKZ[@]}" certs issue "$WORK/pki" sim >/dev/null
 "${FLOCKZ[@]}" certs issue "$WORK/pki" recorder >/dev/null
+"${FLOCKZ[@]}" certs issue "$WORK/pki" viewer >/dev/null
 # The router's certificate names every address its clients dial.
 "${FLOCKZ[@]}" certs issue "$WORK/pki" router --host 198.18.1.1 --host 198.18.2.1 >/dev/null
 

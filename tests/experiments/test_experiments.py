@@ -92,6 +92,9 @@ MAY_BE_NAN = {"half_recovery", "t50", "t90", "std_mean_p", "sem_p", "sem_chi_p",
 def quick_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("experiments")
     report = root / "site" / "REPRODUCTION.md"
+    # "all" leaves out the long finite-size campaign: its quick variant runs first, so that the
+    # report of "all" finds its data as it would after `flockz experiment finite-size`.
+    run_experiment("finite-size", root, quick=True, progress=False, argv=["test"])
     files = run_experiment("all", root, quick=True, progress=False, argv=["test"], report=report)
     assert report in files
     return root
@@ -216,9 +219,10 @@ def test_movie_and_analysis_from_an_mcap_log(tmp_path: Path) -> None:
 
 
 def test_registry_and_argument_hooks() -> None:
-    # The sensitivity analysis (tests/experiments/test_sensitivity.py) is left out of "all".
+    # The sensitivity analysis (tests/experiments/test_sensitivity.py) and the finite-size
+    # campaign are left out of "all": they take the better part of an hour each.
     assert set(EXPECTED) | {"report", "sensitivity"} == set(EXPERIMENTS)
-    assert NOT_IN_ALL == {"sensitivity"}
+    assert NOT_IN_ALL == {"sensitivity", "finite-size"}
     assert names()[-1] == "all"
     with pytest.raises(ValueError, match="unknown experiment"):
         run_experiment("nope", "/tmp/x")
