@@ -1,8 +1,9 @@
 """Fixtures every test directory shares; the swarm harness itself is ``harness.py`` beside this file.
 
 The tests mirror the package (``model/``, ``bus/``, ``logs/``, ``runtime/``, ``fleet/``,
-``experiments/``, ``bench/``, ``cli/``). Every test that starts OS processes is marked ``slow``:
-``pytest -m "not slow"`` is the quick loop, the whole suite is what ``.ci/run`` runs.
+``experiments/``, ``bench/``, ``cli/``). Every test that starts OS processes, runs a whole
+campaign or fuzzes is marked ``slow``: ``pytest -m "not slow"`` is the quick loop, the whole suite
+is what ``.ci/run`` runs.
 """
 
 from __future__ import annotations

@@ -33,6 +33,9 @@ from flockz.bus import keys, wire
 from flockz.logs import mcap as mcaplog
 from flockz.model.scenario import Scenario, ScenarioError
 
+#: Whole campaigns or fuzzers: out of the quick loop.
+pytestmark = pytest.mark.slow
+
 EXAMPLES = 10_000
 FUZZ = settings(
     max_examples=EXAMPLES,

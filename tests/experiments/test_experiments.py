@@ -30,6 +30,9 @@ from flockz.logs.runlog import load_run
 from flockz.model.movie import make_movie
 from flockz.model.table import read_csv
 
+#: Whole campaigns or fuzzers: out of the quick loop.
+pytestmark = pytest.mark.slow
+
 #: Files each experiment must write, and the columns its main CSV must have.
 EXPECTED: dict[str, dict[str, list[str]]] = {
     "phase-diagram": {

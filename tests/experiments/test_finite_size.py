@@ -10,6 +10,9 @@ import pytest
 
 from flockz.experiments import finite_size as fs
 
+#: Whole campaigns or fuzzers: out of the quick loop.
+pytestmark = pytest.mark.slow
+
 
 def test_clusters_are_groups_closer_than_the_linking_distance() -> None:
     rng = np.random.default_rng(0)

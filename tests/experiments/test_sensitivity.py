@@ -17,6 +17,9 @@ from flockz.experiments import sensitivity
 from flockz.experiments.report import Data, build
 from flockz.model.table import read_csv
 
+#: Whole campaigns or fuzzers: out of the quick loop.
+pytestmark = pytest.mark.slow
+
 TINY = cq.QUICK
 
 
