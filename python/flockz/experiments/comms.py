@@ -167,18 +167,15 @@ def run_comms_study(base: Scenario, latencies: Sequence[float], losses: Sequence
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``flockz study comms``."""
     from flockz.cluster import add_cluster_arguments
-    from flockz.model.options import SCENARIO_HELP, parse_grid
+    from flockz.model.options import add_scenario_options, parse_grid
 
-    p.add_argument("scenario", nargs="?", default="demo", help=SCENARIO_HELP + "; default demo")
+    add_scenario_options(p, "demo")
     p.add_argument("--latency", type=parse_grid, default=[0.0, 0.25, 0.5, 1.0], metavar="GRID",
                    help="latencies L0 in s: START:STOP:STEP or a comma list (default 0,0.25,0.5,1)")
     p.add_argument("--loss", type=parse_grid, default=[0.0, 0.1, 0.3, 0.5], metavar="GRID",
                    help="loss probabilities: START:STOP:STEP or a comma list (default 0,0.1,0.3,0.5)")
     p.add_argument("--seeds", type=int, default=5, help="runs per grid point (default 5)")
     p.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
-    p.add_argument("--agents", type=int, help="number of agents N (overrides the scenario)")
-    p.add_argument("--duration", type=float, help="run length in seconds (overrides the scenario)")
-    p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a model parameter")
     p.add_argument("--distributed", action="store_true",
                    help="run every point through agent processes (lockstep) instead of the batch engine")
     p.add_argument("--threads", type=int, help="batch worker threads (default: all cores)")

@@ -117,8 +117,8 @@ def batch_to_mcap(result: RunResult, path: str | Path, *, swarm: str = "batch",
     return Path(path)
 
 
-def result_from_mcap(path: str | Path, *, resample: bool | None = None, rate: float = 10.0
-                     ) -> tuple[RunResult, dict[str, Any]]:
+def result_from_mcap(path: str | Path, *, resample: bool | None = None, rate: float = 10.0,
+                     log: mcaplog.LogSummary | None = None) -> tuple[RunResult, dict[str, Any]]:
     """A :class:`~flockz.model.batch.RunResult` rebuilt from a flockz MCAP log, metrics computed anew.
 
     Reads the vehicles' telemetry (the first copy of each (vehicle, tick)), the intruder's track,
@@ -128,11 +128,12 @@ def result_from_mcap(path: str | Path, *, resample: bool | None = None, rate: fl
     truth of the run's ``.npz``). ``resample`` (None: when telemetry comes at 1 Hz or slower, as in the
     field) resamples the tracks at ``rate`` Hz with :func:`flockz.model.analysis.resample_log` (Akima +
     Savitzky-Golay, the paper's preprocessing) before the metrics. Returns the result and facts
-    about the log (rate, span, whether it was resampled).
+    about the log (rate, span, whether it was resampled). ``log`` is the log's
+    :func:`~flockz.logs.reader.open_log` summary when the caller has it already.
     """
     from flockz.model import metrics
 
-    summary_log = open_log(path)
+    summary_log = open_log(path) if log is None else log
     meta = summary_log.metadata.get(mcaplog.RUN_METADATA, {})
     scenario_bytes = mcaplog.read_attachment(path, mcaplog.SCENARIO_ATTACHMENT)
     tel: dict[int, dict[int, tuple[float, list[float], list[float], float]]] = {}
@@ -306,9 +307,10 @@ class RecordingReport:
 def analyze_recording(path: str | Path, *, resample: bool | None = None, rate: float = 10.0
                       ) -> RecordingReport:
     """The run, facts and link counts of the log at ``path``; :class:`LogError` for a bad file."""
-    result, info = result_from_mcap(path, resample=resample, rate=rate)
+    log = open_log(path)
+    result, info = result_from_mcap(path, resample=resample, rate=rate, log=log)
     info["rate_hz"] = rate
-    return RecordingReport(str(path), open_log(path), result, info, link_report(path))
+    return RecordingReport(str(path), log, result, info, link_report(path))
 
 
 def load_run(path: str | Path, *, resample: bool | None = None, rate: float = 10.0) -> RunResult:
