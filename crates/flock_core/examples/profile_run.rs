@@ -1,6 +1,7 @@
 //! Fixed workloads for profilers (`perf record`, `valgrind --tool=callgrind`), without Python:
 //! `profile_run bench` (N = 10, 20 Hz, no arena), `profile_run paper` (paper-sim, 2 Hz control,
-//! 20 Hz physics, arena), `profile_run range` (N = 1000 at R_comm = 5 m).
+//! 20 Hz physics, arena), `profile_run range` (N = 1000 at R_comm = 5 m); a second argument
+//! repeats the run that many times, for a profile with enough samples.
 
 use flock_core::{simulate, Params, RunOptions, Scenario};
 
@@ -41,8 +42,14 @@ fn main() {
         metrics: false,
         ..RunOptions::default()
     };
-    let run = simulate(&sc, 1, opts).expect("valid scenario");
-    let dt = start.elapsed().as_secs_f64();
+    let repeats: u64 = std::env::args()
+        .nth(2)
+        .map_or(1, |r| r.parse().expect("repeats"));
+    let mut run = simulate(&sc, 1, opts).expect("valid scenario");
+    for seed in 2..=repeats {
+        run = simulate(&sc, seed, opts).expect("valid scenario");
+    }
+    let dt = start.elapsed().as_secs_f64() / repeats as f64;
     println!(
         "{which}: mean P {:.3}; {:.3e} agent-ticks/s; {:.1} ms per 300 s",
         run.summary.mean_p,

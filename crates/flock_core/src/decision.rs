@@ -137,7 +137,6 @@ pub fn decide_all(
         noises.len() == agents.len() && tops.len() == agents.len() && out.len() == agents.len()
     );
     with_scratch(|lanes| {
-        lanes.load(agents);
         lanes.choose_each(agents, p, tops, |a, top| {
             out[a] = finish(&agents[a], top, intruders, noises[a], p);
         });

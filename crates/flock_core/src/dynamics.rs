@@ -82,6 +82,18 @@ impl MidCourse {
         }
     }
 
+    /// [`MidCourse::new`] for a tick of one physics step: the rotation to a next step, never
+    /// used, is left out (one `sin_cos` less).
+    pub fn single(phi_r: f64, omega: f64, h: f64) -> Self {
+        let (sin, cos) = (phi_r + 0.5 * omega * h).sin_cos();
+        MidCourse {
+            cos,
+            sin,
+            cos_step: 1.0,
+            sin_step: 0.0,
+        }
+    }
+
     /// Move on to the next step.
     #[inline]
     pub fn advance(&mut self) {

@@ -27,11 +27,26 @@ pub fn tanh(x: f64) -> f64 {
     ((1.0 - e) / (1.0 + e)).copysign(x)
 }
 
-/// `wrap(a)`: the angle in [-pi, pi).
+/// `wrap(a)`: the angle in [-pi, pi), `(a + pi).rem_euclid(2 pi) - pi`.
+///
+/// Within a turn of [0, 2 pi) the remainder is taken by one subtraction or addition, which gives
+/// `rem_euclid`'s bits (the library's `fmod` is exact, and so is `b - 2 pi` for b in
+/// [2 pi, 4 pi) by Sterbenz's lemma; for b in [-2 pi, 0) `rem_euclid` itself adds 2 pi); only
+/// farther angles pay for `fmod`.
 #[inline]
 pub fn wrap(a: f64) -> f64 {
     use std::f64::consts::{PI, TAU};
-    (a + PI).rem_euclid(TAU) - PI
+    let b = a + PI;
+    let r = if (0.0..TAU).contains(&b) {
+        b
+    } else if (TAU..2.0 * TAU).contains(&b) {
+        b - TAU
+    } else if (-TAU..0.0).contains(&b) {
+        b + TAU
+    } else {
+        b.rem_euclid(TAU)
+    };
+    r - PI
 }
 
 /// What one agent looks like to the model: position, velocity, course reference, and the course
@@ -204,6 +219,48 @@ pub fn relative_geometry(i: &Kinematics, j: &Kinematics, s: &Scales) -> PairGeom
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn wrap_gives_rem_euclids_bits() {
+        use std::f64::consts::{PI, TAU};
+        let slow = |a: f64| (a + PI).rem_euclid(TAU) - PI;
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        let mut cases = vec![
+            0.0,
+            -0.0,
+            PI,
+            -PI,
+            TAU,
+            -TAU,
+            3.0 * PI,
+            -3.0 * PI,
+            2.0 * TAU,
+            -2.0 * TAU,
+            1e-300,
+            -1e-300,
+            1e300,
+            -1e300,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for _ in 0..200_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let u = (state >> 11) as f64 / (1u64 << 53) as f64;
+            cases.push((u - 0.5) * 8.0 * TAU);
+            cases.push((u - 0.5) * 1e-12 + PI);
+            cases.push((u - 0.5) * 1e-12 - PI);
+        }
+        for a in cases {
+            let (fast, reference) = (wrap(a), slow(a));
+            assert!(
+                fast.to_bits() == reference.to_bits() || (fast.is_nan() && reference.is_nan()),
+                "{a:e}: {fast:e} vs {reference:e}"
+            );
+        }
+    }
+
     use super::*;
 
     fn agent(x: f64, y: f64, z: f64, phi: f64) -> Kinematics {

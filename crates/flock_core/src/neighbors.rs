@@ -67,18 +67,27 @@ impl TopK {
         if !c.influence_sq.is_finite() || self.k == 0 {
             return;
         }
+        if self.kept.len() == self.k && !Self::before(&c, &self.kept[self.k - 1]) {
+            return;
+        }
+        self.insert(c);
+    }
+
+    /// Insert a candidate that ranks before the current k-th (or fills a free place): it goes
+    /// in at the end and moves up past every kept one it ranks before; ties keep the order of
+    /// arrival. No call and no shifting of the buffer: k is small.
+    #[inline]
+    pub(crate) fn insert(&mut self, c: Chosen) {
         if self.kept.len() == self.k {
-            if !Self::before(&c, &self.kept[self.k - 1]) {
-                return;
-            }
             self.kept.pop();
         }
-        let at = self
-            .kept
-            .iter()
-            .position(|x| Self::before(&c, x))
-            .unwrap_or(self.kept.len());
-        self.kept.insert(at, c);
+        self.kept.push(c);
+        let mut at = self.kept.len() - 1;
+        while at > 0 && Self::before(&c, &self.kept[at - 1]) {
+            self.kept[at] = self.kept[at - 1];
+            at -= 1;
+        }
+        self.kept[at] = c;
     }
 
     /// Append a candidate the caller has already ranked after every kept one (the fast pair

@@ -234,81 +234,122 @@ pub struct Lanes {
     dvz: Vec<f64>,
     isq: Vec<f64>,
     picked: Vec<usize>,
-    /// The unordered pairs (i < j) of a whole swarm: their separations (inputs) and shared parts
-    /// (outputs), for [`Lanes::choose_each`].
-    pairs: PairArrays,
+    /// A block of the unordered pairs of a whole swarm, for [`Lanes::choose_each`].
+    pairs: PairBlock,
+    /// Each agent's current k-th influence and its id, while [`Lanes::choose_each`] runs.
+    kth: Vec<(f64, u32)>,
 }
 
+/// Pairs per block of the whole-swarm pass: its arrays (about 50 KB) stay in the first-level
+/// and second-level caches whatever the size of the swarm.
+const PAIR_BLOCK: usize = 256;
+
+/// One block of unordered pairs (a, b), a < b: their agents' indices; the separation `b - a` and
+/// both agents' course and speed (inputs); the terms and influence of b seen by a (`ab`) and of
+/// a seen by b (`ba`), each `[dphi_ali, dphi_att, dv, dvz, I^2]` (outputs). One array each.
 #[derive(Clone, Debug, Default)]
-struct PairArrays {
+struct PairBlock {
+    len: usize,
+    a: Vec<u32>,
+    b: Vec<u32>,
     dx: Vec<f64>,
     dy: Vec<f64>,
     dz: Vec<f64>,
-    bx: Vec<f64>,
-    by: Vec<f64>,
-    apart: Vec<bool>,
-    f_ali: Vec<f64>,
-    f_att: Vec<f64>,
-    f_v: Vec<f64>,
-    f_z: Vec<f64>,
+    ca: Vec<f64>,
+    sa: Vec<f64>,
+    va: Vec<f64>,
+    cb: Vec<f64>,
+    sb: Vec<f64>,
+    vb: Vec<f64>,
+    ab: [Vec<f64>; 5],
+    ba: [Vec<f64>; 5],
 }
 
-impl PairArrays {
-    /// The separations of every pair i < j of the loaded candidates, row after row.
-    fn load(&mut self, x: &[f64], y: &[f64], z: &[f64]) {
-        let n = x.len();
-        let m = n * n.saturating_sub(1) / 2;
-        let padded = m.div_ceil(LANES) * LANES;
+impl PairBlock {
+    fn ensure(&mut self) {
+        if self.dx.len() == PAIR_BLOCK {
+            return;
+        }
         for v in [
             &mut self.dx,
             &mut self.dy,
             &mut self.dz,
-            &mut self.bx,
-            &mut self.by,
-            &mut self.f_ali,
-            &mut self.f_att,
-            &mut self.f_v,
-            &mut self.f_z,
+            &mut self.ca,
+            &mut self.sa,
+            &mut self.va,
+            &mut self.cb,
+            &mut self.sb,
+            &mut self.vb,
         ] {
-            v.resize(padded, 1.0);
+            v.resize(PAIR_BLOCK, 0.0);
         }
-        self.apart.resize(padded, false);
-        let mut q = 0;
-        for i in 0..n {
-            for j in i + 1..n {
-                self.dx[q] = x[j] - x[i];
-                self.dy[q] = y[j] - y[i];
-                self.dz[q] = z[j] - z[i];
-                q += 1;
-            }
+        for v in self.ab.iter_mut().chain(self.ba.iter_mut()) {
+            v.resize(PAIR_BLOCK, 0.0);
+        }
+        self.a.resize(PAIR_BLOCK, 0);
+        self.b.resize(PAIR_BLOCK, 0);
+    }
+
+    /// Put pair (a, b) at the end of the block.
+    #[inline(always)]
+    fn push(&mut self, a: usize, b: usize, ka: &Kinematics, kb: &Kinematics) {
+        let q = self.len;
+        self.a[q] = a as u32;
+        self.b[q] = b as u32;
+        self.dx[q] = kb.pos.x - ka.pos.x;
+        self.dy[q] = kb.pos.y - ka.pos.y;
+        self.dz[q] = kb.pos.z - ka.pos.z;
+        self.ca[q] = ka.cos_phi;
+        self.sa[q] = ka.sin_phi;
+        self.va[q] = ka.speed;
+        self.cb[q] = kb.cos_phi;
+        self.sb[q] = kb.sin_phi;
+        self.vb[q] = kb.speed;
+        self.len += 1;
+    }
+
+    /// The terms of the chosen candidate in pair q, direction `ab` or `ba`.
+    #[inline(always)]
+    fn terms(&self, ab: bool, q: usize) -> PairTerms {
+        let t = if ab { &self.ab } else { &self.ba };
+        PairTerms {
+            dphi_ali: t[0][q],
+            dphi_att: t[1][q],
+            dv: t[2][q],
+            dvz: t[3][q],
         }
     }
 
+    /// Both directions of every loaded pair (the loaded length rounded up to [`LANES`]).
     #[inline(always)]
     fn lane_loop(&mut self, k: &Consts) {
-        let len = self.dx.len();
-        let (dx, dy, dz) = (&self.dx[..len], &self.dy[..len], &self.dz[..len]);
-        let (bx, by, apart) = (
-            &mut self.bx[..len],
-            &mut self.by[..len],
-            &mut self.apart[..len],
+        let m = self.len.div_ceil(LANES) * LANES;
+        let [ab0, ab1, ab2, ab3, ab4] = &mut self.ab;
+        let [ba0, ba1, ba2, ba3, ba4] = &mut self.ba;
+        both_directions(
+            k,
+            [
+                &self.dx[..m],
+                &self.dy[..m],
+                &self.dz[..m],
+                &self.ca[..m],
+                &self.sa[..m],
+                &self.va[..m],
+                &self.cb[..m],
+                &self.sb[..m],
+                &self.vb[..m],
+            ],
+            &mut ab0[..m],
+            &mut ab1[..m],
+            &mut ab2[..m],
+            &mut ab3[..m],
+            &mut ab4[..m],
+            &mut ba0[..m],
+            &mut ba1[..m],
+            &mut ba2[..m],
+            &mut ba3[..m],
+            &mut ba4[..m],
         );
-        let (f_ali, f_att, f_v, f_z) = (
-            &mut self.f_ali[..len],
-            &mut self.f_att[..len],
-            &mut self.f_v[..len],
-            &mut self.f_z[..len],
-        );
-        for q in 0..len {
-            let h = shared(k, dx[q], dy[q], dz[q]);
-            bx[q] = h.bx;
-            by[q] = h.by;
-            apart[q] = h.apart;
-            f_ali[q] = h.f_ali;
-            f_att[q] = h.f_att;
-            f_v[q] = h.f_v;
-            f_z[q] = h.f_z;
-        }
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -328,19 +369,100 @@ impl PairArrays {
         }
         self.lane_loop(k);
     }
+}
 
-    /// The shared part of pair q, as computed for i looking at j (i < j).
-    #[inline(always)]
-    fn get(&self, q: usize) -> Shared {
-        Shared {
-            bx: self.bx[q],
-            by: self.by[q],
-            apart: self.apart[q],
-            f_ali: self.f_ali[q],
-            f_att: self.f_att[q],
-            f_v: self.f_v[q],
-            f_z: self.f_z[q],
-        }
+/// [`shared`] once per pair, then [`terms`] for a looking at b and, with [`Shared::reversed`],
+/// for b looking at a. Branch-free; every output a parameter of its own, so that the compiler
+/// knows they do not overlap and vectorises the loop over the pairs without alias checks.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn both_directions(
+    k: &Consts,
+    [dx, dy, dz, ca, sa, va, cb, sb, vb]: [&[f64]; 9],
+    ab0: &mut [f64],
+    ab1: &mut [f64],
+    ab2: &mut [f64],
+    ab3: &mut [f64],
+    ab4: &mut [f64],
+    ba0: &mut [f64],
+    ba1: &mut [f64],
+    ba2: &mut [f64],
+    ba3: &mut [f64],
+    ba4: &mut [f64],
+) {
+    let m = dx.len();
+    let (dy, dz, ca, sa, va, cb, sb, vb) = (
+        &dy[..m],
+        &dz[..m],
+        &ca[..m],
+        &sa[..m],
+        &va[..m],
+        &cb[..m],
+        &sb[..m],
+        &vb[..m],
+    );
+    let (ab0, ab1, ab2, ab3, ab4) = (
+        &mut ab0[..m],
+        &mut ab1[..m],
+        &mut ab2[..m],
+        &mut ab3[..m],
+        &mut ab4[..m],
+    );
+    let (ba0, ba1, ba2, ba3, ba4) = (
+        &mut ba0[..m],
+        &mut ba1[..m],
+        &mut ba2[..m],
+        &mut ba3[..m],
+        &mut ba4[..m],
+    );
+    for q in 0..m {
+        let h = shared(k, dx[q], dy[q], dz[q]);
+        let oa = Own {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            c: ca[q],
+            s: sa[q],
+            speed: va[q],
+        };
+        let t = terms(&oa, k, &h, cb[q], sb[q]);
+        ab0[q] = t.0;
+        ab1[q] = t.1;
+        ab2[q] = t.2;
+        ab3[q] = t.3;
+        ab4[q] = t.4;
+        let ob = Own {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            c: cb[q],
+            s: sb[q],
+            speed: vb[q],
+        };
+        let u = terms(&ob, k, &h.reversed(dz[q]), ca[q], sa[q]);
+        ba0[q] = u.0;
+        ba1[q] = u.1;
+        ba2[q] = u.2;
+        ba3[q] = u.3;
+        ba4[q] = u.4;
+    }
+}
+
+/// Whether a candidate of influence `isq` and id `id` ranks before the current k-th `(t, t_id)`
+/// ([`TopK::offer`]'s rule: larger `I^2` first, ties to the lower id; a non-finite influence
+/// never ranks). While fewer than k are kept the k-th is `(-inf, u32::MAX)`.
+#[inline(always)]
+fn beats(isq: f64, id: u32, (t, t_id): (f64, u32)) -> bool {
+    isq <= f64::MAX && (isq > t || (isq == t && id < t_id))
+}
+
+/// The k-th before any is kept: every finite influence beats it (none when k = 0).
+#[inline(always)]
+fn open_kth(k: usize) -> (f64, u32) {
+    if k == 0 {
+        (f64::INFINITY, 0)
+    } else {
+        (f64::NEG_INFINITY, u32::MAX)
     }
 }
 
@@ -452,25 +574,23 @@ impl Lanes {
     fn select(&mut self, own_id: u32, k: usize, top: &mut TopK) {
         let picked = &mut self.picked;
         picked.clear();
-        if k > 0 {
-            let (isq, id) = (&self.isq[..self.n], &self.id[..self.n]);
-            let before =
-                |a: usize, b: usize| isq[a] > isq[b] || (isq[a] == isq[b] && id[a] < id[b]);
-            for j in 0..self.n {
-                if id[j] == own_id || !isq[j].is_finite() {
-                    continue;
-                }
-                if picked.len() == k {
-                    if !before(j, picked[k - 1]) {
-                        continue;
-                    }
-                    picked.pop();
-                }
-                let mut at = picked.len();
-                while at > 0 && before(j, picked[at - 1]) {
-                    at -= 1;
-                }
-                picked.insert(at, j);
+        let (isq, id) = (&self.isq[..self.n], &self.id[..self.n]);
+        let mut kth = open_kth(k);
+        for j in 0..self.n {
+            if !beats(isq[j], id[j], kth) || id[j] == own_id {
+                continue;
+            }
+            if picked.len() == k {
+                picked.pop();
+            }
+            let mut at = picked.len();
+            while at > 0 && beats(isq[j], id[j], (isq[picked[at - 1]], id[picked[at - 1]])) {
+                at -= 1;
+            }
+            picked.insert(at, j);
+            if picked.len() == k {
+                let last = picked[k - 1];
+                kth = (isq[last], id[last]);
             }
         }
         top.reset(k);
@@ -498,10 +618,12 @@ impl Lanes {
         self.select(own.id, kk, top);
     }
 
-    /// Every agent's chosen neighbours among all the others, `agents` being what was loaded:
-    /// what [`Lanes::choose`] gives for each, bit for bit, with the shared part of each pair
-    /// (square roots, divisions, exponentials) computed once, in lanes over the pairs, for both
-    /// directions. `f(a, top)` is called after agent a's choice, with `tops[a]` filled.
+    /// Every agent's chosen neighbours among all the others: what [`Lanes::choose`] gives
+    /// each, bit for bit. The unordered pairs go through the lanes a block at a time, each
+    /// pair's shared part (square roots, divisions, exponentials) computed once for both
+    /// directions; then each direction is offered to its observer's running selection, which
+    /// rejects most with one comparison against its current k-th. `f(a, top)` is called for
+    /// every agent a once `tops[a]` holds its choice.
     pub fn choose_each(
         &mut self,
         agents: &[Kinematics],
@@ -509,44 +631,68 @@ impl Lanes {
         tops: &mut [TopK],
         mut f: impl FnMut(usize, &TopK),
     ) {
-        let n = self.n;
-        assert!(agents.len() == n && tops.len() == n);
+        let n = agents.len();
+        assert!(tops.len() == n);
         let k = Consts::of(p);
-        self.pairs.load(&self.x[..n], &self.y[..n], &self.z[..n]);
-        self.pairs.compute(&k);
-        for (a, (own, top)) in agents.iter().zip(tops.iter_mut()).enumerate() {
-            let o = Own {
-                x: own.pos.x,
-                y: own.pos.y,
-                z: own.pos.z,
-                c: own.cos_phi,
-                s: own.sin_phi,
-                speed: own.speed,
-            };
-            for b in 0..n {
-                let t = if b == a {
-                    (f64::NAN, f64::NAN, f64::NAN, f64::NAN, f64::NAN)
-                } else {
-                    // Row i of the upper triangle starts at i n - i (i + 1) / 2.
-                    let (i, j) = (a.min(b), a.max(b));
-                    let q = i * n - i * (i + 1) / 2 + (j - i - 1);
-                    let h = self.pairs.get(q);
-                    let h = if a < b {
-                        h
-                    } else {
-                        h.reversed(self.pairs.dz[q])
-                    };
-                    terms(&o, &k, &h, self.c[b], self.s[b])
-                };
-                self.ali[b] = t.0;
-                self.att[b] = t.1;
-                self.dv[b] = t.2;
-                self.dvz[b] = t.3;
-                self.isq[b] = t.4;
+        for top in tops.iter_mut() {
+            top.reset(p.k);
+        }
+        self.kth.clear();
+        self.kth.resize(n, open_kth(p.k));
+        self.pairs.ensure();
+        self.pairs.len = 0;
+        for a in 0..n {
+            for b in a + 1..n {
+                // An agent never considers one that carries its own id (`select` skips them).
+                if agents[a].id == agents[b].id {
+                    continue;
+                }
+                self.pairs.push(a, b, &agents[a], &agents[b]);
+                if self.pairs.len == PAIR_BLOCK {
+                    self.offer_block(agents, &k, p.k, tops);
+                }
             }
-            self.select(own.id, p.k, top);
+        }
+        self.offer_block(agents, &k, p.k, tops);
+        for (a, top) in tops.iter().enumerate() {
             f(a, top);
         }
+    }
+
+    /// Compute the loaded block of pairs and offer both directions of each, then empty it.
+    fn offer_block(&mut self, agents: &[Kinematics], k: &Consts, kk: usize, tops: &mut [TopK]) {
+        let pb = &mut self.pairs;
+        let len = pb.len;
+        if len == 0 {
+            return;
+        }
+        pb.compute(k);
+        let pb = &self.pairs;
+        let kth = &mut self.kth[..];
+        let (pa, pbb) = (&pb.a[..len], &pb.b[..len]);
+        let (isq_ab, isq_ba) = (&pb.ab[4][..len], &pb.ba[4][..len]);
+        let mut offer = |own: usize, other: usize, isq: f64, ab: bool, q: usize| {
+            let id = agents[other].id;
+            if !beats(isq, id, kth[own]) {
+                return;
+            }
+            let top = &mut tops[own];
+            top.insert(Chosen {
+                id,
+                influence_sq: isq,
+                terms: pb.terms(ab, q),
+            });
+            if top.chosen().len() == kk {
+                let last = top.chosen()[kk - 1];
+                kth[own] = (last.influence_sq, last.id);
+            }
+        };
+        for q in 0..len {
+            let (a, b) = (pa[q] as usize, pbb[q] as usize);
+            offer(a, b, isq_ab[q], true, q);
+            offer(b, a, isq_ba[q], false, q);
+        }
+        self.pairs.len = 0;
     }
 
     /// The portable lane loop whatever the CPU: for tests that compare the two copies.

@@ -199,11 +199,16 @@ impl World {
         let t0 = self.time();
         let h = self.consts.h;
         self.mid.clear();
+        let course = if substeps == 1 {
+            MidCourse::single
+        } else {
+            MidCourse::new
+        };
         self.mid.extend(
             self.vehicles
                 .iter()
                 .zip(commands)
-                .map(|(v, c)| MidCourse::new(v.phi_r, c.omega, h)),
+                .map(|(v, c)| course(v.phi_r, c.omega, h)),
         );
         let n = self.vehicles.len() as f64;
         for s in 0..substeps {
