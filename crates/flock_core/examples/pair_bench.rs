@@ -2,7 +2,7 @@
 //! `repeats`: ns per pair interaction (N = 10, 20, 100, 1000) and agent-steps per second on one
 //! core (N = 10, 20 Hz, no arena). `pair_bench [repeats] [duration] [sizes, e.g. 10,100]`.
 
-use flock_core::bench::{agent_steps_per_s, pair_interaction_ns_with};
+use flock_core::bench::{agent_steps_per_s, pair_interaction_ns_with, swarm_pair_ns_with};
 use flock_core::PairPath;
 
 fn main() {
@@ -24,6 +24,18 @@ fn main() {
         }
         println!(
             "pair interaction, N={n:<5} reference {:7.2} ns  fast {:7.2} ns  ratio {:5.2}",
+            best[0],
+            best[1],
+            best[0] / best[1]
+        );
+        let mut best = [f64::INFINITY; 2];
+        for _ in 0..repeats {
+            for (b, path) in best.iter_mut().zip(paths) {
+                *b = b.min(swarm_pair_ns_with(path, n, reps, 1));
+            }
+        }
+        println!(
+            "  in the swarm's decision     reference {:7.2} ns  fast {:7.2} ns  ratio {:5.2}",
             best[0],
             best[1],
             best[0] / best[1]

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use nalgebra::Vector3;
 
-use crate::decision::{decide_with, PairPath};
+use crate::decision::{decide_all_with, decide_with, Decision, PairPath};
 use crate::engine::{simulate_with, RunOptions};
 use crate::geometry::Kinematics;
 use crate::neighbors::TopK;
@@ -22,6 +22,23 @@ pub fn pair_interaction_ns(n: usize, reps: usize, seed: u64) -> f64 {
     pair_interaction_ns_with(PairPath::Fast, n, reps, seed)
 }
 
+/// `n` agents at random in a square of side `2 sqrt(n)` m, 9-11 m high, 1 m/s at random courses.
+fn bench_swarm(n: usize, seed: u64) -> Vec<Kinematics> {
+    let spread = (n as f64).sqrt() * 2.0;
+    (0..n as u32)
+        .map(|i| {
+            let mut d = Draws::at(seed, Purpose::Init, i, 0, 0);
+            let pos = Vector3::new(
+                spread * d.uniform(),
+                spread * d.uniform(),
+                9.0 + 2.0 * d.uniform(),
+            );
+            let a = std::f64::consts::TAU * d.uniform();
+            Kinematics::new(i, pos, Vector3::new(a.cos(), a.sin(), 0.0), a)
+        })
+        .collect()
+}
+
 /// [`pair_interaction_ns`] of the straightforward pair path, on the same swarm.
 pub fn pair_interaction_ns_reference(n: usize, reps: usize, seed: u64) -> f64 {
     pair_interaction_ns_with(PairPath::Reference, n, reps, seed)
@@ -33,19 +50,7 @@ pub fn pair_interaction_ns_with(path: PairPath, n: usize, reps: usize, seed: u64
         arena: false,
         ..Params::default()
     };
-    let spread = (n as f64).sqrt() * 2.0;
-    let agents: Vec<Kinematics> = (0..n as u32)
-        .map(|i| {
-            let mut d = Draws::at(seed, Purpose::Init, i, 0, 0);
-            let pos = Vector3::new(
-                spread * d.uniform(),
-                spread * d.uniform(),
-                9.0 + 2.0 * d.uniform(),
-            );
-            let a = std::f64::consts::TAU * d.uniform();
-            Kinematics::new(i, pos, Vector3::new(a.cos(), a.sin(), 0.0), a)
-        })
-        .collect();
+    let agents = bench_swarm(n, seed);
     let mut top = TopK::new(p.k);
     let mut sink = 0.0;
     let start = Instant::now();
@@ -54,6 +59,31 @@ pub fn pair_interaction_ns_with(path: PairPath, n: usize, reps: usize, seed: u64
             let noise = [r as f64 * 1e-12, 0.0, 0.0];
             sink += decide_with(path, own, &agents, &[], noise, &p, &mut top).omega;
         }
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    std::hint::black_box(sink);
+    elapsed * 1e9 / (reps * n * (n - 1)) as f64
+}
+
+/// Nanoseconds per directed pair interaction of the whole-swarm decision (`decide_all`, what
+/// the batch engine runs each tick when links are perfect: each unordered pair's shared part is
+/// computed once for both directions) on the swarm of [`pair_interaction_ns`], through either
+/// path, averaged over `reps` decisions of the swarm.
+pub fn swarm_pair_ns_with(path: PairPath, n: usize, reps: usize, seed: u64) -> f64 {
+    let p = Params {
+        arena: false,
+        ..Params::default()
+    };
+    let agents = bench_swarm(n, seed);
+    let mut tops = vec![TopK::new(p.k); n];
+    let mut out = vec![Decision::default(); n];
+    let mut noises = vec![[0.0; 3]; n];
+    let mut sink = 0.0;
+    let start = Instant::now();
+    for r in 0..reps {
+        noises[0][0] = r as f64 * 1e-12;
+        decide_all_with(path, &agents, &[], &noises, &p, &mut tops, &mut out);
+        sink += out[0].omega;
     }
     let elapsed = start.elapsed().as_secs_f64();
     std::hint::black_box(sink);

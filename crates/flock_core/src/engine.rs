@@ -209,6 +209,8 @@ pub fn simulate_with(
     let mut msgs: Vec<StateMsg> = Vec::with_capacity(n);
     let mut known: Vec<Kinematics> = Vec::with_capacity(n);
     let mut noises: Vec<[f64; 3]> = Vec::with_capacity(n);
+    let mut pos: Vec<Vector3<f64>> = Vec::with_capacity(n);
+    let mut vel: Vec<Vector3<f64>> = Vec::with_capacity(n);
     let mut tops: Vec<TopK> = vec![TopK::new(k); n];
     let mut cmds: Vec<Decision> = vec![Decision::default(); n];
     let mut summary = SummaryAccumulator::new(n, world.params.t_skip, world.params.d_col);
@@ -221,8 +223,10 @@ pub fn simulate_with(
         tel.clear();
         tel.extend((0..n).map(|i| world.telemetry(i)));
 
-        let pos = world.positions();
-        let vel = world.ground_velocities();
+        pos.clear();
+        pos.extend(world.vehicles.iter().map(|v| v.pos));
+        vel.clear();
+        vel.extend(world.vehicles.iter().map(|v| v.ground_velocity()));
         let (pol, disp, dmin, mill) = (
             metrics::polarization(&vel),
             metrics::dispersion(&pos),

@@ -456,6 +456,20 @@ fn beats(isq: f64, id: u32, (t, t_id): (f64, u32)) -> bool {
     isq <= f64::MAX && (isq > t || (isq == t && id < t_id))
 }
 
+/// Keep a candidate that beats `top`'s k-th; returns the new k-th to beat.
+#[inline(always)]
+fn keep(top: &mut TopK, k: usize, id: u32, isq: f64, terms: PairTerms) -> (f64, u32) {
+    top.insert(Chosen {
+        id,
+        influence_sq: isq,
+        terms,
+    });
+    match top.chosen() {
+        kept if kept.len() == k => (kept[k - 1].influence_sq, kept[k - 1].id),
+        _ => open_kth(k),
+    }
+}
+
 /// The k-th before any is kept: every finite influence beats it (none when k = 0).
 #[inline(always)]
 fn open_kth(k: usize) -> (f64, u32) {
@@ -671,26 +685,15 @@ impl Lanes {
         let kth = &mut self.kth[..];
         let (pa, pbb) = (&pb.a[..len], &pb.b[..len]);
         let (isq_ab, isq_ba) = (&pb.ab[4][..len], &pb.ba[4][..len]);
-        let mut offer = |own: usize, other: usize, isq: f64, ab: bool, q: usize| {
-            let id = agents[other].id;
-            if !beats(isq, id, kth[own]) {
-                return;
-            }
-            let top = &mut tops[own];
-            top.insert(Chosen {
-                id,
-                influence_sq: isq,
-                terms: pb.terms(ab, q),
-            });
-            if top.chosen().len() == kk {
-                let last = top.chosen()[kk - 1];
-                kth[own] = (last.influence_sq, last.id);
-            }
-        };
         for q in 0..len {
             let (a, b) = (pa[q] as usize, pbb[q] as usize);
-            offer(a, b, isq_ab[q], true, q);
-            offer(b, a, isq_ba[q], false, q);
+            let (id_a, id_b) = (agents[a].id, agents[b].id);
+            if beats(isq_ab[q], id_b, kth[a]) {
+                kth[a] = keep(&mut tops[a], kk, id_b, isq_ab[q], pb.terms(true, q));
+            }
+            if beats(isq_ba[q], id_a, kth[b]) {
+                kth[b] = keep(&mut tops[b], kk, id_a, isq_ba[q], pb.terms(false, q));
+            }
         }
         self.pairs.len = 0;
     }
