@@ -196,13 +196,15 @@ def campaign(threads: int | None = None, progress: bool = True) -> list[Figure]:
     return out
 
 
-def run(campaign_too: bool = False, quick: bool = False) -> dict[str, Any]:
-    """Every benchmark; returns the figures (also printed by the CLI)."""
+def run(campaign_too: bool = False, quick: bool = False, engine_figures: bool = True) -> dict[str, Any]:
+    """Every benchmark; returns the figures (also printed by the CLI). ``engine_figures=False``
+    leaves out the default ones (agent-steps, pair cost, range scaling): ``flockz bench --peer``."""
     figures: list[Figure] = []
-    figures += agent_steps(repeats=1 if quick else 3, duration=100.0 if quick else 1000.0)
-    figures += pair_costs((10, 20) if quick else (10, 20, 100, 1000))
-    figures += range_scaling((100, 1000) if quick else (100, 1000, 10_000),
-                             duration=2.0 if quick else 10.0)
+    if engine_figures:
+        figures += agent_steps(repeats=1 if quick else 3, duration=100.0 if quick else 1000.0)
+        figures += pair_costs((10, 20) if quick else (10, 20, 100, 1000))
+        figures += range_scaling((100, 1000) if quick else (100, 1000, 10_000),
+                                 duration=2.0 if quick else 10.0)
     if campaign_too:
         figures += campaign()
     return {"machine": machine(), "figures": figures}

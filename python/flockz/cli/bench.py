@@ -5,16 +5,54 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import sys
 from pathlib import Path
+from typing import Any
 
-from flockz.exitcodes import EXIT_OK
+from flockz.exitcodes import EXIT_OK, EXIT_USAGE
+
+
+def _peer_settings(args: argparse.Namespace) -> tuple[int, float, int] | str:
+    """(agents, duration, repeats) of the peer comparison, or the message naming the bad option."""
+    agents = args.peer_agents
+    repeats = args.peer_repeats
+    duration = args.peer_duration
+    if duration is None:
+        duration = 12.0 if args.quick else 120.0
+    if not 2 <= agents <= 1000:
+        return f"--peer-agents: {agents} is out of range: allowed [2, 1000]"
+    if not (math.isfinite(duration) and 0.05 <= duration <= 100_000):
+        return f"--peer-duration: {duration:g} is out of range: allowed [0.05, 100000] s"
+    if not 1 <= repeats <= 100:
+        return f"--peer-repeats: {repeats} is out of range: allowed [1, 100]"
+    return agents, duration, repeats
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from flockz.bench import engine as bench
 
-    result = bench.run(campaign_too=args.campaign, quick=args.quick)
+    peer_result: dict[str, Any] | None = None
+    if args.peer is not None:
+        from flockz.bench import peer
+
+        settings = _peer_settings(args)
+        if isinstance(settings, str):
+            print(f"flockz bench: {settings}", file=sys.stderr)
+            return EXIT_USAGE
+        try:
+            sf = peer.load_swarm_control(args.peer)
+        except peer.PeerError as e:
+            print(f"flockz bench: {e}", file=sys.stderr)
+            return EXIT_USAGE
+    # --peer alone runs only the comparison; the default figures need no peer.
+    result = bench.run(campaign_too=args.campaign, quick=args.quick,
+                       engine_figures=args.peer is None)
     print(bench.report(result))
+    if args.peer is not None:
+        peer_result = peer.compare_with(sf, args.peer, *settings)
+        print(peer.format_report(peer_result))
+        result["figures"] += peer.figures(peer_result)
     if args.distributed:
         from flockz.bench.distributed import format_report, run_distributed_bench
 
@@ -27,6 +65,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.json:
         payload = {"machine": result["machine"],
                    "figures": [f.__dict__ for f in result["figures"]]}
+        if peer_result is not None:
+            payload["peer"] = peer_result
         Path(args.json).write_text(json.dumps(payload, indent=2) + "\n")
     return EXIT_OK
 
@@ -49,6 +89,19 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--cluster", action="store_true",
                    help="also run the 2000-run transect through a loopback Dask cluster against "
                         "in-process, and estimate the finite-size campaign for W workers")
+    p.add_argument("--peer", metavar="DIR",
+                   help="time the authors' decision code (a SwarmFish checkout: DIR/swarmfish/"
+                        "swarm_control.py) in a plain Python vehicle loop beside flockz on the same "
+                        "workload, and print the ratio against the 1000x goal; alone, only this "
+                        "comparison runs (add --campaign, --distributed or --cluster for those)")
+    p.add_argument("--peer-agents", type=int, default=10, metavar="N",
+                   help="agents of the peer comparison (default 10, the stated workload)")
+    p.add_argument("--peer-duration", type=float, default=None, metavar="S",
+                   help="simulated seconds of the peer comparison (default 120, the stated "
+                        "workload; 12 with --quick)")
+    p.add_argument("--peer-repeats", type=int, default=3, metavar="R",
+                   help="peer runs, flockz timed before each and after the last; the best of each "
+                        "side is compared (default 3)")
     p.add_argument("--quick", action="store_true", help="shorter runs (a smoke test, noisier figures)")
     p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     p.set_defaults(func=cmd_bench)
