@@ -80,8 +80,9 @@ def cmd_soak(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("bench", help="measure the engine's speed",
                        description="Measure agent-steps per second, the cost of a pair interaction, "
-                       "scaling with N at finite range, and optionally the paper's whole campaign or "
-                       "the distributed runtime. Prints the figures and the machine.")
+                       "scaling with N at finite range, and optionally the authors' SwarmFish beside "
+                       "flockz (--peer DIR), the paper's whole campaign or the distributed runtime. "
+                       "Prints the figures and the machine.")
     p.add_argument("--campaign", action="store_true",
                    help="also time the paper's whole simulation campaign")
     p.add_argument("--distributed", action="store_true",
