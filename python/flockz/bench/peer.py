@@ -153,8 +153,7 @@ def run_peer(sf: ModuleType, agents: int = 10, duration: float = 120.0, seed: in
     names = [str(i) for i in range(agents)]
     rng = np.random.default_rng(seed)
     state_cls, decide = sf.State, sf.compute_interactions
-    neighbours_ok = True
-    expect = min(k, agents - 1)
+    picks: list[list[tuple[str, str]]] = []  # checked after the timing, not inside it
     clock = time.perf_counter
     in_decisions = 0.0
 
@@ -172,9 +171,7 @@ def run_peer(sf: ModuleType, agents: int = 10, duration: float = 120.0, seed: in
                                  intruders=[])
             in_decisions += clock() - t0
             raw[i] = (cmd.delta_course, v0 + cmd.delta_speed, cmd.delta_vz)
-            if len(chosen) != expect or any(o != names[i] or j == names[i] or j not in names
-                                            for o, j in chosen):
-                neighbours_ok = False
+            picks.append(chosen)
         cmds = np.clip(raw + rng.standard_normal((agents, 3)) * sigma, lo, hi)
         omega, v_cmd, vz_cmd = cmds[:, 0], cmds[:, 1], cmds[:, 2]
         for _ in range(substeps):
@@ -184,6 +181,11 @@ def run_peer(sf: ModuleType, agents: int = 10, duration: float = 120.0, seed: in
             vel = target + (vel - target) * decay
             phi_r = phi_r + omega * h
     seconds = clock() - begin
+
+    expect = min(k, agents - 1)
+    neighbours_ok = all(
+        len(chosen) == expect and all(o == names[n % agents] and j != o and j in names for o, j in chosen)
+        for n, chosen in enumerate(picks))
 
     speeds = np.linalg.norm(vel, axis=1)
     unit = vel / np.where(speeds > 0, speeds, 1.0)[:, None]
