@@ -35,6 +35,11 @@ def pair_interaction_ns(n: int, reps: int, seed: int = 1) -> float:
 def pair_interaction_ns_reference(n: int, reps: int, seed: int = 1) -> float:
     """:func:`pair_interaction_ns` of the straightforward (reference) pair path, same swarm."""
 
+def swarm_pair_ns(n: int, reps: int, reference: bool = False, seed: int = 1) -> float:
+    """Nanoseconds per directed pair interaction inside the whole-swarm decision (the batch
+    engine's perfect-link path, each pair's shared part once for both directions), same swarm as
+    :func:`pair_interaction_ns`; ``reference`` takes the straightforward pair path."""
+
 def agent_steps_per_s(n: int, duration: float, reference: bool = False, seed: int = 1) -> float:
     """Agent-steps/s of one batch run on this thread (``n`` agents, 20 Hz, no arena); ``reference``
     takes the straightforward pair path."""

@@ -129,6 +129,28 @@ fn pair_interaction_ns_reference(
     Ok(py.allow_threads(|| crate::bench::pair_interaction_ns_reference(n, reps, seed)))
 }
 
+/// Nanoseconds per directed pair interaction inside the whole-swarm decision (`decide_all`, the
+/// batch engine's perfect-link path), fast or, with `reference`, straightforward; same swarm.
+#[pyfunction]
+#[pyo3(signature = (n, reps, reference=false, seed=1))]
+fn swarm_pair_ns(
+    py: Python<'_>,
+    n: usize,
+    reps: usize,
+    reference: bool,
+    seed: u64,
+) -> PyResult<f64> {
+    if n < 2 || reps == 0 {
+        return Err(PyValueError::new_err("need n >= 2 and reps >= 1"));
+    }
+    let path = if reference {
+        crate::decision::PairPath::Reference
+    } else {
+        crate::decision::PairPath::Fast
+    };
+    Ok(py.allow_threads(|| crate::bench::swarm_pair_ns_with(path, n, reps, seed)))
+}
+
 /// Agent-steps per second of one batch run on the calling thread (`n` agents, 20 Hz, no arena),
 /// through the fast pair path or, with `reference`, the straightforward one.
 #[pyfunction]
@@ -862,6 +884,7 @@ fn core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sweep, m)?)?;
     m.add_function(wrap_pyfunction!(pair_interaction_ns, m)?)?;
     m.add_function(wrap_pyfunction!(pair_interaction_ns_reference, m)?)?;
+    m.add_function(wrap_pyfunction!(swarm_pair_ns, m)?)?;
     m.add_function(wrap_pyfunction!(agent_steps_per_s, m)?)?;
     m.add_class::<Model>()?;
     m.add_class::<Sim>()?;

@@ -92,7 +92,9 @@ def agent_steps(repeats: int = 3, duration: float = 1000.0) -> list[Figure]:
 
 def pair_costs(sizes: tuple[int, ...] = (10, 20, 100, 1000)) -> list[Figure]:
     """ns per pair interaction inside the decision function (every agent sees all others), the
-    fast pair path beside the straightforward one, interleaved in this run."""
+    fast pair path beside the straightforward one, interleaved in this run; then per directed
+    pair inside the whole-swarm decision of the batch engine's perfect-link path, where each
+    pair's shared part serves both directions."""
     out = []
     for n in sizes:
         reps = max(3, 2_000_000 // (n * n))
@@ -101,6 +103,12 @@ def pair_costs(sizes: tuple[int, ...] = (10, 20, 100, 1000)) -> list[Figure]:
             fast.append(_core.pair_interaction_ns(n, reps))
             reference.append(_core.pair_interaction_ns_reference(n, reps))
         out.append(Figure(f"pair interaction, N={n}", min(fast), "ns/pair",
+                          f"straightforward {min(reference):.3g} ns, ratio {min(reference) / min(fast):.2f}"))
+        fast, reference = [], []
+        for _ in range(3):
+            fast.append(_core.swarm_pair_ns(n, reps))
+            reference.append(_core.swarm_pair_ns(n, reps, True))
+        out.append(Figure("  the same inside the whole-swarm decision", min(fast), "ns/pair",
                           f"straightforward {min(reference):.3g} ns, ratio {min(reference) / min(fast):.2f}"))
     return out
 
