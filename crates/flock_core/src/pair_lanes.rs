@@ -54,22 +54,22 @@ pub fn exp(x: f64) -> f64 {
     let xc = if xc > 710.0 { 710.0 } else { xc };
     let t = xc * LOG2E + SHIFT;
     let kf = t - SHIFT;
-    let r = (xc - kf * LN2_HI) - kf * LN2_LO;
+    let r = fma(-kf, LN2_LO, fma(-kf, LN2_HI, xc));
     // e^r = 1 + (r + r^2 h(r)), h of degree 11 by Estrin's scheme: a short dependency chain, and
     // the rounding of the two last, largest additions kept as in Horner's.
     let r2 = r * r;
     let r4 = r2 * r2;
-    let a0 = C[2] + C[3] * r;
-    let a1 = C[4] + C[5] * r;
-    let a2 = C[6] + C[7] * r;
-    let a3 = C[8] + C[9] * r;
-    let a4 = C[10] + C[11] * r;
-    let a5 = C[12] + C[13] * r;
-    let b0 = a0 + a1 * r2;
-    let b1 = a2 + a3 * r2;
-    let b2 = a4 + a5 * r2;
-    let h = b0 + (b1 + b2 * r4) * r4;
-    let p = 1.0 + (r + r2 * h);
+    let a0 = fma(C[3], r, C[2]);
+    let a1 = fma(C[5], r, C[4]);
+    let a2 = fma(C[7], r, C[6]);
+    let a3 = fma(C[9], r, C[8]);
+    let a4 = fma(C[11], r, C[10]);
+    let a5 = fma(C[13], r, C[12]);
+    let b0 = fma(a1, r2, a0);
+    let b1 = fma(a3, r2, a2);
+    let b2 = fma(a5, r2, a4);
+    let h = fma(fma(b2, r4, b1), r4, b0);
+    let p = 1.0 + fma(r2, h, r);
     // k + 2048 as an unsigned integer (k is in [-1077, 1025]); 2^k = 2^k1 2^k2, k1 = floor(k/2).
     let kb = t.to_bits().wrapping_sub(SHIFT.to_bits()).wrapping_add(2048);
     let h = kb >> 1;
@@ -81,6 +81,13 @@ pub fn exp(x: f64) -> f64 {
     } else {
         y
     }
+}
+
+/// `a b + c` rounded once. The lane loops are compiled with FMA where the CPU has it; elsewhere
+/// this is the library's `fma`, also correctly rounded, so every CPU gives the same bits.
+#[inline(always)]
+fn fma(a: f64, b: f64, c: f64) -> f64 {
+    a.mul_add(b, c)
 }
 
 /// The constants of the pair terms, read once per decision.
@@ -142,21 +149,21 @@ struct Shared {
 fn shared(k: &Consts, dx: f64, dy: f64, dz: f64) -> Shared {
     let s = &k.s;
     let dzw = dz * s.inv_sigma_z;
-    let rho2 = dx * dx + dy * dy;
+    let rho2 = fma(dx, dx, dy * dy);
     let rho = rho2.sqrt();
     let inv = 1.0 / rho;
     let apart = rho > 0.0;
     let bx = if apart { dx * inv } else { 1.0 };
     let by = if apart { dy * inv } else { 0.0 };
-    let d = (rho2 + dzw * dzw).sqrt();
+    let d = fma(dzw, dzw, rho2).sqrt();
     let ra = d * s.inv_l_ali;
-    let f_ali = (d * s.inv_d0_ali + 1.0) * exp(-ra * ra);
+    let f_ali = fma(d, s.inv_d0_ali, 1.0) * exp(-ra * ra);
     let rt = d * s.inv_l_att;
-    let f_att = (d * s.inv_d0_att - 1.0) / (1.0 + rt * rt);
-    let f_v = (d * s.inv_d0_v - 1.0) / (1.0 + d * s.inv_l_acc);
+    let f_att = fma(d, s.inv_d0_att, -1.0) / fma(rt, rt, 1.0);
+    let f_v = fma(d, s.inv_d0_v, -1.0) / fma(d, s.inv_l_acc, 1.0);
     let sign = if dz >= 0.0 { 1.0 } else { -1.0 };
     let rz = d * s.inv_l_z;
-    let tx = (dz - sign * k.d0_z) * s.inv_a_z;
+    let tx = fma(-sign, k.d0_z, dz) * s.inv_a_z;
     let e = exp(-2.0 * tx.abs());
     let th = ((1.0 - e) / (1.0 + e)).copysign(tx);
     let f_z = th * exp(-rz * rz);
@@ -191,15 +198,15 @@ impl Shared {
 /// `influence_squared`.
 #[inline(always)]
 fn terms(o: &Own, k: &Consts, h: &Shared, cj: f64, sj: f64) -> (f64, f64, f64, f64, f64) {
-    let cos_psi = h.bx * o.c + h.by * o.s;
-    let sin_psi = h.by * o.c - h.bx * o.s;
-    let sin_dphi = sj * o.c - cj * o.s;
-    let ali = k.g_ali * h.f_ali * sin_dphi * (1.0 + k.a_ali * cos_psi);
-    let att = k.g_att * h.f_att * sin_psi * (1.0 - k.a_att * cos_psi);
+    let cos_psi = fma(h.bx, o.c, h.by * o.s);
+    let sin_psi = fma(h.by, o.c, -(h.bx * o.s));
+    let sin_dphi = fma(sj, o.c, -(cj * o.s));
+    let ali = k.g_ali * h.f_ali * sin_dphi * fma(k.a_ali, cos_psi, 1.0);
+    let att = k.g_att * h.f_att * sin_psi * fma(-k.a_att, cos_psi, 1.0);
     let dv = k.g_acc * cos_psi * h.f_v;
     let dvz = k.g_z * h.f_z;
     let turn = o.speed * (ali + att);
-    (ali, att, dv, dvz, dv * dv + dvz * dvz + turn * turn)
+    (ali, att, dv, dvz, fma(turn, turn, fma(dvz, dvz, dv * dv)))
 }
 
 /// One pair, candidate j seen by `o`.
@@ -353,7 +360,7 @@ impl PairBlock {
     }
 
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     unsafe fn compute_avx2(&mut self, k: &Consts) {
         self.lane_loop(k);
     }
@@ -361,7 +368,9 @@ impl PairBlock {
     fn compute(&mut self, k: &Consts) {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx2") {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
                 // SAFETY: the CPU has just been checked to support AVX2.
                 unsafe { self.compute_avx2(k) };
                 return;
@@ -532,7 +541,9 @@ impl Lanes {
         };
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx2") {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
                 // SAFETY: the CPU has just been checked to support AVX2.
                 unsafe { self.compute_avx2(&o, k) };
                 return;
@@ -544,7 +555,7 @@ impl Lanes {
     /// The lane loop compiled for AVX2 (four f64 lanes). No FMA: the same IEEE operations as the
     /// portable copy, hence the same bits on every x86-64.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     unsafe fn compute_avx2(&mut self, o: &Own, k: &Consts) {
         self.lane_loop(o, k);
     }
