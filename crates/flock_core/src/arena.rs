@@ -45,6 +45,30 @@ pub fn wall_attenuation(i: &Kinematics, p: &Params) -> f64 {
     1.0 - (-r * r).exp()
 }
 
+/// `(wall_attenuation, wall_course)` together: the wall's Gaussian `exp(-(r_w / l_w)^2)` is
+/// computed once for both, with the same operations, hence the same bits as each on its own.
+#[inline]
+pub fn wall_terms(i: &Kinematics, p: &Params) -> (f64, f64) {
+    if !p.arena {
+        return (1.0, 0.0);
+    }
+    let rho = norm2(i.pos.x, i.pos.y);
+    let (nx, ny) = if rho > 0.0 {
+        (i.pos.x / rho, i.pos.y / rho)
+    } else {
+        (1.0, 0.0)
+    };
+    let cos_t = i.cos_phi * nx + i.sin_phi * ny;
+    let sin_t = i.sin_phi * nx - i.cos_phi * ny;
+    let cos_2t = 2.0 * cos_t * cos_t - 1.0;
+    let r = (p.r_a - rho).max(0.0) / p.l_w;
+    let g = (-r * r).exp();
+    (
+        1.0 - g,
+        p.g_w * sin_t * (1.0 + p.e_w1 * cos_t + p.e_w2 * cos_2t) * g,
+    )
+}
+
 /// Floor and ceiling: `2 g_zw / (1 + exp((z - z_min - dz_w)/dz_w)) - 2 g_zw / (1 + exp((z_max - z - dz_w)/dz_w))`.
 #[inline]
 pub fn floor_ceiling(i: &Kinematics, p: &Params) -> f64 {
@@ -111,6 +135,23 @@ mod tests {
         assert!(floor_ceiling(&at(0.0, 0.0, p.z_min, 0.0), &p) > 0.5 * p.g_zw);
         assert!(floor_ceiling(&at(0.0, 0.0, p.z_max, 0.0), &p) < -0.5 * p.g_zw);
         assert!(floor_ceiling(&at(0.0, 0.0, 10.0, 0.0), &p).abs() < 0.1 * p.g_zw);
+    }
+
+    #[test]
+    fn wall_terms_together_give_each_ones_bits() {
+        let p = Params::default();
+        for (x, y, phi) in [
+            (0.0, 0.0, 0.3),
+            (24.0, 1.0, -2.0),
+            (-3.0, 22.5, 1.0),
+            (40.0, -40.0, 3.1),
+            (p.r_a, 0.0, 0.5),
+        ] {
+            let i = at(x, y, 10.0, phi);
+            let (a, c) = wall_terms(&i, &p);
+            assert_eq!(a.to_bits(), wall_attenuation(&i, &p).to_bits());
+            assert_eq!(c.to_bits(), wall_course(&i, &p).to_bits());
+        }
     }
 
     #[test]

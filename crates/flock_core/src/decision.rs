@@ -9,7 +9,7 @@
 
 use nalgebra::Vector3;
 
-use crate::arena::{floor_ceiling, wall_attenuation, wall_course};
+use crate::arena::{floor_ceiling, wall_terms};
 #[cfg(test)]
 use crate::geometry::relative_geometry;
 use crate::geometry::{Kinematics, Separation};
@@ -224,7 +224,8 @@ fn finish(
         dv += c.terms.dv;
         dvz += c.terms.dvz;
     }
-    let mut dphi = wall_attenuation(own, p) * turn + wall_course(own, p) + course_target(own, p);
+    let (attenuation, wall) = wall_terms(own, p);
+    let mut dphi = attenuation * turn + wall + course_target(own, p);
     dvz += floor_ceiling(own, p) + altitude_hold(own, p) + vertical_smoothing(own, p);
     for k in intruders {
         dphi += intruder_course(own, k, p);
