@@ -79,6 +79,21 @@ impl IntruderPath {
         self.attack_angles[self.approach.max(0).rem_euclid(n) as usize]
     }
 
+    /// Whether a step at time `t` would change nothing: done, or waiting for a later start.
+    pub fn idle_at(&self, t: f64) -> bool {
+        match self.phase {
+            Phase::Done => true,
+            Phase::Waiting { until } => t + 1e-9 < until,
+            Phase::Inbound | Phase::Locked => false,
+        }
+    }
+
+    /// Whether a step at time `t` starts an approach, the one step that reads the swarm's mean
+    /// course.
+    pub fn starts_at(&self, t: f64) -> bool {
+        matches!(self.phase, Phase::Waiting { until } if t + 1e-9 >= until)
+    }
+
     /// Advance by one physics step of length `h` ending at time `t_end`, given the swarm
     /// barycentre and mean course at the start of the step.
     pub fn step(

@@ -212,10 +212,21 @@ impl World {
         );
         let n = self.vehicles.len() as f64;
         for s in 0..substeps {
-            if let Some(intruder) = self.intruder.as_mut() {
+            // The swarm's barycentre and mean course only when the intruder reads them.
+            if let Some(intruder) = self
+                .intruder
+                .as_mut()
+                .filter(|x| !x.idle_at(t0 + s as f64 * h))
+            {
+                let t = t0 + s as f64 * h;
                 let b = self.vehicles.iter().map(|v| v.pos).sum::<Vector3<f64>>() / n;
-                let vel: Vector3<f64> = self.vehicles.iter().map(|v| v.ground_velocity()).sum();
-                intruder.step(t0 + s as f64 * h, h, &b, vel.y.atan2(vel.x), &self.params);
+                let course = if intruder.starts_at(t) {
+                    let vel: Vector3<f64> = self.vehicles.iter().map(|v| v.ground_velocity()).sum();
+                    vel.y.atan2(vel.x)
+                } else {
+                    f64::NAN
+                };
+                intruder.step(t, h, &b, course, &self.params);
             }
             for (i, ((v, c), mid)) in self
                 .vehicles
