@@ -297,22 +297,52 @@ impl PairBlock {
         self.b.resize(PAIR_BLOCK, 0);
     }
 
-    /// Put pair (a, b) at the end of the block.
-    #[inline(always)]
-    fn push(&mut self, a: usize, b: usize, ka: &Kinematics, kb: &Kinematics) {
-        let q = self.len;
-        self.a[q] = a as u32;
-        self.b[q] = b as u32;
-        self.dx[q] = kb.pos.x - ka.pos.x;
-        self.dy[q] = kb.pos.y - ka.pos.y;
-        self.dz[q] = kb.pos.z - ka.pos.z;
-        self.ca[q] = ka.cos_phi;
-        self.sa[q] = ka.sin_phi;
-        self.va[q] = ka.speed;
-        self.cb[q] = kb.cos_phi;
-        self.sb[q] = kb.sin_phi;
-        self.vb[q] = kb.speed;
-        self.len += 1;
+    /// Fill the block with the pairs (a, b), a < b, of `agents` from pair `(a, b)` on, row
+    /// after row, leaving out pairs of agents with the same id; returns where to go on from.
+    fn fill(&mut self, agents: &[Kinematics], (mut a, mut b): (usize, usize)) -> (usize, usize) {
+        let n = agents.len();
+        let (ia, ib) = (&mut self.a[..PAIR_BLOCK], &mut self.b[..PAIR_BLOCK]);
+        let (dx, dy, dz) = (
+            &mut self.dx[..PAIR_BLOCK],
+            &mut self.dy[..PAIR_BLOCK],
+            &mut self.dz[..PAIR_BLOCK],
+        );
+        let (ca, sa, va) = (
+            &mut self.ca[..PAIR_BLOCK],
+            &mut self.sa[..PAIR_BLOCK],
+            &mut self.va[..PAIR_BLOCK],
+        );
+        let (cb, sb, vb) = (
+            &mut self.cb[..PAIR_BLOCK],
+            &mut self.sb[..PAIR_BLOCK],
+            &mut self.vb[..PAIR_BLOCK],
+        );
+        let mut q = 0;
+        while a < n && q < PAIR_BLOCK {
+            if b >= n {
+                a += 1;
+                b = a + 1;
+                continue;
+            }
+            let (ka, kb) = (&agents[a], &agents[b]);
+            if ka.id != kb.id {
+                ia[q] = a as u32;
+                ib[q] = b as u32;
+                dx[q] = kb.pos.x - ka.pos.x;
+                dy[q] = kb.pos.y - ka.pos.y;
+                dz[q] = kb.pos.z - ka.pos.z;
+                ca[q] = ka.cos_phi;
+                sa[q] = ka.sin_phi;
+                va[q] = ka.speed;
+                cb[q] = kb.cos_phi;
+                sb[q] = kb.sin_phi;
+                vb[q] = kb.speed;
+                q += 1;
+            }
+            b += 1;
+        }
+        self.len = q;
+        (a, b)
     }
 
     /// The terms of the chosen candidate in pair q, direction `ab` or `ba`.
@@ -665,20 +695,11 @@ impl Lanes {
         self.kth.clear();
         self.kth.resize(n, open_kth(p.k));
         self.pairs.ensure();
-        self.pairs.len = 0;
-        for a in 0..n {
-            for b in a + 1..n {
-                // An agent never considers one that carries its own id (`select` skips them).
-                if agents[a].id == agents[b].id {
-                    continue;
-                }
-                self.pairs.push(a, b, &agents[a], &agents[b]);
-                if self.pairs.len == PAIR_BLOCK {
-                    self.offer_block(agents, &k, p.k, tops);
-                }
-            }
+        let mut at = (0, 1);
+        while at.0 < n {
+            at = self.pairs.fill(agents, at);
+            self.offer_block(agents, &k, p.k, tops);
         }
-        self.offer_block(agents, &k, p.k, tops);
         for (a, top) in tops.iter().enumerate() {
             f(a, top);
         }
