@@ -200,7 +200,7 @@ def campaign(threads: int | None = None, progress: bool = True) -> list[Figure]:
         total += elapsed
         out.append(Figure(label, elapsed, "s", f"{len(scs)} runs"))
     out.append(Figure("whole campaign (docs/model.md section 8)", total, "s",
-                      "asked < 120 s, aims for 60 s"))
+                      "asked < 120 s; the engine goal < 12 s"))
     return out
 
 
