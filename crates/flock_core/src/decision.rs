@@ -123,8 +123,8 @@ pub fn decide_reference(
 }
 
 /// Every agent's decision when each knows all the others exactly as they are (a perfect link):
-/// what [`decide`] gives for each agent with all the others as peers, bit for bit (the agents
-/// are laid out in lanes once, and each agent's lane loop runs over all of them).
+/// what [`decide`] gives for each agent with all the others as peers, bit for bit (each pair's
+/// shared part is computed once in the lanes for both directions, `Lanes::choose_each`).
 pub fn decide_all(
     agents: &[Kinematics],
     intruders: &[Vector3<f64>],
