@@ -526,36 +526,45 @@ impl Lanes {
         let n = peers.len();
         let padded = n.div_ceil(LANES) * LANES;
         self.n = n;
-        for v in [
-            &mut self.x,
-            &mut self.y,
-            &mut self.z,
-            &mut self.c,
-            &mut self.s,
-            &mut self.ali,
-            &mut self.att,
-            &mut self.dv,
-            &mut self.dvz,
-            &mut self.isq,
-        ] {
-            v.resize(padded, 0.0);
+        if self.x.len() != padded {
+            for v in [
+                &mut self.x,
+                &mut self.y,
+                &mut self.z,
+                &mut self.c,
+                &mut self.s,
+                &mut self.ali,
+                &mut self.att,
+                &mut self.dv,
+                &mut self.dvz,
+                &mut self.isq,
+            ] {
+                v.resize(padded, 0.0);
+            }
+            self.id.resize(padded, 0);
         }
-        self.id.resize(padded, 0);
+        let (id, x, y, z) = (
+            &mut self.id[..padded],
+            &mut self.x[..padded],
+            &mut self.y[..padded],
+            &mut self.z[..padded],
+        );
+        let (c, s) = (&mut self.c[..padded], &mut self.s[..padded]);
         for (n, j) in peers.iter().enumerate() {
-            self.id[n] = j.id;
-            self.x[n] = j.pos.x;
-            self.y[n] = j.pos.y;
-            self.z[n] = j.pos.z;
-            self.c[n] = j.cos_phi;
-            self.s[n] = j.sin_phi;
+            id[n] = j.id;
+            x[n] = j.pos.x;
+            y[n] = j.pos.y;
+            z[n] = j.pos.z;
+            c[n] = j.cos_phi;
+            s[n] = j.sin_phi;
         }
         // Padding: unit-distance dummies whose results are never read.
         for n in n..padded {
-            self.x[n] = 1.0;
-            self.y[n] = 0.0;
-            self.z[n] = 0.0;
-            self.c[n] = 1.0;
-            self.s[n] = 0.0;
+            x[n] = 1.0;
+            y[n] = 0.0;
+            z[n] = 0.0;
+            c[n] = 1.0;
+            s[n] = 0.0;
         }
     }
 
