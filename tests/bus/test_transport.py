@@ -139,6 +139,7 @@ def test_multicast_scouting_is_off_by_default_and_timestamping_on() -> None:
     assert json.loads(config.get_json("mode")) == "client"
     assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:1"]
     assert json.loads(config.get_json("timestamping/enabled")) is True
+    assert json.loads(config.get_json("transport/shared_memory/enabled")) is False
 
 
 def test_a_client_with_nothing_to_connect_to_fails_instead_of_scouting() -> None:
@@ -162,6 +163,7 @@ def test_session_from_a_config_file_connects_to_the_router(
     )
     config = transport.make_config(config_file=path)
     assert json.loads(config.get_json("mode")) == "client"
+    assert json.loads(config.get_json("transport/shared_memory/enabled")) is False
     session = transport.open_session(config_file=path)
     try:
         assert wait_for(lambda: len(session.info.routers_zid()) == 1)
@@ -182,3 +184,4 @@ def test_sessions_behind_different_routers_do_not_meet(tmp_path: Path) -> None:
                 b.close()
         finally:
             a.close()
+

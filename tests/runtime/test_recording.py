@@ -11,6 +11,8 @@ recording of the same run (``batch_to_mcap``: the same messages on the same chan
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -25,13 +27,14 @@ import pytest
 import zenoh
 
 import flockz
+import harness
 from flockz.bus import keys, transport, wire
 from flockz.logs import mcap as mcaplog
 from flockz.logs.runlog import batch_to_mcap, link_report, result_from_mcap
 from flockz.model import scene
 from flockz.model.batch import RunResult
 from flockz.model.scenario import Scenario
-from flockz.runtime.launcher import check_recording
+from flockz.runtime.launcher import Swarm, check_recording
 from harness import assert_same_messages, cli, needs_processes
 
 pytestmark = [needs_processes, pytest.mark.slow]
@@ -93,6 +96,35 @@ def test_recording_holds_every_message_every_process_published(up_run: UpRun) ->
     meta = mcaplog.summarize_log(up_run.record).metadata
     assert json.loads(meta["flockz.recorder"]["lost_agents"]) == []
     assert meta["flockz.run"]["scenario"] == "demo" and meta["flockz.run"]["seed"] == "4"
+
+
+def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(tmp_path: Path) -> None:
+    """The recorder stops reading (SIGSTOP) for the last quarter of the flight and until a second
+    after the sim has exited, so that the sim's last scenes (7 kB, over Zenoh's shared-memory
+    threshold) reach it only once their sender is gone. Nothing is lost: payloads are sent
+    inline, never as references into the sender's shared memory (which then lost them)."""
+    sc = harness.scenario(duration=120.0, agents=10)
+    record = tmp_path / "run.mcap"
+    stopped: list[float] = []
+
+    def slow_recorder(swarm: Swarm) -> None:
+        recorder = swarm.children["recorder"].proc
+        assert swarm.wait_until(lambda s: s.t >= 0.75 * sc.duration, 120.0)
+        os.kill(recorder.pid, signal.SIGSTOP)
+        try:
+            swarm.children["sim"].proc.wait(60.0)
+            stopped.append(time.monotonic())
+            time.sleep(1.0)  # the reader stays behind well after its sender's exit
+        finally:
+            os.kill(recorder.pid, signal.SIGCONT)
+
+    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder)
+    assert stopped and outcome.code == 0, outcome.reason
+    assert outcome.sim_stats is not None
+    check = check_recording(record, [outcome.sim_stats, *outcome.agent_stats.values()])
+    assert check.lossless, check.missing
+    scenes = keys.scene_key(outcome.sim_stats["swarm"])
+    assert check.recorded["/flockz/scene"] == outcome.sim_stats["published"][scenes] == 241
 
 
 def test_every_channel_decodes_with_a_reader_that_does_not_import_flockz(up_run: UpRun) -> None:

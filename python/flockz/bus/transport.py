@@ -112,6 +112,11 @@ def make_config(
         config.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
     if timestamping:
         config.insert_json5("timestamping/enabled", "true")
+    # No shared memory, also under a config file: Zenoh would pass every payload over 3 KiB (the
+    # view's scenes) between processes of one host as a reference into the sender's pool, which
+    # stops being readable soon after the sender exits; a recorder still reading then lost the
+    # sim's last scenes. Inline, a payload is the receiver's own once sent.
+    config.insert_json5("transport/shared_memory/enabled", "false")
     return config
 
 
