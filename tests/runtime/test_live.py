@@ -7,10 +7,12 @@ in use is said."""
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import socket
 import struct
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -38,17 +40,21 @@ pytestmark = [needs_processes, pytest.mark.slow]
 PROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 
 
-def _connect(port: int) -> tuple[ClientConnection, dict[str, Any], dict[str, dict[str, Any]]]:
-    ws = connect(f"ws://127.0.0.1:{port}", subprotocols=PROTOCOLS, open_timeout=30, max_size=None)  # type: ignore[arg-type]
-    assert ws.subprotocol in PROTOCOLS
-    info = json.loads(ws.recv(timeout=30))
-    assert info["op"] == "serverInfo"
-    channels: dict[str, dict[str, Any]] = {}
-    while len(channels) < 2:
-        msg = json.loads(ws.recv(timeout=30))
-        if msg["op"] == "advertise":
-            channels.update({c["topic"]: c for c in msg["channels"]})
-    return ws, info, channels
+@contextlib.contextmanager
+def _connect(port: int) -> Iterator[tuple[ClientConnection, dict[str, Any], dict[str, dict[str, Any]]]]:
+    """A Foxglove client connected to ``port``, once it has the server's info and both channels;
+    closed on leaving."""
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=PROTOCOLS, open_timeout=30,  # type: ignore[arg-type]
+                 max_size=None) as ws:
+        assert ws.subprotocol in PROTOCOLS
+        info = json.loads(ws.recv(timeout=30))
+        assert info["op"] == "serverInfo"
+        channels: dict[str, dict[str, Any]] = {}
+        while len(channels) < 2:
+            msg = json.loads(ws.recv(timeout=30))
+            if msg["op"] == "advertise":
+                channels.update({c["topic"]: c for c in msg["channels"]})
+        yield ws, info, channels
 
 
 def _scene_class(channel: dict[str, Any]) -> Any:
@@ -86,21 +92,20 @@ def test_a_foxglove_client_sees_the_flying_swarm_leaves_and_comes_back(tmp_path:
         swarm.start()
         port = _live_port(swarm)
         for attempt in range(2):  # connect, watch, disconnect; then again
-            ws, info, channels = _connect(port)
-            assert set(channels) == {"/flockz/scene", "/flockz/metrics"}
-            assert channels["/flockz/metrics"]["encoding"] == "json"
-            cls = _scene_class(channels["/flockz/scene"])
-            scene_id = channels["/flockz/scene"]["id"]
-            subscription = {"id": 7 + attempt, "channelId": scene_id}
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [subscription]}))
-            for msg in _scenes(ws, 7 + attempt, cls, 4):
-                drones = {int(e.id.split("/")[1]): e for e in msg.entities if e.id.startswith("drone/")}
-                assert sorted(drones) == list(range(6))
-                stamp = drones[0].timestamp
-                seen.append((stamp.seconds + stamp.nanos * 1e-9,
-                             {i: (e.arrows[0].pose.position.x, e.arrows[0].pose.position.y,
-                                  e.arrows[0].pose.position.z) for i, e in drones.items()}))
-            ws.close()
+            with _connect(port) as (ws, _info, channels):
+                assert set(channels) == {"/flockz/scene", "/flockz/metrics"}
+                assert channels["/flockz/metrics"]["encoding"] == "json"
+                cls = _scene_class(channels["/flockz/scene"])
+                scene_id = channels["/flockz/scene"]["id"]
+                subscription = {"id": 7 + attempt, "channelId": scene_id}
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [subscription]}))
+                for msg in _scenes(ws, 7 + attempt, cls, 4):
+                    drones = {int(e.id.split("/")[1]): e for e in msg.entities if e.id.startswith("drone/")}
+                    assert sorted(drones) == list(range(6))
+                    stamp = drones[0].timestamp
+                    seen.append((stamp.seconds + stamp.nanos * 1e-9,
+                                 {i: (e.arrows[0].pose.position.x, e.arrows[0].pose.position.y,
+                                      e.arrows[0].pose.position.z) for i, e in drones.items()}))
         outcome = swarm.wait()
     assert outcome.code == 0, outcome.reason
     assert len(seen) == 8
@@ -119,12 +124,11 @@ def test_a_viewer_that_stops_reading_changes_no_bit_of_a_lockstep_run(tmp_path: 
     sc = scenario(duration=120.0, agents=6)
     with Swarm(spec(tmp_path, sc, seed=5, live="127.0.0.1:0", timeout=RUN_TIMEOUT)) as swarm:
         swarm.start()
-        ws, _info, channels = _connect(_live_port(swarm))
-        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": 1, "channelId": channels["/flockz/scene"]["id"]},
-            {"id": 2, "channelId": channels["/flockz/metrics"]["id"]}]}))
-        outcome = swarm.wait()  # the client never reads again
-        ws.close()
+        with _connect(_live_port(swarm)) as (ws, _info, channels):
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": 1, "channelId": channels["/flockz/scene"]["id"]},
+                {"id": 2, "channelId": channels["/flockz/metrics"]["id"]}]}))
+            outcome = swarm.wait()  # the client never reads again
     assert outcome.code == 0, outcome.reason
     assert outcome.result is not None
     assert_bit_identical(batch_of(outcome, 5), outcome.result)
@@ -167,19 +171,20 @@ def test_replay_serves_a_recording_s_view_to_a_foxglove_client(tmp_path: Path) -
     proc = subprocess.Popen(argv, env=child_env(), stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
-        while True:
+        def serving() -> bool:
+            assert proc.poll() is None, "the replay ended before it served"
             try:
-                ws, _info, channels = _connect(port)
-                break
+                socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
             except OSError:
-                assert time.monotonic() < deadline and proc.poll() is None, "the replay never served"
-                time.sleep(0.1)
-        cls = _scene_class(channels["/flockz/scene"])
-        subscription = {"id": 3, "channelId": channels["/flockz/scene"]["id"]}
-        ws.send(json.dumps({"op": "subscribe", "subscriptions": [subscription]}))
-        got = _scenes(ws, 3, cls, 5)
-        ws.close()
+                return False
+            return True
+
+        assert wait_for(serving, 60.0), "the replay never served"
+        with _connect(port) as (ws, _info, channels):
+            cls = _scene_class(channels["/flockz/scene"])
+            subscription = {"id": 3, "channelId": channels["/flockz/scene"]["id"]}
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [subscription]}))
+            got = _scenes(ws, 3, cls, 5)
         _out, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:

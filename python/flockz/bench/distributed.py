@@ -57,29 +57,40 @@ class _Viewer:
     PROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 
     def __init__(self, port: int) -> None:
-        from websockets.sync.client import connect
-
         self.frames = 0
-        self._ws = connect(f"ws://127.0.0.1:{port}", subprotocols=self.PROTOCOLS,  # type: ignore[arg-type]
-                           open_timeout=30, max_size=None)
-        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._ws: Any = None
+        self._error: BaseException | None = None
+        self._connected = threading.Event()
+        self._thread = threading.Thread(target=self._read, args=(port,), daemon=True)
         self._thread.start()
+        if not self._connected.wait(60.0):
+            raise RuntimeError(f"no WebSocket connection to flockz live on port {port}")
+        if self._error is not None:
+            raise RuntimeError(f"cannot connect to flockz live on port {port}: {self._error}")
 
-    def _read(self) -> None:
+    def _read(self, port: int) -> None:
         import json
 
+        from websockets.sync.client import connect
+
         try:
-            while True:
-                data = self._ws.recv()
-                if isinstance(data, str):
-                    msg = json.loads(data)
-                    if msg.get("op") == "advertise":
-                        subs = [{"id": c["id"], "channelId": c["id"]} for c in msg["channels"]]
-                        self._ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-                else:
-                    self.frames += 1
-        except Exception:  # closed
-            return
+            with connect(f"ws://127.0.0.1:{port}", subprotocols=self.PROTOCOLS,  # type: ignore[arg-type]
+                         open_timeout=30, max_size=None) as ws:
+                self._ws = ws
+                self._connected.set()
+                while True:
+                    data = ws.recv()
+                    if isinstance(data, str):
+                        msg = json.loads(data)
+                        if msg.get("op") == "advertise":
+                            subs = [{"id": c["id"], "channelId": c["id"]} for c in msg["channels"]]
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    else:
+                        self.frames += 1
+        except Exception as exc:  # closed (or never open: said by __init__)
+            if not self._connected.is_set():
+                self._error = exc
+                self._connected.set()
 
     def close(self) -> int:
         self._ws.close()
