@@ -87,3 +87,20 @@ def test_a_payload_that_is_not_a_scene_is_refused() -> None:
     for bad in (b"\xff\xff\xff", b"\x12\x05abc", b"{\"entities\": []}"):
         with pytest.raises(ValueError, match="foxglove.SceneUpdate"):
             scene.decode_scene(bad)
+
+
+def test_a_scene_with_a_field_its_schema_does_not_know_is_refused_at_any_depth(run: flockz.RunResult) -> None:
+    frames = scene.view_frames(run.series, run.scenario.params, run.scenario.tick_count())
+    data = frames[5][2]
+    msg = scene.check_scene(data)
+    assert len(msg.entities) > 0
+    unknown = bytes([0xB8, 0x3E, 0x01])  # field 999, varint 1
+    with pytest.raises(ValueError, match="does not know"):
+        scene.check_scene(data + unknown)
+    entity = type(msg.entities[0])()
+    entity.ParseFromString(msg.entities[0].SerializeToString() + unknown)
+    msg.entities[0].CopyFrom(entity)
+    with pytest.raises(ValueError, match="does not know"):
+        scene.check_scene(msg.SerializeToString())
+    with pytest.raises(ValueError, match="does not know"):
+        scene.decode_scene(msg.SerializeToString())

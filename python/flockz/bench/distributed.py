@@ -152,6 +152,32 @@ def lockstep_figures(agents: int = 10, duration: float = 300.0, record: bool = F
         return figures
 
 
+def live_pairs(agents: int = 10, duration: float = 300.0, pairs: int = 3, seed: int = 1) -> dict[str, Any]:
+    """The lockstep flight with ``flockz live`` and a reading viewer against the same flight
+    without, in ``pairs`` interleaved pairs (the order alternating, so that a trend in the
+    machine's load falls on both arms): each pair's ratio of flight wall times, their median and
+    spread. The figures of the first pair's runs are ``without[0]`` and ``with_live[0]``."""
+    without: list[dict[str, Any]] = []
+    with_live: list[dict[str, Any]] = []
+    loads: list[float] = []
+    for k in range(pairs):
+        loads.append(os.getloadavg()[0])
+        for live in ((False, True) if k % 2 == 0 else (True, False)):
+            (with_live if live else without).append(lockstep_figures(agents, duration, seed=seed, live=live))
+    ok = all(r.get("ok") for r in without + with_live)
+    out: dict[str, Any] = {"ok": ok, "pairs": pairs, "without": without, "with_live": with_live,
+                           "load_1min": loads}
+    if not ok:
+        failed = next(r for r in without + with_live if not r.get("ok"))
+        out["reason"] = failed.get("reason", "a run failed")
+        return out
+    ratios = [w["flight_wall_s"] / b["flight_wall_s"] for w, b in zip(with_live, without, strict=True)]
+    out.update(ratios=ratios, ratio_median=statistics.median(ratios), ratio_min=min(ratios),
+               ratio_max=max(ratios), without_s=[r["flight_wall_s"] for r in without],
+               with_live_s=[r["flight_wall_s"] for r in with_live])
+    return out
+
+
 def _live_stats(work: Path) -> dict[str, Any]:
     import json
 
@@ -497,14 +523,14 @@ def _wait_token(session: Any, key: str, timeout: float) -> bool:
 def run_distributed_bench(quick: bool = False, *, lockstep_agents: int = 10, lockstep_duration: float = 300.0,
                           realtime_agents: int = 50, realtime_duration: float = 120.0,
                           recorder_messages: int = 50_000, fanout_subscribers: int = 49,
-                          mesh_periods: int = 80, page_duration: float = 300.0, progress: bool = True
-                          ) -> dict[str, Any]:
+                          mesh_periods: int = 80, page_duration: float = 300.0, live_pair_count: int = 3,
+                          progress: bool = True) -> dict[str, Any]:
     """Measure the distributed runtime; ``quick`` shrinks every run (a smoke test, not figures)."""
     from flockz.bench.engine import machine
 
     if quick:
         lockstep_duration, realtime_agents, realtime_duration, recorder_messages = 60.0, 10, 20.0, 10_000
-        page_duration = 60.0
+        page_duration, live_pair_count = 60.0, min(live_pair_count, 2)
         fanout_subscribers, mesh_periods = 10, 20
 
     def say(text: str) -> None:
@@ -514,10 +540,12 @@ def run_distributed_bench(quick: bool = False, *, lockstep_agents: int = 10, loc
     result: dict[str, Any] = {"machine": machine(), "quick": quick}
     # Other work on the machine moves every figure here: the load is part of the result.
     result["load_before"] = os.getloadavg()
-    say(f"lockstep, {lockstep_agents} agent processes, {lockstep_duration:g} s of flight")
-    result["lockstep"] = lockstep_figures(lockstep_agents, lockstep_duration)
-    say("lockstep again, with flockz live and a viewer reading every frame")
-    result["lockstep_live"] = lockstep_figures(lockstep_agents, lockstep_duration, live=True)
+    say(f"lockstep, {lockstep_agents} agent processes, {lockstep_duration:g} s of flight, without and with "
+        f"flockz live and a viewer reading every frame, {live_pair_count} interleaved pairs")
+    pairs = live_pairs(lockstep_agents, lockstep_duration, live_pair_count)
+    result["live_pairs"] = pairs
+    result["lockstep"] = pairs["without"][0]
+    result["lockstep_live"] = pairs["with_live"][0]
     say("lockstep again, with the recorder")
     result["lockstep_recorded"] = lockstep_figures(lockstep_agents, lockstep_duration, record=True)
     say(f"realtime, {realtime_agents} agent processes, {realtime_duration:g} s at 2 Hz")
@@ -560,10 +588,18 @@ def format_report(result: dict[str, Any]) -> str:
         if "live_served" in r:
             line(f"{label}: view frames served", r["live_served"], "frames",
                  f"{r['live_dropped']} dropped, {r['viewer_frames']} read by the viewer")
-    base, with_live = result.get("lockstep", {}), result.get("lockstep_live", {})
-    if base.get("ok") and with_live.get("ok"):
-        line("lockstep with live + viewer / without (same bench run)",
-             with_live["flight_wall_s"] / base["flight_wall_s"], "x", "goal: at most 1.1")
+    pairs = result.get("live_pairs", {})
+    if pairs.get("ok"):
+        ratios = ", ".join(f"{x:.2f}" for x in pairs["ratios"])
+        line(f"lockstep with live + viewer / without, median of {pairs['pairs']} interleaved pairs",
+             pairs["ratio_median"], "x", f"goal: at most 1.1; pairs {ratios}, spread "
+             f"{pairs['ratio_min']:.2f}-{pairs['ratio_max']:.2f}")
+        walls = " / ".join(f"{a:.2f} & {b:.2f}" for a, b in zip(pairs["without_s"], pairs["with_live_s"],
+                                                                 strict=True))
+        line("lockstep flight wall time without live, median of the pairs",
+             statistics.median(pairs["without_s"]), "s", f"without & with, pair by pair: {walls}")
+    elif pairs:
+        lines.append(f"  lockstep with / without live: failed: {pairs.get('reason', 'not run')}")
     r = result.get("realtime", {})
     if r.get("ok"):
         line(f"realtime, N={r['agents']}, 2 Hz, {r['sim_s']:g} s: missed ticks", 100 * r["missed_fraction"],

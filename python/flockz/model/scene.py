@@ -222,10 +222,10 @@ def scene_schema() -> tuple[str, str, bytes]:
     return str(schema.name), str(schema.encoding), bytes(schema.data)
 
 
-def decode_scene(data: bytes) -> dict[str, Any]:
-    """A recorded scene decoded with the SDK's own schema (a protobuf ``FileDescriptorSet``) by the
-    protobuf runtime, as a dict; :class:`ValueError` if the bytes are not a ``SceneUpdate`` or carry
-    fields the schema does not know."""
+def check_scene(data: bytes) -> Any:
+    """The scene parsed with the SDK's own schema (a protobuf ``FileDescriptorSet``) by the
+    protobuf runtime; :class:`ValueError` if the bytes are not a ``SceneUpdate`` or carry fields
+    the schema does not know. What the recorder and ``flockz live`` check each scene with."""
     msg = _scene_class()()
     try:
         msg.ParseFromString(bytes(data))
@@ -233,7 +233,12 @@ def decode_scene(data: bytes) -> dict[str, Any]:
         raise ValueError(f"not a {SCENE_SCHEMA}: {exc}") from None
     if _has_unknown_fields(msg):
         raise ValueError(f"not a {SCENE_SCHEMA}: fields its schema does not know")
-    return _as_dict(msg)
+    return msg
+
+
+def decode_scene(data: bytes) -> dict[str, Any]:
+    """A recorded scene as a dict (field names as in the schema), checked as :func:`check_scene`."""
+    return _as_dict(check_scene(data))
 
 
 def _as_dict(msg: Any) -> dict[str, Any]:
@@ -266,17 +271,13 @@ def _scene_class() -> Any:
 
 
 def _has_unknown_fields(msg: Any) -> bool:
-    from google.protobuf import unknown_fields
-
-    if len(unknown_fields.UnknownFieldSet(msg)):
-        return True
-    for field, value in msg.ListFields():
-        if field.message_type is None:
-            continue
-        items = value if field.is_repeated else [value]
-        if any(_has_unknown_fields(item) for item in items):
-            return True
-    return False
+    # The runtime keeps unknown fields, at any depth, and counts them in the message's size:
+    # dropping them shrinks it exactly when there were some (one pass in C, not a walk in Python).
+    whole = msg.ByteSize()
+    stripped = type(msg)()
+    stripped.CopyFrom(msg)
+    stripped.DiscardUnknownFields()
+    return bool(stripped.ByteSize() != whole)
 
 
 def positions_of(scene: Mapping[str, Any]) -> dict[int, tuple[float, float, float]]:

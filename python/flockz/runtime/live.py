@@ -134,7 +134,7 @@ class LiveServer:
                 if frame.kind == keys.SCENE:
                     if len(frame.data) > wire.MAX_PAYLOAD:
                         raise ValueError("too large")
-                    scene.decode_scene(frame.data)
+                    scene.check_scene(frame.data)
                 else:
                     wire.decode("Metrics", frame.data)
             except ValueError:  # WireError is one too

@@ -210,7 +210,7 @@ class _Recording:
             self.rejections.add(keys.SCENE, "too_large")
             return
         try:
-            scene.decode_scene(item.payload)
+            scene.check_scene(item.payload)
         except ValueError:
             self.rejections.add(keys.SCENE, "protobuf")
             return
