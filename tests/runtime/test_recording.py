@@ -180,6 +180,48 @@ def test_every_channel_decodes_with_a_reader_that_does_not_import_flockz(up_run:
     assert found["attachments"] == [mcaplog.SCENARIO_ATTACHMENT]
 
 
+def test_the_foxglove_layout_shows_what_a_real_recording_holds(up_run: UpRun) -> None:
+    """deploy/foxglove/flockz-layout.json against the recording of a real run, read with the mcap
+    library and the protobuf runtime (not flockz): every topic a panel names is a channel of the
+    file, every field a plot or the table reads is in its messages, and the 3D panel's follow frame
+    is the frame of the scene's entities. (The layout was never opened in the Foxglove app here.)"""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from mcap.reader import make_reader
+
+    assert up_run.returncode == 0, up_run.stderr[-3000:]
+    layout_path = Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / "flockz-layout.json"
+    panels = json.loads(layout_path.read_text())["configById"]
+    frame_ids: set[str] = set()
+    fields: dict[str, set[str]] = {}
+    with open(up_run.record, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        channels = {c.topic: c for c in summary.channels.values()}
+        scene_cls = None
+        for schema, channel, message in reader.iter_messages(topics=["/flockz/scene", "/flockz/metrics"]):
+            if channel.message_encoding == "protobuf":
+                if scene_cls is None:
+                    pool = descriptor_pool.DescriptorPool()
+                    for proto in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+                        pool.Add(proto)
+                    scene_cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+                frame_ids |= {e.frame_id for e in scene_cls.FromString(message.data).entities}
+            else:
+                fields.setdefault(channel.topic, set()).update(json.loads(message.data))
+    three_d = panels["3D!flockz"]
+    assert three_d["topics"] and set(three_d["topics"]) <= set(channels)
+    assert channels["/flockz/scene"].message_encoding == "protobuf"
+    assert frame_ids and three_d["followTf"] in frame_ids
+    plotted = [p["value"] for name, cfg in panels.items() if name.startswith("Plot!") for p in cfg["paths"]]
+    assert plotted
+    for path in plotted:
+        topic, field = path.split(".", 1)
+        assert topic in channels and field in fields[topic], path
+    table = panels["Table!links"]["topicPath"]
+    assert table in channels and {"delivered", "dropped", "late"} <= fields[table]
+
+
 def test_the_scene_shows_each_drone_where_its_telemetry_of_the_same_tick_puts_it(up_run: UpRun) -> None:
     telemetry: dict[float, dict[int, list[float]]] = {}
     for topic, _log, _pub, msg in mcaplog.read_log(up_run.record):
