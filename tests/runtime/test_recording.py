@@ -11,6 +11,8 @@ recording of the same run (``batch_to_mcap``: the same messages on the same chan
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -25,13 +27,14 @@ import pytest
 import zenoh
 
 import flockz
+import harness
 from flockz.bus import keys, transport, wire
 from flockz.logs import mcap as mcaplog
 from flockz.logs.runlog import batch_to_mcap, link_report, result_from_mcap
 from flockz.model import scene
 from flockz.model.batch import RunResult
 from flockz.model.scenario import Scenario
-from flockz.runtime.launcher import check_recording
+from flockz.runtime.launcher import Swarm, check_recording
 from harness import assert_same_messages, cli, needs_processes
 
 pytestmark = [needs_processes, pytest.mark.slow]
@@ -95,6 +98,36 @@ def test_recording_holds_every_message_every_process_published(up_run: UpRun) ->
     assert meta["flockz.run"]["scenario"] == "demo" and meta["flockz.run"]["seed"] == "4"
 
 
+def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(tmp_path: Path) -> None:
+    """The recorder stops reading (SIGSTOP) for the last quarter of the flight and until a second
+    after the sim has exited, so that the sim's last scenes (7 kB, over Zenoh's shared-memory
+    threshold) reach it only once their sender is gone. Nothing is lost: payloads are sent
+    inline, never as references into the sender's shared memory (which then lost them)."""
+    sc = harness.scenario(duration=120.0, agents=10)
+    record = tmp_path / "run.mcap"
+    stopped: list[float] = []
+
+    def slow_recorder(swarm: Swarm) -> None:
+        recorder = swarm.children["recorder"].proc
+        # The sim's status comes every 0.25 s of wall time: on a quiet machine a few per flight.
+        swarm.wait_until(lambda s: s.t >= 0.75 * sc.duration, 120.0)
+        os.kill(recorder.pid, signal.SIGSTOP)
+        try:
+            swarm.children["sim"].proc.wait(60.0)
+            stopped.append(time.monotonic())
+            time.sleep(1.0)  # the reader stays behind well after its sender's exit
+        finally:
+            os.kill(recorder.pid, signal.SIGCONT)
+
+    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder)
+    assert stopped and outcome.code == 0, outcome.reason
+    assert outcome.sim_stats is not None
+    check = check_recording(record, [outcome.sim_stats, *outcome.agent_stats.values()])
+    assert check.lossless, check.missing
+    scenes = keys.scene_key(outcome.sim_stats["swarm"])
+    assert check.recorded["/flockz/scene"] == outcome.sim_stats["published"][scenes] == 241
+
+
 def test_every_channel_decodes_with_a_reader_that_does_not_import_flockz(up_run: UpRun) -> None:
     script = textwrap.dedent("""
         import json, sys, warnings
@@ -146,6 +179,48 @@ def test_every_channel_decodes_with_a_reader_that_does_not_import_flockz(up_run:
     summary = mcaplog.summarize_log(up_run.record)
     assert found["counts"] == summary.topics
     assert found["attachments"] == [mcaplog.SCENARIO_ATTACHMENT]
+
+
+def test_the_foxglove_layout_shows_what_a_real_recording_holds(up_run: UpRun) -> None:
+    """deploy/foxglove/flockz-layout.json against the recording of a real run, read with the mcap
+    library and the protobuf runtime (not flockz): every topic a panel names is a channel of the
+    file, every field a plot or the table reads is in its messages, and the 3D panel's follow frame
+    is the frame of the scene's entities. (The layout was never opened in the Foxglove app here.)"""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from mcap.reader import make_reader
+
+    assert up_run.returncode == 0, up_run.stderr[-3000:]
+    layout_path = Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / "flockz-layout.json"
+    panels = json.loads(layout_path.read_text())["configById"]
+    frame_ids: set[str] = set()
+    fields: dict[str, set[str]] = {}
+    with open(up_run.record, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        channels = {c.topic: c for c in summary.channels.values()}
+        scene_cls = None
+        for schema, channel, message in reader.iter_messages(topics=["/flockz/scene", "/flockz/metrics"]):
+            if channel.message_encoding == "protobuf":
+                if scene_cls is None:
+                    pool = descriptor_pool.DescriptorPool()
+                    for proto in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+                        pool.Add(proto)
+                    scene_cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+                frame_ids |= {e.frame_id for e in scene_cls.FromString(message.data).entities}
+            else:
+                fields.setdefault(channel.topic, set()).update(json.loads(message.data))
+    three_d = panels["3D!flockz"]
+    assert three_d["topics"] and set(three_d["topics"]) <= set(channels)
+    assert channels["/flockz/scene"].message_encoding == "protobuf"
+    assert frame_ids and three_d["followTf"] in frame_ids
+    plotted = [p["value"] for name, cfg in panels.items() if name.startswith("Plot!") for p in cfg["paths"]]
+    assert plotted
+    for path in plotted:
+        topic, field = path.split(".", 1)
+        assert topic in channels and field in fields[topic], path
+    table = panels["Table!links"]["topicPath"]
+    assert table in channels and {"delivered", "dropped", "late"} <= fields[table]
 
 
 def test_the_scene_shows_each_drone_where_its_telemetry_of_the_same_tick_puts_it(up_run: UpRun) -> None:
