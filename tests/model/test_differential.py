@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 try:  # pytest's default (prepend) import mode puts tests/ itself on sys.path
     import reference_model as ref
@@ -357,6 +359,69 @@ def test_decide_agrees_with_reference_on_hard_cases(name: str) -> None:
     case = HARD_CASES[name]
     problems, _ = compare_decision(case)
     assert not problems, name + "\n" + "\n".join(problems) + "\n" + describe(case)
+
+
+# --------------------------------------------------------------------------------------------
+# a'. decide on geometries hypothesis looks for: the fast pair path's edge cases
+# --------------------------------------------------------------------------------------------
+
+#: Separations of a candidate from the observer, by family: coincident, tiny, ordinary, at the
+#: zero crossings of the attraction and speed profiles, where the Gaussians of the alignment and
+#: vertical terms underflow, far, astronomically far. Not below 1e-150 m: squares of such
+#: separations underflow and the engine takes the pair as coincident (docs/engine.md, "Numerics").
+SEPARATIONS = st.one_of(
+    st.just(0.0),
+    st.floats(1e-9, 1e-3),
+    st.floats(1e-9, 40.0),
+    st.sampled_from([3.0, 3.5]),
+    st.floats(80.0, 83.0),
+    st.floats(134.0, 138.0),
+    st.floats(1e3, 1e9),
+    st.floats(1e12, 1e100),
+)
+ANGLES = st.floats(-math.pi, math.pi)
+#: Horizontal speeds: stopped, below the 0.05 m/s course threshold, ordinary (+-10 % around the
+#: threshold is left out: the course switches discontinuously there).
+SPEEDS = st.one_of(st.just(0.0), st.floats(0.0, 0.045), st.floats(0.055, 2.5))
+
+
+@st.composite
+def awkward_cases(draw: st.DrawFn) -> Case:
+    arena = draw(st.booleans())
+    params = full_params({"arena": arena, "k": draw(st.integers(1, 6))})
+    # The observer at the centre, anywhere, or exactly on the wall.
+    where = draw(st.sampled_from(["centre", "anywhere", "wall"]))
+    bearing = draw(ANGLES)
+    radius = {"centre": 0.0, "anywhere": draw(st.floats(0.0, 60.0)), "wall": params["r_a"]}[where]
+    z = draw(st.one_of(st.just(10.0), st.floats(-50.0, 60.0)))
+    speed, heading, phi_r = draw(SPEEDS), draw(ANGLES), draw(ANGLES)
+    own = np.array([radius * math.cos(bearing), radius * math.sin(bearing), z,
+                    speed * math.cos(heading), speed * math.sin(heading),
+                    draw(st.floats(-1.0, 1.0)), phi_r])
+    rows = []
+    for n in range(draw(st.integers(0, 8))):
+        d, b, dz = draw(SEPARATIONS), draw(ANGLES), draw(st.one_of(st.just(0.0), st.floats(-5.0, 5.0)))
+        v, h = draw(SPEEDS), draw(ANGLES)
+        rows.append([float(n + 1), own[0] + d * math.cos(b), own[1] + d * math.sin(b), z + dz,
+                     v * math.cos(h), v * math.sin(h), draw(st.floats(-0.5, 0.5)), draw(ANGLES)])
+    if rows and draw(st.booleans()):
+        # A candidate in the very state of another one: an exact tie, decided by the lower id.
+        rows.append([float(len(rows) + 1), *rows[0][1:]])
+    peers = np.array(rows, dtype=float).reshape(-1, 8)
+    noise = np.array(draw(st.sampled_from([[0.0, 0.0, 0.0], [0.01, -0.02, 0.03]])))
+    return Case(params, own, peers, np.zeros((0, 3)), noise)
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(awkward_cases())
+def test_decide_agrees_with_reference_on_awkward_geometries(case: Case) -> None:
+    """The engine's decision (its fast pair path: lanes, fused multiply-adds, its own exp, the
+    one-pass top-k) against the straightforward NumPy reference, on the geometries where a
+    vectorised path goes wrong first: coincident agents, zero speed, an observer on the wall,
+    tiny and huge distances, the profiles' zero crossings and underflows, k above the number of
+    candidates."""
+    problems, _ = compare_decision(case)
+    assert not problems, "\n".join(problems) + "\n" + describe(case)
 
 
 # --------------------------------------------------------------------------------------------
