@@ -210,6 +210,7 @@ pub fn simulate_with(
     let mut known: Vec<Kinematics> = Vec::with_capacity(n);
     let mut noises: Vec<[f64; 3]> = Vec::with_capacity(n);
     let mut pos: Vec<Vector3<f64>> = Vec::with_capacity(n);
+    let mut intruders: Vec<Vector3<f64>> = Vec::with_capacity(1);
     let mut vel: Vec<Vector3<f64>> = Vec::with_capacity(n);
     let mut tops: Vec<TopK> = vec![TopK::new(k); n];
     let mut cmds: Vec<Decision> = vec![Decision::default(); n];
@@ -281,7 +282,7 @@ pub fn simulate_with(
             break;
         }
 
-        let intruders = world.intruder_positions();
+        world.intruder_positions_into(&mut intruders);
         let perfect = !opts.full_links && !log && link::is_perfect(&world.params);
         if perfect {
             known.clear();

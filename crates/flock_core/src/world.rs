@@ -181,11 +181,15 @@ impl World {
 
     /// Positions of the intruders in flight.
     pub fn intruder_positions(&self) -> Vec<Vector3<f64>> {
-        self.intruder
-            .iter()
-            .filter(|k| k.active())
-            .map(|k| k.pos)
-            .collect()
+        let mut out = Vec::new();
+        self.intruder_positions_into(&mut out);
+        out
+    }
+
+    /// [`World::intruder_positions`] into a buffer the caller reuses from tick to tick.
+    pub fn intruder_positions_into(&self, out: &mut Vec<Vector3<f64>>) {
+        out.clear();
+        out.extend(self.intruder.iter().filter(|k| k.active()).map(|k| k.pos));
     }
 
     /// Integrate from the current tick to the next with one command per vehicle.
