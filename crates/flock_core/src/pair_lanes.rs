@@ -1,10 +1,11 @@
 //! The fast pair path: a decision's candidates as structure-of-arrays lanes, the four pair terms
 //! and the influence of every candidate computed branch-free over them (a loop the compiler
-//! vectorises; on x86-64 an AVX2 copy of it is chosen at run time), then the k most influential
-//! picked in one pass without sorting. One scratch per thread, reused by every decision and every
-//! run on that thread. It computes what `decision::decide_reference` computes with the same
-//! operations in the same order, except `exp` (see [`exp`]); `docs/engine.md`, "The fast pair
-//! path", gives the layout, the error bounds and the measurements.
+//! vectorises; on x86-64 an AVX2+FMA copy of it is chosen at run time), then the k most
+//! influential picked in one pass without sorting; for a whole swarm, blocks of pairs with both
+//! directions computed at once. One scratch per thread, reused by every decision and every run on
+//! that thread. It computes `decision::decide_reference`'s formulas in the same order, with fused
+//! multiply-adds and its own `exp` (see [`exp`]); `docs/engine.md`, "The fast pair path", gives
+//! the layout, the error bounds and the measurements.
 
 use std::cell::RefCell;
 
@@ -16,11 +17,12 @@ use crate::params::{Params, Scales};
 /// Candidates per chunk of the lane loop; the candidate arrays are padded to a multiple of it.
 pub const LANES: usize = 4;
 
-/// `e^x` in operations the compiler vectorises: no table, no branch, no call.
+/// `e^x` in operations the compiler vectorises: no table, no branch, and in the AVX2+FMA copy no
+/// call (its fused multiply-adds are instructions there).
 ///
 /// `x = k ln2 + r` with `k = round(x / ln2)` (Cody-Waite, `ln2` in two parts so that `k ln2_hi`
 /// is exact), `|r| <= ln2 / 2`; `e^r` by its Taylor polynomial of degree 13 (truncation below
-/// 4e-18 relatively), then `2^k` applied as two exact powers of two so that
+/// 4e-18 relatively, each step a fused multiply-add), then `2^k` applied as two exact powers of two so that
 /// subnormal results come out right. Below -746 the result is 0, above `ln(f64::MAX)` it is
 /// infinite, NaN stays NaN. Measured against the C library's `exp` (itself within 0.51 ulp of
 /// `e^x`): at most 1 ulp apart on normal results (test `fast_exp_is_within_one_ulp_of_libm`).
