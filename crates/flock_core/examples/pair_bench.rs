@@ -14,32 +14,36 @@ fn main() {
         Some(list) => list.split(',').map(|n| n.parse().expect("sizes")).collect(),
         None => vec![10, 20, 100, 1000],
     };
+    // The best (lowest) ns per pair of each path, the paths interleaved `repeats` times.
+    let best_of = |f: fn(PairPath, usize, usize, u64) -> f64, n: usize, reps: usize| {
+        let mut best = [f64::INFINITY; 2];
+        for _ in 0..repeats {
+            for (b, path) in best.iter_mut().zip(paths) {
+                *b = b.min(f(path, n, reps, 1));
+            }
+        }
+        best
+    };
     for n in sizes {
         let reps = (2_000_000 / (n * n)).max(3);
-        let mut best = [f64::INFINITY; 2];
-        for _ in 0..repeats {
-            for (b, path) in best.iter_mut().zip(paths) {
-                *b = b.min(pair_interaction_ns_with(path, n, reps, 1));
-            }
+        for (label, f) in [
+            (
+                format!("pair interaction, N={n:<5}"),
+                pair_interaction_ns_with as fn(PairPath, usize, usize, u64) -> f64,
+            ),
+            (
+                "  in the swarm's decision    ".to_string(),
+                swarm_pair_ns_with,
+            ),
+        ] {
+            let best = best_of(f, n, reps);
+            println!(
+                "{label} reference {:7.2} ns  fast {:7.2} ns  ratio {:5.2}",
+                best[0],
+                best[1],
+                best[0] / best[1]
+            );
         }
-        println!(
-            "pair interaction, N={n:<5} reference {:7.2} ns  fast {:7.2} ns  ratio {:5.2}",
-            best[0],
-            best[1],
-            best[0] / best[1]
-        );
-        let mut best = [f64::INFINITY; 2];
-        for _ in 0..repeats {
-            for (b, path) in best.iter_mut().zip(paths) {
-                *b = b.min(swarm_pair_ns_with(path, n, reps, 1));
-            }
-        }
-        println!(
-            "  in the swarm's decision     reference {:7.2} ns  fast {:7.2} ns  ratio {:5.2}",
-            best[0],
-            best[1],
-            best[0] / best[1]
-        );
     }
     let mut best = [0.0f64; 2];
     for _ in 0..repeats {

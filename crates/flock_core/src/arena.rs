@@ -19,34 +19,17 @@ pub fn wall_distance(i: &Kinematics, p: &Params) -> f64 {
 /// `theta_w = wrap(phi_i - atan2(y_i, x_i))` the course relative to the outward normal.
 #[inline]
 pub fn wall_course(i: &Kinematics, p: &Params) -> f64 {
-    if !p.arena {
-        return 0.0;
-    }
-    let rho = norm2(i.pos.x, i.pos.y);
-    let (nx, ny) = if rho > 0.0 {
-        (i.pos.x / rho, i.pos.y / rho)
-    } else {
-        (1.0, 0.0)
-    };
-    let cos_t = i.cos_phi * nx + i.sin_phi * ny;
-    let sin_t = i.sin_phi * nx - i.cos_phi * ny;
-    let cos_2t = 2.0 * cos_t * cos_t - 1.0;
-    let r = wall_distance(i, p) / p.l_w;
-    p.g_w * sin_t * (1.0 + p.e_w1 * cos_t + p.e_w2 * cos_2t) * (-r * r).exp()
+    wall_terms(i, p).1
 }
 
 /// Attenuation of the social course terms near the wall, `A_w = 1 - exp(-(r_w / l_w)^2)`.
 #[inline]
 pub fn wall_attenuation(i: &Kinematics, p: &Params) -> f64 {
-    if !p.arena {
-        return 1.0;
-    }
-    let r = wall_distance(i, p) / p.l_w;
-    1.0 - (-r * r).exp()
+    wall_terms(i, p).0
 }
 
-/// `(wall_attenuation, wall_course)` together: the wall's Gaussian `exp(-(r_w / l_w)^2)` is
-/// computed once for both, with the same operations, hence the same bits as each on its own.
+/// `(wall_attenuation, wall_course)` together, the wall's Gaussian `exp(-(r_w / l_w)^2)`
+/// computed once for both (the decision needs both).
 #[inline]
 pub fn wall_terms(i: &Kinematics, p: &Params) -> (f64, f64) {
     if !p.arena {
@@ -61,6 +44,7 @@ pub fn wall_terms(i: &Kinematics, p: &Params) -> (f64, f64) {
     let cos_t = i.cos_phi * nx + i.sin_phi * ny;
     let sin_t = i.sin_phi * nx - i.cos_phi * ny;
     let cos_2t = 2.0 * cos_t * cos_t - 1.0;
+    // `wall_distance`, with the rho already at hand.
     let r = (p.r_a - rho).max(0.0) / p.l_w;
     let g = (-r * r).exp();
     (
@@ -135,23 +119,6 @@ mod tests {
         assert!(floor_ceiling(&at(0.0, 0.0, p.z_min, 0.0), &p) > 0.5 * p.g_zw);
         assert!(floor_ceiling(&at(0.0, 0.0, p.z_max, 0.0), &p) < -0.5 * p.g_zw);
         assert!(floor_ceiling(&at(0.0, 0.0, 10.0, 0.0), &p).abs() < 0.1 * p.g_zw);
-    }
-
-    #[test]
-    fn wall_terms_together_give_each_ones_bits() {
-        let p = Params::default();
-        for (x, y, phi) in [
-            (0.0, 0.0, 0.3),
-            (24.0, 1.0, -2.0),
-            (-3.0, 22.5, 1.0),
-            (40.0, -40.0, 3.1),
-            (p.r_a, 0.0, 0.5),
-        ] {
-            let i = at(x, y, 10.0, phi);
-            let (a, c) = wall_terms(&i, &p);
-            assert_eq!(a.to_bits(), wall_attenuation(&i, &p).to_bits());
-            assert_eq!(c.to_bits(), wall_course(&i, &p).to_bits());
-        }
     }
 
     #[test]

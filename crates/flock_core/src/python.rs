@@ -129,6 +129,15 @@ fn pair_interaction_ns_reference(
     Ok(py.allow_threads(|| crate::bench::pair_interaction_ns_reference(n, reps, seed)))
 }
 
+/// The straightforward pair path when `reference`, else the fast one.
+fn pair_path(reference: bool) -> crate::decision::PairPath {
+    if reference {
+        crate::decision::PairPath::Reference
+    } else {
+        crate::decision::PairPath::Fast
+    }
+}
+
 /// Nanoseconds per directed pair interaction inside the whole-swarm decision (`decide_all`, the
 /// batch engine's perfect-link path), fast or, with `reference`, straightforward; same swarm.
 #[pyfunction]
@@ -143,11 +152,7 @@ fn swarm_pair_ns(
     if n < 2 || reps == 0 {
         return Err(PyValueError::new_err("need n >= 2 and reps >= 1"));
     }
-    let path = if reference {
-        crate::decision::PairPath::Reference
-    } else {
-        crate::decision::PairPath::Fast
-    };
+    let path = pair_path(reference);
     Ok(py.allow_threads(|| crate::bench::swarm_pair_ns_with(path, n, reps, seed)))
 }
 
@@ -167,11 +172,7 @@ fn agent_steps_per_s(
             "need n >= 1 and a finite duration > 0",
         ));
     }
-    let path = if reference {
-        crate::decision::PairPath::Reference
-    } else {
-        crate::decision::PairPath::Fast
-    };
+    let path = pair_path(reference);
     Ok(py.allow_threads(|| crate::bench::agent_steps_per_s(path, n, duration, seed)))
 }
 
