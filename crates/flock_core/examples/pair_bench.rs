@@ -1,8 +1,11 @@
 //! The fast and the straightforward pair paths side by side, interleaved in one run, best of
 //! `repeats`: ns per pair interaction (N = 10, 20, 100, 1000) and agent-steps per second on one
-//! core (N = 10, 20 Hz, no arena). `pair_bench [repeats] [duration] [sizes, e.g. 10,100]`.
+//! core (N = 10, 20 Hz, no arena); then the fast path's figures in each compiled copy of its
+//! lane loops that this CPU runs (`pair_lanes::Simd`), interleaved in short rounds, best of
+//! many, and the default choice (`Simd::for_length`). `pair_bench [repeats] [duration] [sizes, e.g. 10,100]`.
 
 use flock_core::bench::{agent_steps_per_s, pair_interaction_ns_with, swarm_pair_ns_with};
+use flock_core::pair_lanes::{use_simd_on_this_thread, Simd};
 use flock_core::PairPath;
 
 fn main() {
@@ -24,7 +27,7 @@ fn main() {
         }
         best
     };
-    for n in sizes {
+    for &n in &sizes {
         let reps = (2_000_000 / (n * n)).max(3);
         for (label, f) in [
             (
@@ -43,6 +46,38 @@ fn main() {
                 best[1],
                 best[0] / best[1]
             );
+        }
+    }
+    // Each copy of the lane loops, in rounds short enough that a noisy neighbour disturbs
+    // the copies alike; the best of 10 * repeats rounds.
+    // `None`: the engine's own choice, by the CPU and the loop's length (`Simd::for_length`).
+    let copies: Vec<Option<Simd>> = std::iter::once(None)
+        .chain(Simd::available().into_iter().map(Some))
+        .collect();
+    for &n in &sizes {
+        let reps = (100_000 / (n * n)).max(2);
+        let mut best = vec![[f64::INFINITY; 3]; copies.len()];
+        for _ in 0..10 * repeats {
+            for (b, &simd) in best.iter_mut().zip(&copies) {
+                use_simd_on_this_thread(simd);
+                b[0] = b[0].min(pair_interaction_ns_with(PairPath::Fast, n, reps, 1));
+                b[1] = b[1].min(swarm_pair_ns_with(PairPath::Fast, n, reps, 1));
+                if n == 10 {
+                    b[2] = b[2].min(1e9 / agent_steps_per_s(PairPath::Fast, n, 10.0, 1));
+                }
+            }
+        }
+        use_simd_on_this_thread(None);
+        for (b, simd) in best.iter().zip(&copies) {
+            let name = simd.map_or("default".to_string(), |s| format!("{s:?}"));
+            print!(
+                "copy {name:<8}, N={n:<5}: pair {:6.2} ns, in the swarm's decision {:6.2} ns",
+                b[0], b[1]
+            );
+            if n == 10 {
+                print!(", agent-step {:6.1} ns", b[2]);
+            }
+            println!();
         }
     }
     let mut best = [0.0f64; 2];

@@ -224,18 +224,23 @@ pub fn simulate_with(
         tel.clear();
         tel.extend((0..n).map(|i| world.telemetry(i)));
 
-        pos.clear();
-        pos.extend(world.vehicles.iter().map(|v| v.pos));
-        vel.clear();
-        vel.extend(world.vehicles.iter().map(|v| v.ground_velocity()));
-        let (pol, disp, dmin, mill) = (
-            metrics::polarization(&vel),
-            metrics::dispersion(&pos),
-            metrics::min_distance(&pos),
-            metrics::milling(&pos, &vel),
-        );
-        summary.add(now, pol, disp, dmin, mill);
         let recorded = tick.is_multiple_of(scenario.record_every as u64);
+        // The metrics of a tick that neither enters the summary nor is recorded are not needed.
+        let (pol, disp, dmin, mill) = if summary.counts(now) || (recorded && opts.metrics) {
+            pos.clear();
+            pos.extend(world.vehicles.iter().map(|v| v.pos));
+            vel.clear();
+            vel.extend(world.vehicles.iter().map(|v| v.ground_velocity()));
+            (
+                metrics::polarization(&vel),
+                metrics::dispersion(&pos),
+                metrics::min_distance(&pos),
+                metrics::milling(&pos, &vel),
+            )
+        } else {
+            (f64::NAN, f64::NAN, f64::NAN, f64::NAN)
+        };
+        summary.add(now, pol, disp, dmin, mill);
         if recorded {
             rec.t.push(now);
             if opts.metrics {

@@ -92,6 +92,59 @@ fn fma(a: f64, b: f64, c: f64) -> f64 {
     a.mul_add(b, c)
 }
 
+/// The shortest loop that [`Simd::for_length`] runs in eight lanes.
+pub const AVX512_FROM: usize = 64;
+
+/// Which compiled copy of the lane loops runs. All give the same bits: the same IEEE operations
+/// lane by lane, and every `fma` a single rounding in each (an instruction in the AVX copies,
+/// the library's correctly rounded `fma` in the baseline one).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Simd {
+    /// x86-64 with AVX-512 F, DQ and VL: eight f64 lanes.
+    Avx512,
+    /// x86-64 with AVX2 and FMA: four f64 lanes.
+    Avx2,
+    /// The target's baseline (SSE2 on x86-64: two f64 lanes, no FMA instruction).
+    Baseline,
+}
+
+impl Simd {
+    /// The widest copy this CPU runs (detected once; the result is cached by the standard
+    /// library).
+    pub fn detect() -> Simd {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::is_x86_feature_detected as has;
+            if has!("avx512f") && has!("avx512dq") && has!("avx512vl") && has!("fma") {
+                return Simd::Avx512;
+            }
+            if has!("avx2") && has!("fma") {
+                return Simd::Avx2;
+            }
+        }
+        Simd::Baseline
+    }
+
+    /// The copy to run over `lanes` lanes: AVX-512 only from [`AVX512_FROM`] lanes up. On short
+    /// loops its 8-lane steps did not pay (`examples/pair_bench.rs`: a decision among 9
+    /// candidates took about 1.5 times as long in 8 lanes as in 4, the swarm of 10 about as
+    /// long); on long ones they did (N = 1000: 1.1-1.5 times faster).
+    pub fn for_length(self, lanes: usize) -> Simd {
+        if self == Simd::Avx512 && lanes < AVX512_FROM {
+            Simd::Avx2
+        } else {
+            self
+        }
+    }
+
+    /// Every copy this CPU can run, widest first (for the tests that compare them).
+    pub fn available() -> Vec<Simd> {
+        let all = [Simd::Avx512, Simd::Avx2, Simd::Baseline];
+        let widest = all.iter().position(|&s| s == Simd::detect()).unwrap_or(2);
+        all[widest..].to_vec()
+    }
+}
+
 /// The constants of the pair terms, read once per decision.
 #[derive(Clone, Copy, Debug)]
 struct Consts {
@@ -247,6 +300,9 @@ pub struct Lanes {
     pairs: PairBlock,
     /// Each agent's current k-th influence and its id, while [`Lanes::choose_each`] runs.
     kth: Vec<(f64, u32)>,
+    /// The copy of the lane loops to run; `None`: by the CPU and the loop's length
+    /// ([`Simd::detect`], [`Simd::for_length`]).
+    simd: Option<Simd>,
 }
 
 /// Pairs per block of the whole-swarm pass: its arrays (about 50 KB) stay in the first-level
@@ -392,23 +448,27 @@ impl PairBlock {
     }
 
     #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
+    unsafe fn compute_avx512(&mut self, k: &Consts) {
+        self.lane_loop(k);
+    }
+
+    #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn compute_avx2(&mut self, k: &Consts) {
         self.lane_loop(k);
     }
 
-    fn compute(&mut self, k: &Consts) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                // SAFETY: the CPU has just been checked to support AVX2.
-                unsafe { self.compute_avx2(k) };
-                return;
-            }
+    /// [`PairBlock::lane_loop`] in the given copy, which the CPU must run ([`Simd::detect`]).
+    fn compute(&mut self, k: &Consts, simd: Simd) {
+        match simd {
+            // SAFETY: `simd` is `Simd::detect()` or one of `Simd::available()`.
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => unsafe { self.compute_avx512(k) },
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2 => unsafe { self.compute_avx2(k) },
+            _ => self.lane_loop(k),
         }
-        self.lane_loop(k);
     }
 }
 
@@ -570,8 +630,9 @@ impl Lanes {
         }
     }
 
-    /// The terms and influences of every candidate seen by `own`.
-    fn compute(&mut self, own: &Kinematics, k: &Consts) {
+    /// The terms and influences of every candidate seen by `own`, by the given copy of the lane
+    /// loop, which the CPU must run ([`Simd::detect`]).
+    fn compute(&mut self, own: &Kinematics, k: &Consts, simd: Simd) {
         let o = Own {
             x: own.pos.x,
             y: own.pos.y,
@@ -580,29 +641,25 @@ impl Lanes {
             s: own.sin_phi,
             speed: own.speed,
         };
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                // SAFETY: the CPU has just been checked to support AVX2.
-                unsafe { self.compute_avx2(&o, k) };
-                return;
-            }
+        match simd {
+            // SAFETY: `simd` is `Simd::detect()` or one of `Simd::available()`.
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => unsafe { self.compute_avx512(&o, k) },
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2 => unsafe { self.compute_avx2(&o, k) },
+            _ => self.lane_loop(&o, k),
         }
-        self.compute_portable(&o, k);
     }
 
-    /// The lane loop compiled for AVX2 (four f64 lanes). No FMA: the same IEEE operations as the
-    /// portable copy, hence the same bits on every x86-64.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn compute_avx2(&mut self, o: &Own, k: &Consts) {
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
+    unsafe fn compute_avx512(&mut self, o: &Own, k: &Consts) {
         self.lane_loop(o, k);
     }
 
-    /// The lane loop for the target's baseline (SSE2 on x86-64: two f64 lanes).
-    fn compute_portable(&mut self, o: &Own, k: &Consts) {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn compute_avx2(&mut self, o: &Own, k: &Consts) {
         self.lane_loop(o, k);
     }
 
@@ -680,7 +737,10 @@ impl Lanes {
     }
 
     fn choose_with(&mut self, own: &Kinematics, k: &Consts, kk: usize, top: &mut TopK) {
-        self.compute(own, k);
+        let simd = self
+            .simd
+            .unwrap_or_else(|| Simd::detect().for_length(self.x.len()));
+        self.compute(own, k, simd);
         self.select(own.id, kk, top);
     }
 
@@ -723,7 +783,10 @@ impl Lanes {
         if len == 0 {
             return;
         }
-        pb.compute(k);
+        let simd = self
+            .simd
+            .unwrap_or_else(|| Simd::detect().for_length(len.div_ceil(LANES) * LANES));
+        pb.compute(k, simd);
         let pb = &self.pairs;
         let kth = &mut self.kth[..];
         let (pa, pbb) = (&pb.a[..len], &pb.b[..len]);
@@ -741,19 +804,22 @@ impl Lanes {
         self.pairs.len = 0;
     }
 
-    /// The portable lane loop whatever the CPU: for tests that compare the two copies.
-    #[cfg(test)]
-    fn compute_portable_for_test(&mut self, own: &Kinematics, p: &Params) {
-        let o = Own {
-            x: own.pos.x,
-            y: own.pos.y,
-            z: own.pos.z,
-            c: own.cos_phi,
-            s: own.sin_phi,
-            speed: own.speed,
-        };
-        self.compute_portable(&o, &Consts::of(p));
+    /// Run the given copy of the lane loops from now on (`None`: the default);
+    /// panics unless it is one of [`Simd::available`].
+    fn force(&mut self, simd: Option<Simd>) {
+        assert!(
+            simd.is_none_or(|s| Simd::available().contains(&s)),
+            "{simd:?} is not available"
+        );
+        self.simd = simd;
     }
+}
+
+/// Make this thread's decisions run the given copy of the lane loops (`None`: the default, by
+/// the CPU and the loop's length), for the benchmarks that time the copies side by side; panics unless
+/// it is one of [`Simd::available`]. Every copy gives the same bits.
+pub fn use_simd_on_this_thread(simd: Option<Simd>) {
+    with_scratch(|lanes| lanes.force(simd));
 }
 
 thread_local! {
@@ -893,7 +959,7 @@ mod tests {
             }
             let mut lanes = Lanes::default();
             lanes.load(&cands);
-            lanes.compute(&own, &Consts::of(&p));
+            lanes.compute(&own, &Consts::of(&p), Simd::detect());
             for (n, j) in cands.iter().enumerate() {
                 let t = pair_terms(&relative_geometry(&own, j, &s), &p, &s);
                 let q = influence_squared(&t, own.speed);
@@ -906,7 +972,7 @@ mod tests {
         }
 
         #[test]
-        fn avx2_and_portable_lanes_give_the_same_bits(
+        fn every_copy_of_the_lane_loop_gives_the_same_bits(
             pts in prop::collection::vec(
                 (-1e4..1e4f64, -1e4..1e4f64, -50.0..50.0f64, -4.0..4.0f64, 0.0..2.0f64), 1..20),
         ) {
@@ -917,13 +983,43 @@ mod tests {
             let own = agent(0, 0.5, -0.2, 1.0, 0.3, 1.0);
             let mut a = Lanes::default();
             a.load(&peers);
-            a.compute(&own, &Consts::of(&p));
-            let mut b = a.clone();
-            b.compute_portable_for_test(&own, &p);
-            for (u, v) in [(&a.ali, &b.ali), (&a.att, &b.att), (&a.dv, &b.dv), (&a.dvz, &b.dvz), (&a.isq, &b.isq)] {
-                for (x, y) in u[..a.n].iter().zip(&v[..a.n]) {
-                    prop_assert_eq!(x.to_bits(), y.to_bits());
+            a.compute(&own, &Consts::of(&p), Simd::Baseline);
+            for simd in Simd::available() {
+                let mut b = a.clone();
+                b.compute(&own, &Consts::of(&p), simd);
+                for (u, v) in [(&a.ali, &b.ali), (&a.att, &b.att), (&a.dv, &b.dv), (&a.dvz, &b.dvz), (&a.isq, &b.isq)] {
+                    for (x, y) in u[..a.n].iter().zip(&v[..a.n]) {
+                        prop_assert_eq!(x.to_bits(), y.to_bits(), "{:?}", simd);
+                    }
                 }
+            }
+        }
+
+        /// The whole-swarm pass gives the same choices and terms, bit for bit, in every copy
+        /// of its lane loop, over one block and over several (more than 23 agents).
+        #[test]
+        fn every_copy_of_the_swarm_pass_gives_the_same_bits(
+            pts in prop::collection::vec(
+                (-1e4..1e4f64, -1e4..1e4f64, -50.0..50.0f64, -4.0..4.0f64, 0.0..2.0f64), 2..40),
+            k in 0usize..4,
+        ) {
+            let p = Params { k, ..Params::default() };
+            let agents: Vec<Kinematics> = pts.iter().enumerate()
+                .map(|(n, &(x, y, z, phi, v))| agent(n as u32, x / 100.0, y / 100.0, z, phi, v))
+                .collect();
+            let choose = |simd: Simd| {
+                let mut lanes = Lanes::default();
+                lanes.force(Some(simd));
+                let mut tops = vec![TopK::new(k); agents.len()];
+                lanes.choose_each(&agents, &p, &mut tops, |_, _| {});
+                format!("{:?}", tops.iter().map(|t| t.chosen().iter()
+                    .map(|c| (c.id, c.influence_sq.to_bits(), c.terms.dphi_ali.to_bits(),
+                              c.terms.dphi_att.to_bits(), c.terms.dv.to_bits(), c.terms.dvz.to_bits()))
+                    .collect::<Vec<_>>()).collect::<Vec<_>>())
+            };
+            let baseline = choose(Simd::Baseline);
+            for simd in Simd::available() {
+                prop_assert_eq!(&choose(simd), &baseline, "{:?}", simd);
             }
         }
     }

@@ -58,9 +58,15 @@ impl SummaryAccumulator {
         }
     }
 
+    /// Whether the tick at time `now` enters the means (it is not before `T_skip`): a caller
+    /// that needs the metrics for nothing else may skip computing them when it does not.
+    pub fn counts(&self, now: f64) -> bool {
+        now + 1e-9 >= self.t_skip
+    }
+
     /// Account the metrics of the tick at time `now`; ticks before `T_skip` are left out.
     pub fn add(&mut self, now: f64, pol: f64, disp: f64, dmin: f64, mill: f64) {
-        if now + 1e-9 < self.t_skip {
+        if !self.counts(now) {
             return;
         }
         self.series_p.push(pol);
