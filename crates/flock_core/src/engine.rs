@@ -389,6 +389,27 @@ mod tests {
     }
 
     #[test]
+    fn the_summary_is_the_same_whether_or_not_the_metrics_are_recorded() {
+        // Without the metric series the engine skips the metrics of ticks before T_skip; with
+        // them (every tick recorded) it computes all. The summary must not tell the two apart.
+        let p = Params {
+            t_skip: 7.3,
+            ..Params::default()
+        };
+        let mut sc = short(6, 20.0, p);
+        sc.record_every = 1;
+        let quiet = RunOptions {
+            metrics: false,
+            ..RunOptions::default()
+        };
+        let a = simulate(&sc, 3, quiet).unwrap();
+        let b = simulate(&sc, 3, RunOptions::default()).unwrap();
+        assert!(a.recording.p.is_empty() && b.recording.p.len() == sc.ticks() as usize + 1);
+        assert!(a.summary.samples > 0 && a.summary.samples < b.recording.p.len());
+        assert_eq!(format!("{:?}", a.summary), format!("{:?}", b.summary));
+    }
+
+    #[test]
     fn test_same_seed_same_scenario_identical_trajectories_whatever_the_thread_count() {
         let p = Params {
             loss_model: LossModel::Bernoulli,

@@ -138,6 +138,19 @@ fn pair_path(reference: bool) -> crate::decision::PairPath {
     }
 }
 
+/// The compiled copies of the lane loops this CPU runs, widest first (`pair_lanes::Simd`), and
+/// the shortest loop the widest runs (shorter ones take the next, `Simd::for_length`).
+#[pyfunction]
+fn lane_copies() -> (Vec<String>, usize) {
+    let copies = crate::pair_lanes::Simd::available();
+    let names = copies.iter().map(|s| format!("{s:?}")).collect();
+    let from = match copies.first() {
+        Some(crate::pair_lanes::Simd::Avx512) => crate::pair_lanes::AVX512_FROM,
+        _ => 0,
+    };
+    (names, from)
+}
+
 /// Nanoseconds per directed pair interaction inside the whole-swarm decision (`decide_all`, the
 /// batch engine's perfect-link path), fast or, with `reference`, straightforward; same swarm.
 #[pyfunction]
@@ -886,6 +899,7 @@ fn core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(pair_interaction_ns, m)?)?;
     m.add_function(wrap_pyfunction!(pair_interaction_ns_reference, m)?)?;
     m.add_function(wrap_pyfunction!(swarm_pair_ns, m)?)?;
+    m.add_function(wrap_pyfunction!(lane_copies, m)?)?;
     m.add_function(wrap_pyfunction!(agent_steps_per_s, m)?)?;
     m.add_class::<Model>()?;
     m.add_class::<Sim>()?;

@@ -39,7 +39,16 @@ def machine() -> dict[str, Any]:
         "platform": platform.platform(),
         "flockz": __version__,
         "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
+        "lane_loops": lane_loops(),
     }
+
+
+def lane_loops() -> str:
+    """Which compiled copy of the fast path's lane loops runs here (docs/engine.md)."""
+    copies, widest_from = _core.lane_copies()
+    if widest_from and len(copies) > 1:
+        return f"{copies[0]} from {widest_from} lanes, {copies[1]} below"
+    return copies[0]
 
 
 def _scenario_json(agents: int, duration: float, **params: Any) -> str:
@@ -221,6 +230,7 @@ def run(campaign_too: bool = False, quick: bool = False, engine_figures: bool = 
 def report(result: dict[str, Any]) -> str:
     m = result["machine"]
     lines = [f"flockz {m['flockz']} on {m['cpu']} ({m['cores']} cores), Python {m['python']}",
-             f"  load average at start: {m['load_average']}"]
+             f"  load average at start: {m['load_average']}",
+             f"  fast path's lane loops: {m['lane_loops']}"]
     lines += [f.line() for f in result["figures"]]
     return "\n".join(lines)
