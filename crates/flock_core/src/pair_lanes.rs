@@ -1,11 +1,11 @@
 //! The fast pair path: a decision's candidates as structure-of-arrays lanes, the four pair terms
 //! and the influence of every candidate computed branch-free over them (a loop the compiler
-//! vectorises; on x86-64 an AVX2+FMA copy of it is chosen at run time), then the k most
-//! influential picked in one pass without sorting; for a whole swarm, blocks of pairs with both
-//! directions computed at once. One scratch per thread, reused by every decision and every run on
-//! that thread. It computes `decision::decide_reference`'s formulas in the same order, with fused
-//! multiply-adds and its own `exp` (see [`exp`]); `docs/engine.md`, "The fast pair path", gives
-//! the layout, the error bounds and the measurements.
+//! vectorises; on x86-64 an AVX2+FMA or AVX-512 copy of it is chosen at run time, [`Simd`]),
+//! then the k most influential picked in one pass without sorting; for a whole swarm, blocks of
+//! pairs with both directions computed at once. One scratch per thread, reused by every decision
+//! and every run on that thread. It computes `decision::decide_reference`'s formulas in the same
+//! order, with fused multiply-adds and its own `exp` (see [`exp`]); `docs/engine.md`, "The fast
+//! pair path", gives the layout, the error bounds and the measurements.
 
 use std::cell::RefCell;
 
@@ -17,8 +17,8 @@ use crate::params::{Params, Scales};
 /// Candidates per chunk of the lane loop; the candidate arrays are padded to a multiple of it.
 pub const LANES: usize = 4;
 
-/// `e^x` in operations the compiler vectorises: no table, no branch, and in the AVX2+FMA copy no
-/// call (its fused multiply-adds are instructions there).
+/// `e^x` in operations the compiler vectorises: no table, no branch, and in the AVX copies no
+/// call (their fused multiply-adds are instructions there).
 ///
 /// `x = k ln2 + r` with `k = round(x / ln2)` (Cody-Waite, `ln2` in two parts so that `k ln2_hi`
 /// is exact), `|r| <= ln2 / 2`; `e^r` by its Taylor polynomial of degree 13 (truncation below
@@ -816,8 +816,8 @@ impl Lanes {
 }
 
 /// Make this thread's decisions run the given copy of the lane loops (`None`: the default, by
-/// the CPU and the loop's length), for the benchmarks that time the copies side by side; panics unless
-/// it is one of [`Simd::available`]. Every copy gives the same bits.
+/// the CPU and the loop's length), for the benchmarks that time the copies side by side; panics
+/// unless it is one of [`Simd::available`]. Every copy gives the same bits.
 pub fn use_simd_on_this_thread(simd: Option<Simd>) {
     with_scratch(|lanes| lanes.force(simd));
 }
