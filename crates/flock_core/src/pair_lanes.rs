@@ -128,7 +128,7 @@ impl Simd {
     /// The copy to run over `lanes` lanes: AVX-512 only from [`AVX512_FROM`] lanes up. On short
     /// loops its 8-lane steps did not pay (`examples/pair_bench.rs`: a decision among 9
     /// candidates took about 1.5 times as long in 8 lanes as in 4, the swarm of 10 about as
-    /// long); on long ones they did (N = 1000: 1.1-1.5 times faster).
+    /// long); on long ones they did (N = 20 to 1000: 1.04-1.5 times faster).
     pub fn for_length(self, lanes: usize) -> Simd {
         if self == Simd::Avx512 && lanes < AVX512_FROM {
             Simd::Avx2
