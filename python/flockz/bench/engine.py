@@ -197,7 +197,8 @@ def campaign(threads: int | None = None, progress: bool = True) -> list[Figure]:
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=len(scs), unit="run", desc=label[:40], leave=False)
+            # disable=None: no bar when stderr is not a terminal (a log file gets only the figures).
+            bar = tqdm(total=len(scs), unit="run", desc=label[:40], leave=False, disable=None)
 
             def cb(done: int, bar: Any = bar) -> None:
                 bar.update(done - bar.n)
