@@ -1,8 +1,9 @@
 //! The fast and the straightforward pair paths side by side, interleaved in one run, best of
 //! `repeats`: ns per pair interaction (N = 10, 20, 100, 1000) and agent-steps per second on one
 //! core (N = 10, 20 Hz, no arena); then the fast path's figures in each compiled copy of its
-//! lane loops that this CPU runs (`pair_lanes::Simd`), interleaved in short rounds, best of
-//! many, and the default choice (`Simd::for_length`). `pair_bench [repeats] [duration] [sizes, e.g. 10,100]`.
+//! lane loops that this CPU runs (`pair_lanes::Simd`) and in the default choice
+//! (`Simd::for_length`), interleaved in short rounds, best of many.
+//! `pair_bench [repeats] [duration] [sizes, e.g. 10,100]`.
 
 use flock_core::bench::{agent_steps_per_s, pair_interaction_ns_with, swarm_pair_ns_with};
 use flock_core::pair_lanes::{use_simd_on_this_thread, Simd};
