@@ -11,9 +11,15 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
+from hypothesis import settings
 
 from flockz.bus import transport
 from harness import kill_all, processes_with
+
+# No property test has a deadline per example: hypothesis's default (200 ms) is a wall-clock
+# assertion, and on a shared, loaded machine an example now and then takes longer.
+settings.register_profile("flockz", deadline=None)
+settings.load_profile("flockz")
 
 
 @pytest.fixture
