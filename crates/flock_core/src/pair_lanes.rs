@@ -737,9 +737,7 @@ impl Lanes {
     }
 
     fn choose_with(&mut self, own: &Kinematics, k: &Consts, kk: usize, top: &mut TopK) {
-        let simd = self
-            .simd
-            .unwrap_or_else(|| Simd::detect().for_length(self.x.len()));
+        let simd = self.copy_for(self.x.len());
         self.compute(own, k, simd);
         self.select(own.id, kk, top);
     }
@@ -778,15 +776,12 @@ impl Lanes {
 
     /// Compute the loaded block of pairs and offer both directions of each, then empty it.
     fn offer_block(&mut self, agents: &[Kinematics], k: &Consts, kk: usize, tops: &mut [TopK]) {
-        let pb = &mut self.pairs;
-        let len = pb.len;
+        let len = self.pairs.len;
         if len == 0 {
             return;
         }
-        let simd = self
-            .simd
-            .unwrap_or_else(|| Simd::detect().for_length(len.div_ceil(LANES) * LANES));
-        pb.compute(k, simd);
+        let simd = self.copy_for(len.div_ceil(LANES) * LANES);
+        self.pairs.compute(k, simd);
         let pb = &self.pairs;
         let kth = &mut self.kth[..];
         let (pa, pbb) = (&pb.a[..len], &pb.b[..len]);
@@ -802,6 +797,13 @@ impl Lanes {
             }
         }
         self.pairs.len = 0;
+    }
+
+    /// The copy of the lane loops to run over `lanes` lanes: the forced one, else by the CPU and
+    /// the length.
+    fn copy_for(&self, lanes: usize) -> Simd {
+        self.simd
+            .unwrap_or_else(|| Simd::detect().for_length(lanes))
     }
 
     /// Run the given copy of the lane loops from now on (`None`: the default);
