@@ -249,6 +249,12 @@ def test_garbage_wrong_schema_non_finite_and_replays_on_every_key_are_dropped(tm
     assert attackers and attackers[0].sent > 1000
     assert outcome.code == 0, outcome.reason
     assert all(code == 0 for code in outcome.exit_codes.values()), outcome.exit_codes
+    # No waiting gave up under the flood (a command reused or a peer decided without would make
+    # the run differ from the batch engine's for a reason that is not the bad input's).
+    assert outcome.sim_stats is not None
+    assert outcome.sim_stats["missed_total"] == 0 and outcome.sim_stats["lost"] == [], outcome.sim_stats
+    assert all(s["peer_timeouts"] == 0 and s["late_states"] == 0 for s in outcome.agent_stats.values()), \
+        outcome.agent_stats
     # Nothing of it reached the model: still the batch engine's run, bit for bit.
     assert outcome.result is not None
     assert_bit_identical(batch_of(outcome, 13), outcome.result)
