@@ -153,7 +153,10 @@ def _key_id(key: str) -> int | None:
 
 class Attacker:
     """A session that first listens to a swarm (to replay its messages later), then floods every
-    key with bad input until stopped."""
+    key with bad input until stopped: a round every 50 ms until the flight starts, then a round
+    for every tick the sim's clock announces. Paced by the flight, the flood reaches every tick
+    however loaded the machine is, and never outruns the swarm it attacks (at a fixed rate, a
+    machine too slow to read it all would starve the swarm of time)."""
 
     def __init__(self, endpoint: str, swarm: str, n: int) -> None:
         self.swarm, self.n = swarm, n
@@ -163,12 +166,15 @@ class Attacker:
         self.rounds = 0
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._clock = threading.Event()  # set by every clock the sim publishes
         # Remote only: its own garbage must not be what it "replays".
         self._sub = transport.declare_subscriber(self.session, keys.all_keys(swarm), self._capture,
                                                  remote_only=True)
         self._thread = threading.Thread(target=self._flood, daemon=True)
 
     def _capture(self, sample: zenoh.Sample) -> None:
+        if str(sample.key_expr) == keys.clock_key(self.swarm):
+            self._clock.set()
         with self._lock:
             bucket = self.captured.setdefault(str(sample.key_expr), [])
             if len(bucket) < 3:
@@ -194,7 +200,14 @@ class Attacker:
         pubs = {key: transport.declare_publisher(self.session, key) for key, _ in self._targets()}
         payloads = {key: _bad_payloads(wire.encode(t, wire.example(t)), _key_id(key))
                     for key, t in self._targets()}
-        while not self._stop.wait(0.05):
+        flying = False
+        while not self._stop.is_set():
+            # Before the flight, every 50 ms; in flight, at each clock, and at least once a second
+            # (while the sim waits to resend a tick, and after the last).
+            flying = self._clock.wait(1.0 if flying else 0.05) or flying
+            self._clock.clear()
+            if self._stop.is_set():
+                break
             self.rounds += 1
             with self._lock:
                 replays = {k: list(v) for k, v in self.captured.items()}
