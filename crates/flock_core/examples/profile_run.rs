@@ -1,9 +1,11 @@
 //! Fixed workloads for profilers (`perf record`, `valgrind --tool=callgrind`), without Python:
 //! `profile_run bench` (N = 10, 20 Hz, no arena), `profile_run paper` (paper-sim, 2 Hz control,
 //! 20 Hz physics, arena), `profile_run range` (N = 1000 at R_comm = 5 m); a second argument
-//! repeats the run that many times, for a profile with enough samples.
+//! repeats the run that many times, for a profile with enough samples; a third, `reference`,
+//! runs the straightforward pair path instead of the fast one. It prints the last run's mean
+//! polarization in full (equal text, equal bits), so that two builds can be compared.
 
-use flock_core::{simulate, Params, RunOptions, Scenario};
+use flock_core::{simulate_with, PairPath, Params, RunOptions, Scenario};
 
 fn main() {
     let which = std::env::args().nth(1).unwrap_or_else(|| "bench".into());
@@ -45,13 +47,18 @@ fn main() {
     let repeats: u64 = std::env::args()
         .nth(2)
         .map_or(1, |r| r.parse().expect("repeats"));
-    let mut run = simulate(&sc, 1, opts).expect("valid scenario");
+    let path = match std::env::args().nth(3).as_deref() {
+        None | Some("fast") => PairPath::Fast,
+        Some("reference") => PairPath::Reference,
+        Some(other) => panic!("pair path {other:?}: fast or reference"),
+    };
+    let mut run = simulate_with(&sc, 1, opts, path).expect("valid scenario");
     for seed in 2..=repeats {
-        run = simulate(&sc, seed, opts).expect("valid scenario");
+        run = simulate_with(&sc, seed, opts, path).expect("valid scenario");
     }
     let dt = start.elapsed().as_secs_f64() / repeats as f64;
     println!(
-        "{which}: mean P {:.3}; {:.3e} agent-ticks/s; {:.1} ms per 300 s",
+        "{which} ({path:?}): mean P {:?}; {:.3e} agent-ticks/s; {:.1} ms per 300 s",
         run.summary.mean_p,
         n as f64 * ticks / dt,
         dt * 1e3 * 300.0 / duration
