@@ -154,9 +154,10 @@ def _key_id(key: str) -> int | None:
 class Attacker:
     """A session that first listens to a swarm (to replay its messages later), then floods every
     key with bad input until stopped: a round every 50 ms until the flight starts, then a round
-    for every tick the sim's clock announces. Paced by the flight, the flood reaches every tick
-    however loaded the machine is, and never outruns the swarm it attacks (at a fixed rate, a
-    machine too slow to read it all would starve the swarm of time)."""
+    at each clock the sim publishes (clocks that come during a round count as one). Paced by the
+    flight, the flood goes on through the whole flight however loaded the machine is, and never
+    outruns the swarm it attacks (at a fixed rate, a machine too slow to read it all would
+    starve the swarm of time)."""
 
     def __init__(self, endpoint: str, swarm: str, n: int) -> None:
         self.swarm, self.n = swarm, n
