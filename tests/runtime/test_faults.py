@@ -168,16 +168,18 @@ class Attacker:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._clock = threading.Event()  # set by every clock the sim publishes
+        self._clock_key = keys.clock_key(swarm)
         # Remote only: its own garbage must not be what it "replays".
         self._sub = transport.declare_subscriber(self.session, keys.all_keys(swarm), self._capture,
                                                  remote_only=True)
         self._thread = threading.Thread(target=self._flood, daemon=True)
 
     def _capture(self, sample: zenoh.Sample) -> None:
-        if str(sample.key_expr) == keys.clock_key(self.swarm):
+        key = str(sample.key_expr)
+        if key == self._clock_key:
             self._clock.set()
         with self._lock:
-            bucket = self.captured.setdefault(str(sample.key_expr), [])
+            bucket = self.captured.setdefault(key, [])
             if len(bucket) < 3:
                 bucket.append(sample.payload.to_bytes())
 
