@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -43,6 +48,57 @@ def test_one_thread_and_all_threads_give_identical_arrays() -> None:
         _same_bits(a, b)
     # And a sweep run equals the same run on its own.
     _same_bits(one[4], flockz.simulate(one[4].scenario, one[4].seed))
+
+
+#: glibc picks its sin, cos, exp, ... by the CPU's extensions. This tunable makes it take the
+#: variants of a CPU without AVX, AVX2 or FMA, as an older or smaller machine of a cluster would.
+_WITHOUT_FMA = "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX"
+
+#: In a child process: a digest of the C library's own results (to see whether the tunable changed
+#: anything), then of every array of three runs that use every elementary function of the engine
+#: (noise, wind, GPS and jitter; the arena; an intruder).
+_CHILD = """
+import hashlib, json, math
+import flockz
+from flockz.model.scenario import Scenario
+
+libc = hashlib.sha256()
+for i in range(200_000):
+    x = i * 0.001 - 100.0
+    libc.update(repr((math.sin(x), math.cos(x), math.exp(x / 10), math.atan2(x, 1.7))).encode())
+runs = {}
+for name, sc, seed in [
+    ("field", Scenario.preset("field", agents=8, duration=40.0).with_params(jitter=0.4), 3),
+    ("paper-sim", Scenario.preset("paper-sim", agents=10, duration=120.0), 5),
+    ("intruder", Scenario.builtin("intruder").replace(duration=150.0), 7),
+]:
+    r = flockz.simulate(sc, seed)
+    digest = hashlib.sha256()
+    for key in sorted(r.series):
+        digest.update(key.encode() + r.series[key].tobytes())
+    runs[name] = digest.hexdigest()
+print(json.dumps({"libc": libc.hexdigest(), "runs": runs}))
+"""
+
+
+def _digests(tunables: str | None) -> dict[str, object]:
+    env = dict(os.environ)
+    env.pop("GLIBC_TUNABLES", None)
+    if tunables:
+        env["GLIBC_TUNABLES"] = tunables
+    out = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True,
+                         timeout=600, check=True)
+    return json.loads(out.stdout)
+
+
+def test_a_run_has_the_same_bits_whichever_variant_of_the_c_library_the_cpu_gets() -> None:
+    """The same seed gives the same bits on a CPU with FMA and on one without: glibc's elementary
+    functions differ in their last bits between the two, the engine's (the libm crate's) do not."""
+    usual, without_fma = _digests(None), _digests(_WITHOUT_FMA)
+    if usual["libc"] == without_fma["libc"]:
+        pytest.skip("the C library gave the same bits with and without FMA here (no such CPU "
+                    "extension, or no tunables): nothing to compare")
+    assert usual["runs"] == without_fma["runs"]
 
 
 def test_transect_goes_from_swarming_to_schooling() -> None:

@@ -34,7 +34,7 @@ fn bench_swarm(n: usize, seed: u64) -> Vec<Kinematics> {
                 9.0 + 2.0 * d.uniform(),
             );
             let a = std::f64::consts::TAU * d.uniform();
-            Kinematics::new(i, pos, Vector3::new(a.cos(), a.sin(), 0.0), a)
+            Kinematics::new(i, pos, Vector3::new(libm::cos(a), libm::sin(a), 0.0), a)
         })
         .collect()
 }

@@ -245,6 +245,8 @@ fn finish(
 }
 
 #[cfg(test)]
+// The tests compare with the C library's functions: an independent implementation.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
     use proptest::prelude::*;

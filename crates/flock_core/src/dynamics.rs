@@ -44,8 +44,8 @@ pub struct StepConstants {
 
 impl StepConstants {
     pub fn new(p: &Params) -> Self {
-        let decay = (-p.h / p.tau).exp();
-        let wind_decay = (-p.h / p.tau_wind).exp();
+        let decay = libm::exp(-p.h / p.tau);
+        let wind_decay = libm::exp(-p.h / p.tau_wind);
         StepConstants {
             h: p.h,
             tau: p.tau,
@@ -72,8 +72,8 @@ pub struct MidCourse {
 impl MidCourse {
     /// The mid-course of the first step of a tick starting at `phi_r`, turning at `omega`.
     pub fn new(phi_r: f64, omega: f64, h: f64) -> Self {
-        let (sin, cos) = (phi_r + 0.5 * omega * h).sin_cos();
-        let (sin_step, cos_step) = (omega * h).sin_cos();
+        let (sin, cos) = libm::sincos(phi_r + 0.5 * omega * h);
+        let (sin_step, cos_step) = libm::sincos(omega * h);
         MidCourse {
             cos,
             sin,
@@ -85,7 +85,7 @@ impl MidCourse {
     /// [`MidCourse::new`] for a tick of one physics step: the rotation to a next step, never
     /// used, is left out (one `sin_cos` less).
     pub fn single(phi_r: f64, omega: f64, h: f64) -> Self {
-        let (sin, cos) = (phi_r + 0.5 * omega * h).sin_cos();
+        let (sin, cos) = libm::sincos(phi_r + 0.5 * omega * h);
         MidCourse {
             cos,
             sin,
@@ -153,11 +153,13 @@ pub fn gps_position(pos: &Vector3<f64>, seed: u64, id: u32, tick: u64, p: &Param
 /// The position set-point a real autopilot would get for this command: `u + v_cmd T` with
 /// time-to-target `T` (the paper's interface).
 pub fn setpoint(s: &VehicleState, cmd: &Decision, time_to_target: f64) -> Vector3<f64> {
-    let (sin_p, cos_p) = s.phi_r.sin_cos();
+    let (sin_p, cos_p) = libm::sincos(s.phi_r);
     s.pos + Vector3::new(cmd.v_cmd * cos_p, cmd.v_cmd * sin_p, cmd.vz_cmd) * time_to_target
 }
 
 #[cfg(test)]
+// The tests compare with the C library's functions: an independent implementation.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
 

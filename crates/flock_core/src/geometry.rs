@@ -18,12 +18,13 @@ pub fn norm2(x: f64, y: f64) -> f64 {
     (x * x + y * y).sqrt()
 }
 
-/// `tanh(x)` from one `exp`: libm's tanh goes through `expm1` and costs about three times as
-/// much. The absolute error stays below 1e-16 (the relative error grows only for |x| < 1e-8,
-/// where the value itself is below 1e-8).
+/// `tanh(x)` from one `exp` (the `libm` crate's), a fifth cheaper than `libm::tanh`, which goes
+/// through `expm1`. It is within 2.3e-16 absolutely of the C library's `tanh` (two ulps near
+/// +-1; test `one_exp_tanh_matches_libm`); the relative error grows only for |x| < 1e-8, where
+/// the value itself is below 1e-8.
 #[inline]
 pub fn tanh(x: f64) -> f64 {
-    let e = (-2.0 * x.abs()).exp();
+    let e = libm::exp(-2.0 * x.abs());
     ((1.0 - e) / (1.0 + e)).copysign(x)
 }
 
@@ -70,7 +71,7 @@ impl Kinematics {
         let (cos_phi, sin_phi) = if speed >= V_COURSE_MIN {
             (vel.x / speed, vel.y / speed)
         } else {
-            let (s, c) = phi_r.sin_cos();
+            let (s, c) = libm::sincos(phi_r);
             (c, s)
         };
         Kinematics {
@@ -86,7 +87,7 @@ impl Kinematics {
 
     /// The course angle itself.
     pub fn course(&self) -> f64 {
-        self.sin_phi.atan2(self.cos_phi)
+        libm::atan2(self.sin_phi, self.cos_phi)
     }
 }
 
@@ -218,6 +219,8 @@ pub fn relative_geometry(i: &Kinematics, j: &Kinematics, s: &Scales) -> PairGeom
 }
 
 #[cfg(test)]
+// The tests compare with the C library's functions: an independent implementation.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     #[test]
     fn wrap_gives_rem_euclids_bits() {
@@ -316,7 +319,7 @@ mod tests {
     fn one_exp_tanh_matches_libm() {
         for i in -4000..=4000 {
             let x = i as f64 * 0.005 + 1e-3;
-            assert!((tanh(x) - x.tanh()).abs() < 2e-16, "{x}");
+            assert!((tanh(x) - x.tanh()).abs() < 2.3e-16, "{x}");
         }
         assert_eq!(tanh(0.0), 0.0);
         assert_eq!(tanh(1e300), 1.0);

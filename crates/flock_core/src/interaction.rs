@@ -29,7 +29,7 @@ pub struct Profiles {
 #[inline]
 pub fn alignment_profile(d: f64, s: &Scales) -> f64 {
     let r = d * s.inv_l_ali;
-    (d * s.inv_d0_ali + 1.0) * (-r * r).exp()
+    (d * s.inv_d0_ali + 1.0) * libm::exp(-r * r)
 }
 
 /// `(d/d0_att - 1) / (1 + (d/l_att)^2)`, with the [fix] `d / d0_att - 1`: repulsive below `d0_att`.
@@ -51,7 +51,7 @@ pub fn speed_profile(d: f64, s: &Scales) -> f64 {
 pub fn vertical_profile(d: f64, dz: f64, p: &Params, s: &Scales) -> f64 {
     let sign = if dz >= 0.0 { 1.0 } else { -1.0 };
     let r = d * s.inv_l_z;
-    tanh((dz - sign * p.d0_z) * s.inv_a_z) * (-r * r).exp()
+    tanh((dz - sign * p.d0_z) * s.inv_a_z) * libm::exp(-r * r)
 }
 
 impl Profiles {
@@ -122,6 +122,8 @@ pub fn pair_terms(g: &PairGeometry, p: &Params, s: &Scales) -> PairTerms {
 }
 
 #[cfg(test)]
+// The tests compare with the C library's functions: an independent implementation.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
     use crate::geometry::{relative_geometry, Kinematics};

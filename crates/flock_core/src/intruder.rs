@@ -14,14 +14,14 @@ use crate::params::Params;
 pub fn intruder_course(i: &Kinematics, intruder: &Vector3<f64>, p: &Params) -> f64 {
     let (cos_psi, sin_psi) = viewing_angle(i, intruder);
     let r = weighted_distance(&i.pos, intruder, p.sigma_z) / p.l_rep;
-    -p.g_rep * sin_psi * (1.0 + cos_psi) * (-r * r).exp()
+    -p.g_rep * sin_psi * (1.0 + cos_psi) * libm::exp(-r * r)
 }
 
 /// Climb term: `g_zi tanh(dz_ik / a_z) exp(-(d / l_z)^2)`, `dz_ik = z_i - z_k`: climbs when above.
 #[inline]
 pub fn intruder_climb(i: &Kinematics, intruder: &Vector3<f64>, p: &Params) -> f64 {
     let r = weighted_distance(&i.pos, intruder, p.sigma_z) / p.l_z;
-    p.g_zi * tanh((i.pos.z - intruder.z) / p.a_z) * (-r * r).exp()
+    p.g_zi * tanh((i.pos.z - intruder.z) / p.a_z) * libm::exp(-r * r)
 }
 
 /// Where an intruder is in its cycle of approaches.
@@ -115,21 +115,22 @@ impl IntruderPath {
                     self.approach += 1;
                     let bearing = mean_course + self.attack_angle();
                     self.pos = Vector3::new(
-                        barycentre.x + p.r_i * bearing.cos(),
-                        barycentre.y + p.r_i * bearing.sin(),
+                        barycentre.x + p.r_i * libm::cos(bearing),
+                        barycentre.y + p.r_i * libm::sin(bearing),
                         p.z_i,
                     );
-                    self.heading = (barycentre.y - self.pos.y).atan2(barycentre.x - self.pos.x);
+                    self.heading =
+                        libm::atan2(barycentre.y - self.pos.y, barycentre.x - self.pos.x);
                     self.phase = Phase::Inbound;
                 }
             }
             Phase::Inbound => {
                 let dx = barycentre.x - self.pos.x;
                 let dy = barycentre.y - self.pos.y;
-                if dx.hypot(dy) < p.d_lock {
+                if libm::hypot(dx, dy) < p.d_lock {
                     self.phase = Phase::Locked;
                 } else {
-                    self.heading = dy.atan2(dx);
+                    self.heading = libm::atan2(dy, dx);
                 }
                 self.fly(h, p);
             }
@@ -137,8 +138,8 @@ impl IntruderPath {
                 self.fly(h, p);
                 let ox = self.pos.x - barycentre.x;
                 let oy = self.pos.y - barycentre.y;
-                let away = ox * self.heading.cos() + oy * self.heading.sin() > 0.0;
-                if away && ox.hypot(oy) >= p.r_i {
+                let away = ox * libm::cos(self.heading) + oy * libm::sin(self.heading) > 0.0;
+                if away && libm::hypot(ox, oy) >= p.r_i {
                     self.phase = Phase::Waiting {
                         until: t + h + p.t_pause,
                     };
@@ -149,15 +150,19 @@ impl IntruderPath {
     }
 
     fn fly(&mut self, h: f64, p: &Params) {
-        self.pos.x += p.v_i * h * self.heading.cos();
-        self.pos.y += p.v_i * h * self.heading.sin();
+        self.pos.x += p.v_i * h * libm::cos(self.heading);
+        self.pos.y += p.v_i * h * libm::sin(self.heading);
         self.pos.z = p.z_i;
     }
 
     /// Velocity of the intruder (zero when not in flight).
     pub fn velocity(&self, p: &Params) -> Vector3<f64> {
         if self.active() {
-            Vector3::new(p.v_i * self.heading.cos(), p.v_i * self.heading.sin(), 0.0)
+            Vector3::new(
+                p.v_i * libm::cos(self.heading),
+                p.v_i * libm::sin(self.heading),
+                0.0,
+            )
         } else {
             Vector3::zeros()
         }
@@ -165,6 +170,8 @@ impl IntruderPath {
 }
 
 #[cfg(test)]
+// The tests compare with the C library's functions: an independent implementation.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
 

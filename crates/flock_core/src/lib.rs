@@ -3,10 +3,10 @@
 //! One file per concept of the paper: [`interaction`] (the four pairwise terms), [`neighbors`]
 //! (influence and the k most influential), [`arena`], [`navigation`], [`intruder`],
 //! [`decision`] (the one decision function; [`pair_lanes`] its fast pair path), [`dynamics`],
-//! [`link`], [`rng`], [`metrics`], [`summary`] (the run summary); [`world`] and [`agent`] are the
-//! simulator's and an agent's sides, [`engine`] the batch engine,
-//! [`wire`] the fast reader of the state broadcasts agents exchange, [`inbox`] which of them an
-//! agent admits.
+//! [`link`], [`rng`] (with [`ziggurat`], its normals), [`metrics`], [`summary`] (the run
+//! summary); [`world`] and [`agent`] are the simulator's and an agent's sides, [`engine`] the
+//! batch engine, [`wire`] the fast reader of the state broadcasts agents exchange, [`inbox`]
+//! which of them an agent admits.
 //! The Python bindings live in `python.rs`, behind the `python` feature.
 
 pub mod agent;
@@ -30,6 +30,7 @@ pub mod scenario;
 pub mod summary;
 pub mod wire;
 pub mod world;
+pub mod ziggurat;
 
 #[cfg(feature = "python")]
 mod python;

@@ -132,6 +132,8 @@ pub fn random_heading_polarization(n_agents: usize) -> f64 {
 }
 
 #[cfg(test)]
+// The tests compare with the C library's functions: an independent implementation.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
 

@@ -12,7 +12,7 @@ pub fn altitude_hold(i: &Kinematics, p: &Params) -> f64 {
 /// Vertical smoothing with the [fix] damping sign: `-g_par sin(vz / max(|v|, 0.1))`.
 #[inline]
 pub fn vertical_smoothing(i: &Kinematics, p: &Params) -> f64 {
-    -p.g_par * (i.vel.z / i.vel.norm().max(0.1)).sin()
+    -p.g_par * libm::sin(i.vel.z / i.vel.norm().max(0.1))
 }
 
 /// Course target (paper eq. 20, off by default): `g_nav sin(wrap(phi_target - phi_i))`.
@@ -21,7 +21,7 @@ pub fn course_target(i: &Kinematics, p: &Params) -> f64 {
     if p.g_nav == 0.0 {
         return 0.0;
     }
-    p.g_nav * wrap(p.phi_target - i.course()).sin()
+    p.g_nav * libm::sin(wrap(p.phi_target - i.course()))
 }
 
 #[cfg(test)]

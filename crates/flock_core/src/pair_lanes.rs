@@ -838,6 +838,8 @@ pub fn with_scratch<R>(f: impl FnOnce(&mut Lanes) -> R) -> R {
 }
 
 #[cfg(test)]
+// The tests compare with the C library's functions: an independent implementation.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
     use nalgebra::Vector3;

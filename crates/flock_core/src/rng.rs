@@ -9,11 +9,10 @@
 //! message arrival order. (ChaCha8 was measured too: at one key per agent and tick, its four-block
 //! refill cost a fifth of the whole agent-step.)
 //!
-//! Normals come from `rand_distr`'s ziggurat; it may take a variable number of draws, all from the
-//! same coordinate, so this changes nothing to the determinism.
+//! Normals come from the ziggurat of `ziggurat.rs`; it may take a variable number of draws, all
+//! from the same coordinate, so this changes nothing to the determinism.
 
 use rand_core::{RngCore, SeedableRng};
-use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::SplitMix64;
 
 /// What a draw is for; part of the key, so two purposes never share a stream.
@@ -68,7 +67,7 @@ impl Draws {
     /// A standard normal.
     #[inline]
     pub fn normal(&mut self) -> f64 {
-        StandardNormal.sample(&mut self.rng)
+        crate::ziggurat::standard_normal(&mut self.rng)
     }
 
     /// Three standard normals (a 3-vector of noise).

@@ -63,12 +63,12 @@ pub fn initial_states(n: usize, seed: u64, p: &Params) -> Vec<VehicleState> {
             let a = std::f64::consts::TAU * d.uniform();
             let z = p.z_alt + 2.0 * d.uniform() - 1.0;
             let course = std::f64::consts::TAU * d.uniform() - std::f64::consts::PI;
-            let pos = Vector3::new(r * a.cos(), r * a.sin(), z);
+            let pos = Vector3::new(r * libm::cos(a), r * libm::sin(a), z);
             let spacing2 = MIN_INITIAL_SPACING * MIN_INITIAL_SPACING;
             if out.iter().all(|s| (s.pos - pos).norm_squared() >= spacing2) {
                 out.push(VehicleState {
                     pos,
-                    vel: Vector3::new(p.v0 * course.cos(), p.v0 * course.sin(), 0.0),
+                    vel: Vector3::new(p.v0 * libm::cos(course), p.v0 * libm::sin(course), 0.0),
                     phi_r: course,
                     wind: initial_gust(seed, i, p),
                 });
@@ -226,7 +226,7 @@ impl World {
                 let b = self.vehicles.iter().map(|v| v.pos).sum::<Vector3<f64>>() / n;
                 let course = if intruder.starts_at(t) {
                     let vel: Vector3<f64> = self.vehicles.iter().map(|v| v.ground_velocity()).sum();
-                    vel.y.atan2(vel.x)
+                    libm::atan2(vel.y, vel.x)
                 } else {
                     f64::NAN
                 };
