@@ -4,6 +4,7 @@
 //! floor and ceiling push vertically with logistic profiles. With `arena = false` none of these act
 //! (the authors' phase-diagram runs were in unbounded space).
 
+use crate::exp::exp1;
 use crate::geometry::{norm2, Kinematics};
 use crate::params::Params;
 
@@ -46,7 +47,7 @@ pub fn wall_terms(i: &Kinematics, p: &Params) -> (f64, f64) {
     let cos_2t = 2.0 * cos_t * cos_t - 1.0;
     // `wall_distance`, with the rho already at hand.
     let r = (p.r_a - rho).max(0.0) / p.l_w;
-    let g = libm::exp(-r * r);
+    let g = exp1(-r * r);
     (
         1.0 - g,
         p.g_w * sin_t * (1.0 + p.e_w1 * cos_t + p.e_w2 * cos_2t) * g,
@@ -60,8 +61,8 @@ pub fn floor_ceiling(i: &Kinematics, p: &Params) -> f64 {
         return 0.0;
     }
     let z = i.pos.z;
-    let up = 2.0 * p.g_zw / (1.0 + libm::exp((z - p.z_min - p.dz_w) / p.dz_w));
-    let down = 2.0 * p.g_zw / (1.0 + libm::exp((p.z_max - z - p.dz_w) / p.dz_w));
+    let up = 2.0 * p.g_zw / (1.0 + exp1((z - p.z_min - p.dz_w) / p.dz_w));
+    let down = 2.0 * p.g_zw / (1.0 + exp1((p.z_max - z - p.dz_w) / p.dz_w));
     up - down
 }
 

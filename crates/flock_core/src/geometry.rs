@@ -18,13 +18,13 @@ pub fn norm2(x: f64, y: f64) -> f64 {
     (x * x + y * y).sqrt()
 }
 
-/// `tanh(x)` from one `exp` (the `libm` crate's), a fifth cheaper than `libm::tanh`, which goes
-/// through `expm1`. It is within 2.3e-16 absolutely of the C library's `tanh` (two ulps near
+/// `tanh(x)` from one `exp` (the engine's, [`crate::exp::exp1`]), cheaper than `libm::tanh`,
+/// which goes through `expm1`. It is within 2.3e-16 absolutely of the C library's `tanh` (two ulps near
 /// +-1; test `one_exp_tanh_matches_libm`); the relative error grows only for |x| < 1e-8, where
 /// the value itself is below 1e-8.
 #[inline]
 pub fn tanh(x: f64) -> f64 {
-    let e = libm::exp(-2.0 * x.abs());
+    let e = crate::exp::exp1(-2.0 * x.abs());
     ((1.0 - e) / (1.0 + e)).copysign(x)
 }
 

@@ -5,6 +5,7 @@
 
 use nalgebra::Vector3;
 
+use crate::exp::exp1;
 use crate::geometry::{tanh, viewing_angle, weighted_distance, Kinematics};
 use crate::params::Params;
 
@@ -14,14 +15,14 @@ use crate::params::Params;
 pub fn intruder_course(i: &Kinematics, intruder: &Vector3<f64>, p: &Params) -> f64 {
     let (cos_psi, sin_psi) = viewing_angle(i, intruder);
     let r = weighted_distance(&i.pos, intruder, p.sigma_z) / p.l_rep;
-    -p.g_rep * sin_psi * (1.0 + cos_psi) * libm::exp(-r * r)
+    -p.g_rep * sin_psi * (1.0 + cos_psi) * exp1(-r * r)
 }
 
 /// Climb term: `g_zi tanh(dz_ik / a_z) exp(-(d / l_z)^2)`, `dz_ik = z_i - z_k`: climbs when above.
 #[inline]
 pub fn intruder_climb(i: &Kinematics, intruder: &Vector3<f64>, p: &Params) -> f64 {
     let r = weighted_distance(&i.pos, intruder, p.sigma_z) / p.l_z;
-    p.g_zi * tanh((i.pos.z - intruder.z) / p.a_z) * libm::exp(-r * r)
+    p.g_zi * tanh((i.pos.z - intruder.z) / p.a_z) * exp1(-r * r)
 }
 
 /// Where an intruder is in its cycle of approaches.

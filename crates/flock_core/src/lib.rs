@@ -15,6 +15,7 @@ pub mod bench;
 pub mod decision;
 pub mod dynamics;
 pub mod engine;
+pub mod exp;
 pub mod geometry;
 pub mod inbox;
 pub mod interaction;

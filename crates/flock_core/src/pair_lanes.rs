@@ -4,11 +4,12 @@
 //! then the k most influential picked in one pass without sorting; for a whole swarm, blocks of
 //! pairs with both directions computed at once. One scratch per thread, reused by every decision
 //! and every run on that thread. It computes `decision::decide_reference`'s formulas in the same
-//! order, with fused multiply-adds and its own `exp` (see [`exp`]); `docs/engine.md`, "The fast
+//! order, with fused multiply-adds and its own `exp` (`exp.rs`); `docs/engine.md`, "The fast
 //! pair path", gives the layout, the error bounds and the measurements.
 
 use std::cell::RefCell;
 
+use crate::exp::{exp, fma};
 use crate::geometry::Kinematics;
 use crate::interaction::PairTerms;
 use crate::neighbors::{Chosen, TopK};
@@ -16,81 +17,6 @@ use crate::params::{Params, Scales};
 
 /// Candidates per chunk of the lane loop; the candidate arrays are padded to a multiple of it.
 pub const LANES: usize = 4;
-
-/// `e^x` in operations the compiler vectorises: no table, no branch, and in the AVX copies no
-/// call (their fused multiply-adds are instructions there).
-///
-/// `x = k ln2 + r` with `k = round(x / ln2)` (Cody-Waite, `ln2` in two parts so that `k ln2_hi`
-/// is exact), `|r| <= ln2 / 2`; `e^r` by its Taylor polynomial of degree 13 (truncation below
-/// 4e-18 relatively, each step a fused multiply-add), then `2^k` applied as two exact powers of two so that
-/// subnormal results come out right. Below -746 the result is 0, above `ln(f64::MAX)` it is
-/// infinite, NaN stays NaN. Measured against the C library's `exp` (itself within 0.51 ulp of
-/// `e^x`): at most 1 ulp apart on normal results (test `fast_exp_is_within_one_ulp_of_libm`).
-#[inline(always)]
-pub fn exp(x: f64) -> f64 {
-    const LOG2E: f64 = std::f64::consts::LOG2_E;
-    // fdlibm's split of ln 2: the high part has 32 significant bits.
-    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
-    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
-    // 1.5 * 2^52: adding it rounds to an integer, which then sits in the low mantissa bits.
-    const SHIFT: f64 = 6_755_399_441_055_744.0;
-    const X_MAX: f64 = 709.782_712_893_384;
-    const C: [f64; 14] = [
-        1.0,
-        1.0,
-        1.0 / 2.0,
-        1.0 / 6.0,
-        1.0 / 24.0,
-        1.0 / 120.0,
-        1.0 / 720.0,
-        1.0 / 5040.0,
-        1.0 / 40320.0,
-        1.0 / 362_880.0,
-        1.0 / 3_628_800.0,
-        1.0 / 39_916_800.0,
-        1.0 / 479_001_600.0,
-        1.0 / 6_227_020_800.0,
-    ];
-    // Comparisons written so that NaN passes through unchanged.
-    let xc = if x < -746.0 { -746.0 } else { x };
-    let xc = if xc > 710.0 { 710.0 } else { xc };
-    let t = xc * LOG2E + SHIFT;
-    let kf = t - SHIFT;
-    let r = fma(-kf, LN2_LO, fma(-kf, LN2_HI, xc));
-    // e^r = 1 + (r + r^2 h(r)), h of degree 11 by Estrin's scheme: a short dependency chain, and
-    // the rounding of the two last, largest additions kept as in Horner's.
-    let r2 = r * r;
-    let r4 = r2 * r2;
-    let a0 = fma(C[3], r, C[2]);
-    let a1 = fma(C[5], r, C[4]);
-    let a2 = fma(C[7], r, C[6]);
-    let a3 = fma(C[9], r, C[8]);
-    let a4 = fma(C[11], r, C[10]);
-    let a5 = fma(C[13], r, C[12]);
-    let b0 = fma(a1, r2, a0);
-    let b1 = fma(a3, r2, a2);
-    let b2 = fma(a5, r2, a4);
-    let h = fma(fma(b2, r4, b1), r4, b0);
-    let p = 1.0 + fma(r2, h, r);
-    // k + 2048 as an unsigned integer (k is in [-1077, 1025]); 2^k = 2^k1 2^k2, k1 = floor(k/2).
-    let kb = t.to_bits().wrapping_sub(SHIFT.to_bits()).wrapping_add(2048);
-    let h = kb >> 1;
-    let s1 = f64::from_bits((h - 1) << 52);
-    let s2 = f64::from_bits((kb - h - 1) << 52);
-    let y = p * s1 * s2;
-    if x > X_MAX {
-        f64::INFINITY
-    } else {
-        y
-    }
-}
-
-/// `a b + c` rounded once. The lane loops are compiled with FMA where the CPU has it; elsewhere
-/// this is the library's `fma`, also correctly rounded, so every CPU gives the same bits.
-#[inline(always)]
-fn fma(a: f64, b: f64, c: f64) -> f64 {
-    a.mul_add(b, c)
-}
 
 /// The shortest loop that [`Simd::for_length`] runs in eight lanes.
 pub const AVX512_FROM: usize = 64;
@@ -844,48 +770,6 @@ mod tests {
     use super::*;
     use nalgebra::Vector3;
     use proptest::prelude::*;
-
-    fn ulps(a: f64, b: f64) -> u64 {
-        (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs()
-    }
-
-    #[test]
-    fn fast_exp_is_within_one_ulp_of_libm() {
-        let mut worst = 0;
-        let mut x = -745.0;
-        let mut state = 0x9E37_79B9_7F4A_7C15u64;
-        while x < 709.7 {
-            // A dense sweep plus a pseudo-random offset in each step.
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1);
-            let jitter = (state >> 11) as f64 / (1u64 << 53) as f64 * 1e-3;
-            let v = x + jitter;
-            let (a, b) = (exp(v), v.exp());
-            if b >= f64::MIN_POSITIVE {
-                worst = worst.max(ulps(a, b));
-            } else {
-                assert!(
-                    (a - b).abs() <= 2.0 * f64::from_bits(1),
-                    "{v}: {a:e} vs {b:e}"
-                );
-            }
-            x += 1e-3;
-        }
-        for v in [
-            -1e-300, 0.0, -0.0, 1e-300, -1e-17, 1e-17, -0.5, 0.3465, -0.3466,
-        ] {
-            worst = worst.max(ulps(exp(v), v.exp()));
-        }
-        assert!(worst <= 1, "worst {worst} ulp");
-        assert_eq!(exp(0.0), 1.0);
-        assert_eq!(exp(-746.5), 0.0);
-        assert_eq!(exp(f64::NEG_INFINITY), 0.0);
-        assert_eq!(exp(-1e300), 0.0);
-        assert_eq!(exp(709.8), f64::INFINITY);
-        assert_eq!(exp(f64::INFINITY), f64::INFINITY);
-        assert!(exp(f64::NAN).is_nan());
-    }
 
     fn agent(id: u32, x: f64, y: f64, z: f64, phi: f64, v: f64) -> Kinematics {
         Kinematics::new(
