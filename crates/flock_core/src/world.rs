@@ -214,6 +214,31 @@ impl World {
                 .zip(commands)
                 .map(|(v, c)| course(v.phi_r, c.omega, h)),
         );
+        // With no intruder flying during the tick, the vehicles do not interact within it: each
+        // is taken through all its substeps at once. The same
+        // operations in the same order, so the same bits (test
+        // `vehicle_by_vehicle_substeps_give_the_step_by_step_bits`). The idle test is monotone in
+        // time, so the tick's last substep decides.
+        let last = t0 + substeps.saturating_sub(1) as f64 * h;
+        if self.intruder.as_ref().is_none_or(|x| x.idle_at(last)) {
+            for (i, ((v, c), mid)) in self
+                .vehicles
+                .iter_mut()
+                .zip(commands)
+                .zip(&self.mid)
+                .enumerate()
+            {
+                let mut mid = *mid;
+                for s in 0..substeps as u64 {
+                    integrate_step_at(v, c, &mid, &self.consts);
+                    mid.advance();
+                    gust_step(v, self.seed, i as u32, self.physics_step + s, &self.consts);
+                }
+            }
+            self.physics_step += substeps as u64;
+            self.tick += 1;
+            return;
+        }
         let n = self.vehicles.len() as f64;
         for s in 0..substeps {
             // The swarm's barycentre and mean course only when the intruder reads them.
@@ -256,5 +281,85 @@ impl World {
     /// True velocities over ground of every vehicle.
     pub fn ground_velocities(&self) -> Vec<Vector3<f64>> {
         self.vehicles.iter().map(|v| v.ground_velocity()).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One tick as the world stepped before taking each vehicle through its substeps at once:
+    /// substep by substep, every vehicle at each.
+    fn step_by_step(w: &mut World, commands: &[Decision]) {
+        let h = w.consts.h;
+        let substeps = w.params.substeps();
+        let mut mids: Vec<MidCourse> = w
+            .vehicles
+            .iter()
+            .zip(commands)
+            .map(|(v, c)| {
+                if substeps == 1 {
+                    MidCourse::single(v.phi_r, c.omega, h)
+                } else {
+                    MidCourse::new(v.phi_r, c.omega, h)
+                }
+            })
+            .collect();
+        for _ in 0..substeps {
+            for (i, ((v, c), mid)) in w
+                .vehicles
+                .iter_mut()
+                .zip(commands)
+                .zip(&mut mids)
+                .enumerate()
+            {
+                integrate_step_at(v, c, mid, &w.consts);
+                mid.advance();
+                gust_step(v, w.seed, i as u32, w.physics_step, &w.consts);
+            }
+            w.physics_step += 1;
+        }
+        w.tick += 1;
+    }
+
+    #[test]
+    fn vehicle_by_vehicle_substeps_give_the_step_by_step_bits() {
+        for (sigma_wind, dt_c, h) in [
+            (0.0, 0.5, 0.05),
+            (0.3, 0.5, 0.05),
+            (0.3, 0.05, 0.05),
+            (0.0, 0.2, 0.05),
+        ] {
+            let p = Params {
+                sigma_wind,
+                dt_c,
+                h,
+                t_share: dt_c,
+                ..Params::default()
+            };
+            let sc = Scenario::steady(7, 20.0, p);
+            let mut fast = World::new(&sc, 5).expect("valid scenario");
+            let mut slow = fast.clone();
+            for tick in 0..40u32 {
+                let commands: Vec<Decision> = (0..7u32)
+                    .map(|i| Decision {
+                        omega: 0.3 * libm::sin((tick * 7 + i) as f64),
+                        v_cmd: 1.0 + 0.2 * libm::cos(i as f64 * 0.7),
+                        vz_cmd: 0.1 * libm::cos((tick + i) as f64),
+                        ..Decision::default()
+                    })
+                    .collect();
+                fast.step(&commands);
+                step_by_step(&mut slow, &commands);
+                assert_eq!(
+                    fast.vehicles, slow.vehicles,
+                    "wind {sigma_wind}, dt_c {dt_c}, tick {tick}"
+                );
+                assert_eq!(
+                    (fast.physics_step, fast.tick),
+                    (slow.physics_step, slow.tick)
+                );
+            }
+        }
     }
 }
