@@ -15,6 +15,8 @@
 use rand_core::{RngCore, SeedableRng};
 use rand_xoshiro::SplitMix64;
 
+use crate::ziggurat;
+
 /// What a draw is for; part of the key, so two purposes never share a stream.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u64)]
@@ -67,13 +69,15 @@ impl Draws {
     /// A standard normal.
     #[inline]
     pub fn normal(&mut self) -> f64 {
-        crate::ziggurat::standard_normal(&mut self.rng)
+        ziggurat::standard_normal(&mut self.rng)
     }
 
     /// Three standard normals (a 3-vector of noise).
     #[inline]
     pub fn normal3(&mut self) -> [f64; 3] {
-        [self.normal(), self.normal(), self.normal()]
+        let t = &*ziggurat::TABLES;
+        let mut next = || ziggurat::standard_normal_from(t, &mut self.rng);
+        [next(), next(), next()]
     }
 }
 

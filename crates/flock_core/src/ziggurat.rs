@@ -68,7 +68,13 @@ fn open_uniform(bits: u64) -> f64 {
 /// the tail.
 #[inline]
 pub fn standard_normal<G: RngCore>(rng: &mut G) -> f64 {
-    let t = &*TABLES;
+    standard_normal_from(&TABLES, rng)
+}
+
+/// [`standard_normal`] with the tables at hand, for callers that draw several at once (each
+/// access to [`TABLES`] checks that they are computed).
+#[inline]
+pub fn standard_normal_from<G: RngCore>(t: &Tables, rng: &mut G) -> f64 {
     loop {
         let bits = rng.next_u64();
         let i = (bits & 0xff) as usize;
