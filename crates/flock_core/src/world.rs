@@ -215,10 +215,9 @@ impl World {
                 .map(|(v, c)| course(v.phi_r, c.omega, h)),
         );
         // With no intruder flying during the tick, the vehicles do not interact within it: each
-        // is taken through all its substeps at once. The same
-        // operations in the same order, so the same bits (test
-        // `vehicle_by_vehicle_substeps_give_the_step_by_step_bits`). The idle test is monotone in
-        // time, so the tick's last substep decides.
+        // is taken through all its substeps at once, with the same operations in the same order,
+        // so the same bits (test `vehicle_by_vehicle_substeps_give_the_step_by_step_bits`). The
+        // idle test is monotone in time, so the tick's last substep decides.
         let last = t0 + substeps.saturating_sub(1) as f64 * h;
         if self.intruder.as_ref().is_none_or(|x| x.idle_at(last)) {
             for (i, ((v, c), mid)) in self
