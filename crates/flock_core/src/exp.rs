@@ -73,8 +73,10 @@ pub fn exp(x: f64) -> f64 {
 
 /// [`exp`] of one argument, outside the lane loops (the one-exp `tanh`, the arena's walls, the
 /// intruder's terms): compiled with FMA and run where the CPU has it, else the baseline copy.
-/// Both give the same bits (every `fma` is one rounding in each), and both are about twice as
-/// fast as the `libm` crate's `exp`, which divides once (docs/engine.md, "The rest of the step").
+/// Both give the same bits (every `fma` is one rounding in each). The FMA copy is cheaper than the
+/// `libm` crate's `exp`, which divides once: with that one, paper-sim ran 5 % slower
+/// (docs/engine.md, "The rest of the step"). The baseline copy calls the C library's `fma` for
+/// each fused operation, a price paid only on x86-64 CPUs without FMA (made before 2013).
 #[inline]
 pub fn exp1(x: f64) -> f64 {
     #[cfg(target_arch = "x86_64")]
