@@ -194,6 +194,18 @@ impl World {
 
     /// Integrate from the current tick to the next with one command per vehicle.
     pub fn step(&mut self, commands: &[Decision]) {
+        // With no intruder flying during the tick, the vehicles do not interact within it: each
+        // is taken through all its substeps at once, with the same operations in the same order,
+        // so the same bits (test `vehicle_by_vehicle_substeps_give_the_step_by_step_bits`). The
+        // idle test is monotone in time, so the tick's last substep decides.
+        let last = self.time() + self.params.substeps().saturating_sub(1) as f64 * self.consts.h;
+        let vehicle_by_vehicle = self.intruder.as_ref().is_none_or(|x| x.idle_at(last));
+        self.step_with(commands, vehicle_by_vehicle);
+    }
+
+    /// [`World::step`], taking the vehicles through the tick's substeps vehicle by vehicle or
+    /// substep by substep (the swarm's barycentre for the intruder at each).
+    fn step_with(&mut self, commands: &[Decision], vehicle_by_vehicle: bool) {
         assert_eq!(
             commands.len(),
             self.vehicles.len(),
@@ -214,12 +226,7 @@ impl World {
                 .zip(commands)
                 .map(|(v, c)| course(v.phi_r, c.omega, h)),
         );
-        // With no intruder flying during the tick, the vehicles do not interact within it: each
-        // is taken through all its substeps at once, with the same operations in the same order,
-        // so the same bits (test `vehicle_by_vehicle_substeps_give_the_step_by_step_bits`). The
-        // idle test is monotone in time, so the tick's last substep decides.
-        let last = t0 + substeps.saturating_sub(1) as f64 * h;
-        if self.intruder.as_ref().is_none_or(|x| x.idle_at(last)) {
+        if vehicle_by_vehicle {
             for (i, ((v, c), mid)) in self
                 .vehicles
                 .iter_mut()
@@ -287,40 +294,6 @@ impl World {
 mod tests {
     use super::*;
 
-    /// One tick as the world stepped before taking each vehicle through its substeps at once:
-    /// substep by substep, every vehicle at each.
-    fn step_by_step(w: &mut World, commands: &[Decision]) {
-        let h = w.consts.h;
-        let substeps = w.params.substeps();
-        let mut mids: Vec<MidCourse> = w
-            .vehicles
-            .iter()
-            .zip(commands)
-            .map(|(v, c)| {
-                if substeps == 1 {
-                    MidCourse::single(v.phi_r, c.omega, h)
-                } else {
-                    MidCourse::new(v.phi_r, c.omega, h)
-                }
-            })
-            .collect();
-        for _ in 0..substeps {
-            for (i, ((v, c), mid)) in w
-                .vehicles
-                .iter_mut()
-                .zip(commands)
-                .zip(&mut mids)
-                .enumerate()
-            {
-                integrate_step_at(v, c, mid, &w.consts);
-                mid.advance();
-                gust_step(v, w.seed, i as u32, w.physics_step, &w.consts);
-            }
-            w.physics_step += 1;
-        }
-        w.tick += 1;
-    }
-
     #[test]
     fn vehicle_by_vehicle_substeps_give_the_step_by_step_bits() {
         for (sigma_wind, dt_c, h) in [
@@ -348,8 +321,8 @@ mod tests {
                         ..Decision::default()
                     })
                     .collect();
-                fast.step(&commands);
-                step_by_step(&mut slow, &commands);
+                fast.step_with(&commands, true);
+                slow.step_with(&commands, false);
                 assert_eq!(
                     fast.vehicles, slow.vehicles,
                     "wind {sigma_wind}, dt_c {dt_c}, tick {tick}"
