@@ -1,16 +1,27 @@
 //! Fixed workloads for profilers (`perf record`, `valgrind --tool=callgrind`), without Python:
 //! `profile_run bench` (N = 10, 20 Hz, no arena), `profile_run paper` (paper-sim, 2 Hz control,
-//! 20 Hz physics, arena), `profile_run range` (N = 1000 at R_comm = 5 m); a second argument
+//! 20 Hz physics, arena), `profile_run intruder` (paper-sim with an intruder approaching every
+//! 100 s from t = 60 s, as in the campaign's intruder job, `t_pause` = 70 s), `profile_run
+//! range` (N = 1000 at R_comm = 5 m); a second argument
 //! repeats the run that many times, for a profile with enough samples; a third, `reference`,
 //! runs the straightforward pair path instead of the fast one. It prints the last run's mean
 //! polarization in full (equal text, equal bits), so that two builds can be compared.
 
+use flock_core::scenario::IntruderPlan;
 use flock_core::{simulate_with, PairPath, Params, RunOptions, Scenario};
 
 fn main() {
     let which = std::env::args().nth(1).unwrap_or_else(|| "bench".into());
     let (n, duration, p) = match which.as_str() {
         "paper" => (10, 3000.0, Params::default()),
+        "intruder" => (
+            10,
+            3060.0,
+            Params {
+                t_pause: 70.0,
+                ..Params::default()
+            },
+        ),
         "range" => (
             1000,
             10.0,
@@ -37,7 +48,14 @@ fn main() {
         ),
     };
     let ticks = (duration / p.dt_c).round();
-    let sc = Scenario::steady(n, duration, p);
+    let mut sc = Scenario::steady(n, duration, p);
+    if which == "intruder" {
+        sc.intruder = Some(IntruderPlan {
+            start: 60.0,
+            attack_angles: vec![0.0],
+            approaches: 30,
+        });
+    }
     let start = std::time::Instant::now();
     let opts = RunOptions {
         states: false,

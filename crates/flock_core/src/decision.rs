@@ -394,8 +394,9 @@ mod tests {
         }
 
         #[test]
+        /// Up to 40 agents: more than one block of pairs in the fast path's whole-swarm pass.
         fn test_swarm_decision_equals_each_agents_decision_bit_for_bit(
-            agents in prop::collection::vec(kinematics(0), 2..9),
+            agents in prop::collection::vec(kinematics(0), 2..40),
             twins in any::<bool>(),
             level in any::<bool>(),
             arena in any::<bool>(),

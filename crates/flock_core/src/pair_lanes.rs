@@ -302,28 +302,33 @@ impl PairBlock {
             &mut self.vb[..PAIR_BLOCK],
         );
         let mut q = 0;
-        while a < n && q < PAIR_BLOCK {
-            if b >= n {
-                a += 1;
-                b = a + 1;
-                continue;
+        while a < n {
+            let ka = &agents[a];
+            let (ida, pa) = (ka.id, ka.pos);
+            let (c, s, v) = (ka.cos_phi, ka.sin_phi, ka.speed);
+            for kb in &agents[b.min(n)..] {
+                if q == PAIR_BLOCK {
+                    self.len = q;
+                    return (a, b);
+                }
+                if kb.id != ida {
+                    ia[q] = a as u32;
+                    ib[q] = b as u32;
+                    dx[q] = kb.pos.x - pa.x;
+                    dy[q] = kb.pos.y - pa.y;
+                    dz[q] = kb.pos.z - pa.z;
+                    ca[q] = c;
+                    sa[q] = s;
+                    va[q] = v;
+                    cb[q] = kb.cos_phi;
+                    sb[q] = kb.sin_phi;
+                    vb[q] = kb.speed;
+                    q += 1;
+                }
+                b += 1;
             }
-            let (ka, kb) = (&agents[a], &agents[b]);
-            if ka.id != kb.id {
-                ia[q] = a as u32;
-                ib[q] = b as u32;
-                dx[q] = kb.pos.x - ka.pos.x;
-                dy[q] = kb.pos.y - ka.pos.y;
-                dz[q] = kb.pos.z - ka.pos.z;
-                ca[q] = ka.cos_phi;
-                sa[q] = ka.sin_phi;
-                va[q] = ka.speed;
-                cb[q] = kb.cos_phi;
-                sb[q] = kb.sin_phi;
-                vb[q] = kb.speed;
-                q += 1;
-            }
-            b += 1;
+            a += 1;
+            b = a + 1;
         }
         self.len = q;
         (a, b)
