@@ -1,10 +1,11 @@
-"""The code stays as the project's style asks: ruff, rustfmt and clippy clean.
+"""The code stays as the project's style asks: ruff, rustfmt and clippy clean, rustdoc without warnings.
 
 These run the real tools on the real tree; a tool missing from the machine is a skip, not a pass.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -14,8 +15,10 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _run(cmd: list[str], timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+def _run(cmd: list[str], timeout: float = 600,
+         env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout,
+                          env=None if env is None else {**os.environ, **env})
 
 
 def test_python_is_ruff_clean() -> None:
@@ -44,3 +47,11 @@ def test_rust_is_clippy_clean_with_and_without_bindings() -> None:
     for features in ([], ["--features", "python"]):
         r = _run(["cargo", "clippy", "--release", "--all-targets", *features, "--", "-D", "warnings"], 1200)
         assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
+
+
+def test_rust_docs_build_without_warnings() -> None:
+    """Broken intra-doc links and malformed doc comments fail here, not in a reader's browser."""
+    if shutil.which("cargo") is None or shutil.which("rustdoc") is None:
+        pytest.skip("cargo and rustdoc are not available on this machine")
+    r = _run(["cargo", "doc", "--no-deps", "-p", "flock_core"], 1200, env={"RUSTDOCFLAGS": "-D warnings"})
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]

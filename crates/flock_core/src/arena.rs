@@ -8,7 +8,7 @@ use crate::exp::exp1;
 use crate::geometry::{norm2, Kinematics};
 use crate::params::Params;
 
-/// Distance to the wall, `max(0, R_a - rho)`: 0 outside the arena [fix], so an agent that got out
+/// Distance to the wall, `max(0, R_a - rho)`: 0 outside the arena \[fix\], so an agent that got out
 /// is turned back at full strength instead of seeing a growing distance.
 #[inline]
 pub fn wall_distance(i: &Kinematics, p: &Params) -> f64 {

@@ -24,7 +24,7 @@ pub struct Profiles {
     pub vertical: f64,
 }
 
-/// `(d/d0_ali + 1) exp(-(d/l_ali)^2)`, with the [fix] `d / d0_ali + 1` that makes `g_ali`
+/// `(d/d0_ali + 1) exp(-(d/l_ali)^2)`, with the \[fix\] `d / d0_ali + 1` that makes `g_ali`
 /// dimensionless.
 #[inline]
 pub fn alignment_profile(d: f64, s: &Scales) -> f64 {
@@ -32,20 +32,20 @@ pub fn alignment_profile(d: f64, s: &Scales) -> f64 {
     (d * s.inv_d0_ali + 1.0) * libm::exp(-r * r)
 }
 
-/// `(d/d0_att - 1) / (1 + (d/l_att)^2)`, with the [fix] `d / d0_att - 1`: repulsive below `d0_att`.
+/// `(d/d0_att - 1) / (1 + (d/l_att)^2)`, with the \[fix\] `d / d0_att - 1`: repulsive below `d0_att`.
 #[inline]
 pub fn attraction_profile(d: f64, s: &Scales) -> f64 {
     let r = d * s.inv_l_att;
     (d * s.inv_d0_att - 1.0) / (1.0 + r * r)
 }
 
-/// `(d/d0_v - 1) / (1 + d/l_acc)`, with the [fix] sign that speeds i up towards a far neighbour.
+/// `(d/d0_v - 1) / (1 + d/l_acc)`, with the \[fix\] sign that speeds i up towards a far neighbour.
 #[inline]
 pub fn speed_profile(d: f64, s: &Scales) -> f64 {
     (d * s.inv_d0_v - 1.0) / (1.0 + d * s.inv_l_acc)
 }
 
-/// `tanh((dz - s d0_z) / a_z) exp(-(d/l_z)^2)`, `s = +1` if `dz >= 0` else `-1`: the [fix] signed
+/// `tanh((dz - s d0_z) / a_z) exp(-(d/l_z)^2)`, `s = +1` if `dz >= 0` else `-1`: the \[fix\] signed
 /// offset that keeps about `d0_z` of vertical separation.
 #[inline]
 pub fn vertical_profile(d: f64, dz: f64, p: &Params, s: &Scales) -> f64 {
@@ -193,7 +193,7 @@ mod tests {
 
     #[test]
     fn test_level_neighbour_does_not_push_down() {
-        // The printed tanh((dz - d0_z)/a_z) would push every agent down; the [fix] is symmetric.
+        // The printed tanh((dz - d0_z)/a_z) would push every agent down; the \[fix\] is symmetric.
         let p = Params::default();
         let level = relative_geometry_p(&me(), &at(1.0, 0.0, 10.0, 0.0), &p);
         let below = relative_geometry_p(&me(), &at(1.0, 0.0, 9.0, 0.0), &p);

@@ -9,7 +9,7 @@ use crate::exp::exp1;
 use crate::geometry::{tanh, viewing_angle, weighted_distance, Kinematics};
 use crate::params::Params;
 
-/// Course term away from intruder k, with the [fix] sign that turns i away from it:
+/// Course term away from intruder k, with the \[fix\] sign that turns i away from it:
 /// `-g_rep sin(psi) (1 + cos(psi)) exp(-(d / l_rep)^2)`.
 #[inline]
 pub fn intruder_course(i: &Kinematics, intruder: &Vector3<f64>, p: &Params) -> f64 {

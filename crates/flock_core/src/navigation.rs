@@ -3,13 +3,13 @@
 use crate::geometry::{tanh, wrap, Kinematics};
 use crate::params::Params;
 
-/// Altitude hold (paper eq. 19) with the [fix] restoring sign: `-g_perp tanh((z - z_alt) / a_z)`.
+/// Altitude hold (paper eq. 19) with the \[fix\] restoring sign: `-g_perp tanh((z - z_alt) / a_z)`.
 #[inline]
 pub fn altitude_hold(i: &Kinematics, p: &Params) -> f64 {
     -p.g_perp * tanh((i.pos.z - p.z_alt) / p.a_z)
 }
 
-/// Vertical smoothing with the [fix] damping sign: `-g_par sin(vz / max(|v|, 0.1))`.
+/// Vertical smoothing with the \[fix\] damping sign: `-g_par sin(vz / max(|v|, 0.1))`.
 #[inline]
 pub fn vertical_smoothing(i: &Kinematics, p: &Params) -> f64 {
     -p.g_par * libm::sin(i.vel.z / i.vel.norm().max(0.1))
