@@ -71,6 +71,10 @@ def _time_simulate(scenario_json: str, seed: int = 1) -> float:
     return time.perf_counter() - start
 
 
+def _verdict(met: bool) -> str:
+    return "met" if met else "not met"
+
+
 @dataclass
 class Figure:
     name: str
@@ -95,7 +99,8 @@ def agent_steps(repeats: int = 3, duration: float = 1000.0) -> list[Figure]:
         Figure("agent-steps/s, N=10, k=2, 20 Hz, no arena, 1 core", best, "steps/s",
                f"median of {repeats}: {statistics.median(fast):.3g}"),
         Figure("  the same, straightforward pair path", ref, "steps/s",
-               f"fast / straightforward = {best / ref:.2f}"),
+               f"fast / straightforward = {best / ref:.2f}; the engine goal >= 3: "
+               + _verdict(best / ref >= 3)),
     ]
 
 
@@ -111,8 +116,10 @@ def pair_costs(sizes: tuple[int, ...] = (10, 20, 100, 1000)) -> list[Figure]:
         for _ in range(3):
             fast.append(_core.pair_interaction_ns(n, reps))
             reference.append(_core.pair_interaction_ns_reference(n, reps))
+        goal = f"; the engine goal <= 12 ns: {_verdict(min(fast) <= 12)}" if n in (10, 20) else ""
         out.append(Figure(f"pair interaction, N={n}", min(fast), "ns/pair",
-                          f"straightforward {min(reference):.3g} ns, ratio {min(reference) / min(fast):.2f}"))
+                          f"straightforward {min(reference):.3g} ns, ratio {min(reference) / min(fast):.2f}"
+                          + goal))
         fast, reference = [], []
         for _ in range(3):
             fast.append(_core.swarm_pair_ns(n, reps))
@@ -210,7 +217,8 @@ def campaign(threads: int | None = None, progress: bool = True) -> list[Figure]:
         total += elapsed
         out.append(Figure(label, elapsed, "s", f"{len(scs)} runs"))
     out.append(Figure("whole campaign (docs/model.md section 8)", total, "s",
-                      "asked < 120 s; the engine goal < 12 s"))
+                      f"asked < 120 s: {_verdict(total < 120)}; the engine goal < 12 s: "
+                      + _verdict(total < 12)))
     return out
 
 
