@@ -215,6 +215,7 @@ pub fn simulate_with(
     let mut tops: Vec<TopK> = vec![TopK::new(k); n];
     let mut cmds: Vec<Decision> = vec![Decision::default(); n];
     let mut summary = SummaryAccumulator::new(n, world.params.t_skip, world.params.d_col);
+    summary.reserve(ticks as usize + 1);
     let log = opts.messages;
     rec.intruders = world.intruder_tracks().len();
 

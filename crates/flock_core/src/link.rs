@@ -252,10 +252,12 @@ impl Receiver {
                     .iter()
                     .take_while(|(at, _)| *at <= now + TIME_EPS)
                     .count();
-                let delivered: Vec<(f64, StateMsg)> = slot.pending.drain(..due).collect();
-                for (at, msg) in delivered {
+                // Taken out while it is drained, so that no buffer is allocated per step.
+                let mut pending = std::mem::take(&mut slot.pending);
+                for (at, msg) in pending.drain(..due) {
                     slot.deliver(at, msg);
                 }
+                slot.pending = pending;
             }
             if let Some((_, heard)) = slot.known {
                 if now - heard > p.t_forget + TIME_EPS {
