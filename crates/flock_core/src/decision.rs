@@ -393,8 +393,8 @@ mod tests {
             prop_assert_eq!(top.chosen().len(), k.min(peers.len()));
         }
 
-        #[test]
         /// Up to 40 agents: more than one block of pairs in the fast path's whole-swarm pass.
+        #[test]
         fn test_swarm_decision_equals_each_agents_decision_bit_for_bit(
             agents in prop::collection::vec(kinematics(0), 2..40),
             twins in any::<bool>(),

@@ -193,7 +193,7 @@ mod tests {
 
     #[test]
     fn test_level_neighbour_does_not_push_down() {
-        // The printed tanh((dz - d0_z)/a_z) would push every agent down; the \[fix\] is symmetric.
+        // The printed tanh((dz - d0_z)/a_z) would push every agent down; the [fix] is symmetric.
         let p = Params::default();
         let level = relative_geometry_p(&me(), &at(1.0, 0.0, 10.0, 0.0), &p);
         let below = relative_geometry_p(&me(), &at(1.0, 0.0, 9.0, 0.0), &p);
