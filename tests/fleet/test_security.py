@@ -331,9 +331,17 @@ def test_agent_cannot_declare_another_agents_presence(open_member: Callable[...,
     assert wait_for(lambda: seen.has(keys.alive_agent_key(SWARM, 3)))
     time.sleep(SETTLE)
     assert seen.keys() == [keys.alive_agent_key(SWARM, 3)]
-    replies = sim.liveliness().get(keys.alive_keys(SWARM), timeout=2.0)
-    alive = sorted(str(r.ok.key_expr) for r in replies if r.ok is not None)
-    assert alive == [keys.alive_agent_key(SWARM, 3)]
+    answered: set[str] = set()
+
+    def queried() -> bool:
+        replies = sim.liveliness().get(keys.alive_keys(SWARM), timeout=5.0)
+        answered.update(str(r.ok.key_expr) for r in replies if r.ok is not None)
+        return keys.alive_agent_key(SWARM, 3) in answered
+
+    # On a loaded machine a query can go unanswered: it is asked again until the agent's own token
+    # is heard, and no answer to any of the queries may name a forged one.
+    assert wait_for(queried)
+    assert sorted(answered) == [keys.alive_agent_key(SWARM, 3)]
     for token in (forged, forged_sim, own):
         token.undeclare()
 
