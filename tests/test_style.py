@@ -53,5 +53,8 @@ def test_rust_docs_build_without_warnings() -> None:
     """Broken intra-doc links and malformed doc comments fail here, not in a reader's browser."""
     if shutil.which("cargo") is None or shutil.which("rustdoc") is None:
         pytest.skip("cargo and rustdoc are not available on this machine")
-    r = _run(["cargo", "doc", "--no-deps", "-p", "flock_core"], 1200, env={"RUSTDOCFLAGS": "-D warnings"})
+    # --release: the dependencies' metadata of the clippy test above serve again (seconds, not a
+    # minute).
+    r = _run(["cargo", "doc", "--release", "--no-deps", "-p", "flock_core"], 1200,
+             env={"RUSTDOCFLAGS": "-D warnings"})
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
