@@ -1,4 +1,4 @@
-"""The code stays as the project's style asks: ruff, rustfmt and clippy clean, rustdoc without warnings.
+"""The code stays as the project's style asks: ruff, mypy, rustfmt and clippy clean, rustdoc without warnings.
 
 These run the real tools on the real tree; a tool missing from the machine is a skip, not a pass.
 """
@@ -27,6 +27,16 @@ def test_python_is_ruff_clean() -> None:
         pytest.skip("ruff is not installed (it is in the test extras: pip install -e '.[test]')")
     r = _run([ruff, "check", "python", "tests"])
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_python_types_check_with_mypy() -> None:
+    """The package's annotations and the `_core.pyi` stub agree with each other and with the code
+    (configured in pyproject.toml)."""
+    mypy = shutil.which("mypy")
+    if mypy is None:
+        pytest.skip("mypy is not installed (it is in the test extras: pip install -e '.[test]')")
+    r = _run([mypy])
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
 
 
 def _cargo_has(sub: str) -> bool:

@@ -11,7 +11,7 @@ from flockz.model.batch import sweep, sweep_jobs
 
 
 def jobs_of_two_sizes() -> list:
-    base = Scenario.preset("paper-sim", agents=10, duration=60.0)
+    base = Scenario.from_preset("paper-sim", agents=10, duration=60.0)
     return (sweep_jobs(base, {"g_ali": [0.0, 0.1, 0.2, 0.4]}, range(25))
             + sweep_jobs(base.replace(agents=40, params={**base.params, "r_init": 10.0}),
                          {"g_ali": [0.1]}, range(6)))

@@ -50,7 +50,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LoopbackCluste
 
 def test_a_sweep_through_the_cluster_is_the_local_sweep_bit_for_bit(cluster: LoopbackCluster) -> None:
     # Two swarm sizes in one job list: chunks of different cost, finishing in any order.
-    base = Scenario.preset("paper-sim", agents=10, duration=60.0, arena=False).with_params(t_skip=20.0)
+    base = Scenario.from_preset("paper-sim", agents=10, duration=60.0, arena=False).with_params(t_skip=20.0)
     jobs_a = sweep(base, {"g_ali": G_ALI}, range(6), series=True, progress=False)
     with ClusterRunner(cluster.address) as runner:
         seen: list[int] = []
@@ -106,7 +106,7 @@ def test_an_experiment_on_the_cluster_reduces_on_the_workers_and_matches_local(
 
 
 def test_a_worker_killed_mid_sweep_loses_and_doubles_nothing(tmp_path: Path) -> None:
-    base = Scenario.preset("paper-sim", agents=20, duration=300.0, arena=False)
+    base = Scenario.from_preset("paper-sim", agents=20, duration=300.0, arena=False)
     axes = {"g_ali": [round(0.025 * i, 4) for i in range(17)]}
     local = sweep(base, axes, range(30), progress=False)
     with LoopbackCluster(workers=2, nthreads=1, log_dir=tmp_path / "dask") as c, \
@@ -139,7 +139,7 @@ def test_a_worker_killed_mid_sweep_loses_and_doubles_nothing(tmp_path: Path) -> 
 
 
 def test_a_cluster_that_loses_every_worker_fails_clearly(tmp_path: Path) -> None:
-    base = Scenario.preset("paper-sim", agents=40, duration=300.0, arena=False, r_init=10.0)
+    base = Scenario.from_preset("paper-sim", agents=40, duration=300.0, arena=False, r_init=10.0)
     with LoopbackCluster(workers=1, nthreads=1, log_dir=tmp_path / "dask") as c, \
             ClusterRunner(c.address, lost_after=3.0) as runner:
         timer = threading.Timer(1.5, c.kill_worker, args=(0,))

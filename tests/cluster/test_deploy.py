@@ -52,7 +52,7 @@ def test_the_systemd_units_make_a_cluster_of_engine_slots(tmp_path: Path) -> Non
             procs.append(subprocess.Popen(cmd, env=package_env(env), stdin=subprocess.DEVNULL,
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                           start_new_session=True))
-        base = Scenario.preset("paper-sim", agents=10, duration=60.0).with_params(t_skip=20.0)
+        base = Scenario.from_preset("paper-sim", agents=10, duration=60.0).with_params(t_skip=20.0)
         axes = {"g_ali": [0.0, 0.1, 0.2, 0.4]}
         with ClusterRunner(f"tcp://127.0.0.1:{port}", timeout=60.0) as runner:
             workers = runner.open()

@@ -19,7 +19,7 @@ ARRAYS = ("t", "pos", "vel", "phi_r", "neighbours", "P", "D", "dmin", "milling",
 
 def _noisy() -> Scenario:
     """Every source of randomness switched on, so determinism is tested where it can break."""
-    return Scenario.preset("field", agents=8, duration=40.0).with_params(t_skip=10.0, jitter=0.4)
+    return Scenario.from_preset("field", agents=8, duration=40.0).with_params(t_skip=10.0, jitter=0.4)
 
 
 def _same_bits(a: RunResult, b: RunResult) -> None:
@@ -68,8 +68,8 @@ for i in range(200_000):
     libc.update(repr((math.sin(x), math.cos(x), math.exp(x / 10), math.atan2(x, 1.7))).encode())
 runs = {}
 for name, sc, seed in [
-    ("field", Scenario.preset("field", agents=8, duration=40.0).with_params(jitter=0.4), 3),
-    ("paper-sim", Scenario.preset("paper-sim", agents=10, duration=120.0), 5),
+    ("field", Scenario.from_preset("field", agents=8, duration=40.0).with_params(jitter=0.4), 3),
+    ("paper-sim", Scenario.from_preset("paper-sim", agents=10, duration=120.0), 5),
     ("intruder", Scenario.builtin("intruder").replace(duration=150.0), 7),
 ]:
     r = flockz.simulate(sc, seed)
@@ -170,7 +170,7 @@ def test_a_runner_set_with_use_runner_runs_every_sweep_in_the_block() -> None:
             seen.append(len(jobs))
             return batch.LocalRunner(1).run(jobs, series=series, reduce=reduce, progress=progress)
 
-    sc = flockz.Scenario.preset("paper-sim", duration=60.0)
+    sc = flockz.Scenario.from_preset("paper-sim", duration=60.0)
     assert isinstance(Recorder(), batch.Runner)
     with batch.use_runner(Recorder()):
         inside = batch.sweep(sc, {"g_ali": [0.1, 0.3]}, range(3), progress=False)
@@ -188,7 +188,7 @@ def keep_p_mean(r):  # noqa: ANN001, ANN201 - a reduce: module level, as workers
 def test_a_reduced_sweep_in_chunks_equals_reducing_the_whole_sweep(monkeypatch: pytest.MonkeyPatch) -> None:
     from flockz.model import batch
 
-    sc = flockz.Scenario.preset("paper-sim", duration=60.0)
+    sc = flockz.Scenario.from_preset("paper-sim", duration=60.0)
     whole = batch.sweep(sc, {"g_ali": [0.0, 0.1, 0.3]}, range(4), series=True, progress=False)
     # Chunks of 2 runs: the engine runs chunk k + 1 while chunk k is reduced.
     monkeypatch.setattr(batch, "LOCAL_CHUNK_BYTES", 2 * batch.series_bytes(sc))

@@ -124,28 +124,28 @@ def test_parameter_table_renders_as_markdown():
 
 
 def test_paper_sim_preset_is_the_table_defaults():
-    s = Scenario.preset("paper-sim")
+    s = Scenario.from_preset("paper-sim")
     assert dict(s.params) == MODEL_DEFAULTS
     assert (s.name, s.agents, s.duration, s.record_every) == ("paper-sim", 10, 300.0, 1)
     assert s.schedule == () and s.intruder is None
 
 
 def test_field_preset_changes_exactly_the_sim_to_real_gap():
-    s = Scenario.preset("field")
+    s = Scenario.from_preset("field")
     assert {k: v for k, v in s.params.items() if v != DEFAULTS[k]} == {
         k: v for k, v in FIELD_CHANGES.items() if v != DEFAULTS[k]}
     assert all(s.params[k] == v for k, v in FIELD_CHANGES.items())
 
 
 def test_preset_takes_scenario_fields_and_parameters_as_overrides():
-    s = Scenario.preset("field", agents=20, duration=60, g_ali=0.1, params={"g_att": 0.6})
+    s = Scenario.from_preset("field", agents=20, duration=60, g_ali=0.1, params={"g_att": 0.6})
     assert (s.preset, s.agents, s.duration) == ("field", 20, 60.0)
     assert s.params["g_ali"] == 0.1 and s.params["g_att"] == 0.6
     assert s.params["loss_model"] == "bernoulli"
     with pytest.raises(ScenarioError, match=r"g_aly.*did you mean 'g_ali'"):
-        Scenario.preset("paper-sim", g_aly=0.1)
+        Scenario.from_preset("paper-sim", g_aly=0.1)
     with pytest.raises(ScenarioError, match=r"preset.*'feild'.*'paper-sim', 'field'"):
-        Scenario.preset("feild")
+        Scenario.from_preset("feild")
 
 
 def test_builtin_names():
@@ -232,13 +232,13 @@ def test_with_params_returns_a_new_validated_scenario():
 
 def test_with_params_accepts_numpy_numbers():
     np = pytest.importorskip("numpy")
-    s = Scenario.preset("paper-sim").with_params(g_ali=np.float32(0.25), k=np.int64(3))
+    s = Scenario.from_preset("paper-sim").with_params(g_ali=np.float32(0.25), k=np.int64(3))
     assert s.params["g_ali"] == 0.25 and type(s.params["g_ali"]) is float
     assert s.params["k"] == 3 and type(s.params["k"]) is int
 
 
 def test_replace_revalidates_and_rebases_a_preset_change():
-    s = Scenario.preset("paper-sim", g_ali=0.1)
+    s = Scenario.from_preset("paper-sim", g_ali=0.1)
     field = s.replace(preset="field")
     assert field.params["g_ali"] == 0.1 and field.params["p_loss"] == 0.05
     assert s.replace(params={"g_att": 0.7}).params["g_ali"] == 0.2
@@ -276,7 +276,7 @@ def test_direct_construction_validates_and_fills_the_preset():
 
 
 def test_params_cannot_be_mutated_behind_validation():
-    s = Scenario.preset("paper-sim")
+    s = Scenario.from_preset("paper-sim")
     with pytest.raises(TypeError):
         s.params["g_ali"] = 100.0  # type: ignore[index]
     with pytest.raises(AttributeError):
@@ -300,14 +300,14 @@ def test_scenarios_pickle_hash_and_compare():
     (0.01, 0.5, 0.5),         # at least one tick
 ])
 def test_duration_is_rounded_up_to_a_whole_tick(duration, dt_c, kept):
-    s = Scenario.preset("paper-sim", duration=duration, dt_c=dt_c, h=dt_c / 10, t_share=dt_c)
+    s = Scenario.from_preset("paper-sim", duration=duration, dt_c=dt_c, h=dt_c / 10, t_share=dt_c)
     assert s.duration == kept
     assert s.tick_count() == round(kept / dt_c)
     assert Scenario.from_toml(s.to_toml()).duration == kept
 
 
 def test_schedule_is_sorted_stably_by_time():
-    s = Scenario.preset("paper-sim", schedule=[
+    s = Scenario.from_preset("paper-sim", schedule=[
         {"t": 20, "param": "g_ali", "value": 0.3},
         {"t": 10, "param": "g_att", "value": 0.6},
         {"t": 10, "param": "g_ali", "value": 0.1},
@@ -337,7 +337,7 @@ def test_schedule_ramp_and_switching_combine():
 
 
 def test_to_toml_round_trips_awkward_values():
-    s = Scenario.preset("paper-sim", description='quote " backslash \\ tab\t nl\n del\x7f é 𝛾',
+    s = Scenario.from_preset("paper-sim", description='quote " backslash \\ tab\t nl\n del\x7f é 𝛾',
                         g_ali=0.1 + 0.2, phi_target=-math.pi, sigma_gps=5e-324, r_comm=math.inf,
                         intruder=IntruderPlan(start=61.5, attack_angles=(-45.0, 0.1),
                                               approaches=3),
@@ -350,7 +350,7 @@ def test_to_toml_round_trips_awkward_values():
 
 
 def test_to_json_is_the_engine_contract():
-    s = Scenario.preset("paper-sim", name="json", agents=12, duration=100, record_every=4,
+    s = Scenario.from_preset("paper-sim", name="json", agents=12, duration=100, record_every=4,
                         g_ali=0.1 + 0.2,
                         intruder=IntruderPlan(start=20.0, attack_angles=(0.0, 90.0, 315.0),
                                               approaches=0),
@@ -372,7 +372,7 @@ def test_to_json_is_the_engine_contract():
     assert data["intruder"] == {"start": 20.0,
                                 "attack_angles": [0.0, math.pi / 2, math.radians(315.0)],
                                 "approaches": 0}
-    assert json.loads(Scenario.preset("paper-sim").to_json())["intruder"] is None
+    assert json.loads(Scenario.from_preset("paper-sim").to_json())["intruder"] is None
     assert "NaN" not in s.to_json() and "Infinity" not in s.to_json()
 
 
@@ -389,7 +389,7 @@ def test_engine_can_set_exactly_the_schedulable_parameters():
     for name, p in PARAMETERS.items():
         if p.type is not float:
             continue
-        doc = json.loads(Scenario.preset("paper-sim").to_json())
+        doc = json.loads(Scenario.from_preset("paper-sim").to_json())
         value = p.default if math.isfinite(p.default) else 100.0
         doc["schedule"] = [{"t": 1.0, "param": name, "value": value}]
         try:
@@ -659,7 +659,7 @@ def test_fuzz_with_params_raises_only_scenario_errors(changes):
 
 names = st.from_regex(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,20}", fullmatch=True)
 valid_scenarios = st.builds(
-    lambda name, preset, agents, duration, g_ali, g_att, desc, events, intruder: Scenario.preset(
+    lambda name, preset, agents, duration, g_ali, g_att, desc, events, intruder: Scenario.from_preset(
         preset, name=name, agents=agents, duration=duration, g_ali=g_ali, g_att=g_att,
         description=desc, schedule=[(t * duration, "g_ali", v) for t, v in events],
         intruder=intruder),

@@ -27,7 +27,7 @@ TRANSECT_G_ALI = [round(0.025 * i, 4) for i in range(1, 17)]
 
 
 def transect_base() -> Scenario:
-    return Scenario.preset("paper-sim", agents=10, duration=300.0, g_att=0.5, arena=True)
+    return Scenario.from_preset("paper-sim", agents=10, duration=300.0, g_att=0.5, arena=True)
 
 
 def transect_vs_local(seeds: int = 125, repeats: int = 3, workers: int = 2) -> dict[str, Any]:
@@ -59,7 +59,7 @@ def transect_vs_local(seeds: int = 125, repeats: int = 3, workers: int = 2) -> d
 
 def per_run_cost(n: int, probe_s: float = 30.0) -> float:
     """One-thread engine seconds per simulated second of a finite-size run of ``n`` agents."""
-    sc = Scenario.preset("paper-sim", agents=n, duration=probe_s, g_att=0.5, g_ali=0.1, arena=False,
+    sc = Scenario.from_preset("paper-sim", agents=n, duration=probe_s, g_att=0.5, g_ali=0.1, arena=False,
                          r_init=round(5.0 * math.sqrt(n / 10.0), 3))
     best = math.inf
     for _ in range(2):

@@ -8,6 +8,7 @@ section 8). Benchmarks are not tests: nothing here asserts a speed.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
@@ -52,7 +53,7 @@ def lane_loops() -> str:
 
 
 def _scenario_json(agents: int, duration: float, **params: Any) -> str:
-    p = dict(DEFAULTS)
+    p: dict[str, Any] = dict(DEFAULTS)
     p.update(params)
     if p.get("r_comm") == float("inf"):
         p["r_comm"] = None
@@ -143,7 +144,7 @@ def range_scaling(sizes: tuple[int, ...] = (100, 1000, 10_000), r_comm: float = 
         sc = _scenario_json(n, duration, arena=False, dt_c=0.05, h=0.05, t_share=0.05,
                             r_comm=r_comm, r_init=r_init)
         steps = n * round(duration / 0.05)
-        best, _ = _best_of(1 if n >= 10_000 else 2, lambda sc=sc: _time_simulate(sc))
+        best, _ = _best_of(1 if n >= 10_000 else 2, functools.partial(_time_simulate, sc))
         rates[n] = steps / best
         out.append(Figure(f"agent-steps/s, R_comm={r_comm:g} m, N={n}", rates[n], "steps/s"))
     if 100 in rates and max(sizes) > 100:

@@ -135,7 +135,7 @@ def run_peer(sf: ModuleType, agents: int = 10, duration: float = 120.0, seed: in
     section 6). The initial states are flockz's for the same scenario and seed.
     """
     sc = workload(agents, duration)
-    p = dict(sc.params)
+    p: dict[str, Any] = dict(sc.params)
     start_state = simulate(workload(agents, float(p["dt_c"])), seed, states=True, metrics=False)
     pos = np.array(start_state.pos[0], dtype=float)
     vel = np.array(start_state.vel[0], dtype=float)

@@ -265,7 +265,8 @@ def wait_matching(publisher: zenoh.Publisher, timeout: float) -> bool:
     reach nobody.
     """
     deadline = time.monotonic() + timeout
-    while not publisher.matching_status.matching:
+    # zenoh's stub types matching_status as bool; it is a MatchingStatus.
+    while not publisher.matching_status.matching:  # type: ignore[attr-defined]
         if time.monotonic() >= deadline:
             return False
         time.sleep(0.01)

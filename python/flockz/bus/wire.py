@@ -98,7 +98,7 @@ def _list(value: Any, name: str) -> list[Any] | tuple[Any, ...]:
     if type(value) is list or type(value) is tuple:
         return value
     if hasattr(value, "tolist") and hasattr(value, "ndim"):
-        return value.tolist()  # type: ignore[no-any-return]  # a numpy array
+        return value.tolist()  # a numpy array
     raise WireError("type", f"{name}: expected an array, got {type(value).__name__}")
 
 

@@ -131,7 +131,7 @@ def regimes(g: Sequence[float], chi: Sequence[float], saturation: float
 
 def base_transect(params: Mapping[str, Any], size: Size, *, agents: int = 10, arena: bool = True,
                   preset: str = "paper-sim") -> Scenario:
-    sc = Scenario.preset(preset, agents=agents, duration=size.duration, g_att=0.5, arena=arena)
+    sc = Scenario.from_preset(preset, agents=agents, duration=size.duration, g_att=0.5, arena=arena)
     return sc.with_params(t_skip=size.t_skip, **params)
 
 
@@ -215,7 +215,8 @@ def _switching(params: Mapping[str, Any], size: Size, preset: str, out: dict[str
             ScheduleEvent(t=k * ev, param="g_ali", value=(0.075, 0.4)[k % 2])
             for k in range(size.switches + 1)])
     switch_t = sorted(e.t for e in sc.schedule if e.t > 0)
-    up, down = [], []
+    up: list[float] = []
+    down: list[float] = []
     for r in sweep(sc, None, _seeds(size, size.switch_seeds), series=True, progress=False):
         for sw in analysis.switching_times(r.series["t"], r.series["P"], switch_t, end=sc.duration):
             (up if sw.direction == "up" else down).append(sw.t50)
@@ -264,7 +265,7 @@ def _scaling(params: Mapping[str, Any], size: Size, preset: str, out: dict[str, 
     g = list(size.scale_g)
     loc: dict[tuple[int, float], tuple[float, float, float]] = {}
     for n in (10, 20):
-        base = Scenario.preset(preset, agents=n, duration=size.duration).with_params(
+        base = Scenario.from_preset(preset, agents=n, duration=size.duration).with_params(
             **{"t_skip": size.t_skip, **params, "arena": False})
         res = sweep(base, {"g_att": list(size.scale_g_att), "g_ali": g}, seeds, progress=False)
         p0 = random_heading_polarization(n)
@@ -278,7 +279,8 @@ def _scaling(params: Mapping[str, Any], size: Size, preset: str, out: dict[str, 
     slopes = {}
     for n in (10, 20):
         pts = [(ga, loc[(n, ga)][0]) for ga in size.scale_g_att if math.isfinite(loc[(n, ga)][0])]
-        slopes[n] = float(np.polyfit(*zip(*pts, strict=True), 1)[0]) if len(pts) >= 2 else math.nan
+        xs, ys = np.array([x for x, _ in pts]), np.array([y for _, y in pts])
+        slopes[n] = float(np.polyfit(xs, ys, 1)[0]) if len(pts) >= 2 else math.nan
     out["slope_10"], out["slope_20"] = slopes[10], slopes[20]
     out["slope_ratio"] = _div(slopes[20], slopes[10])
     mid = min(size.scale_g_att, key=lambda x: abs(x - 0.5))

@@ -23,6 +23,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.layout_engine import ConstrainedLayoutEngine  # noqa: E402
 
 import flockz  # noqa: E402
 from flockz.model.figures import caption  # noqa: E402
@@ -162,6 +163,15 @@ def _jsonable(x: Any) -> Any:
     if isinstance(x, Path):
         return str(x)
     return x
+
+
+def leave_margins(fig: plt.Figure, fraction: float) -> None:
+    """Keep ``fraction`` of the height free above and below a constrained-layout figure's axes (for
+    its title and its caption)."""
+    engine = fig.get_layout_engine()
+    if not isinstance(engine, ConstrainedLayoutEngine):
+        raise ValueError("leave_margins needs a figure made with constrained_layout=True")
+    engine.set(rect=(0, fraction, 1, 1 - fraction))
 
 
 def save_figure(fig: plt.Figure, path: Path, text: str) -> Path:

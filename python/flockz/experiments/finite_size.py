@@ -28,7 +28,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from flockz import Scenario
-from flockz.experiments._common import PHASE_G_ALI, Context, fig_caption, seed_text
+from flockz.experiments._common import PHASE_G_ALI, Context, fig_caption, leave_margins, seed_text
 from flockz.model import analysis
 from flockz.model.batch import RunResult, current_runner, simulate, sweep
 from flockz.model.metrics import polarization, random_heading_polarization
@@ -147,7 +147,7 @@ def scenario(n: int, duration: float) -> Scenario:
     """The transect's run for N agents: unbounded space, the initial disc of N = 10 scaled to the
     same density (r_init = 5 m sqrt(N / 10)), transient SKIP_FRACTION of the run."""
     r_init = round(5.0 * math.sqrt(n / 10.0), 3)
-    return Scenario.preset("paper-sim", agents=n, duration=duration, g_att=G_ATT, arena=False,
+    return Scenario.from_preset("paper-sim", agents=n, duration=duration, g_att=G_ATT, arena=False,
                            r_init=r_init).with_params(t_skip=SKIP_FRACTION * duration)
 
 
@@ -402,7 +402,9 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     if analyze_only:
         if not saved.is_file():
             raise ValueError(f"--analyze-only: {saved} does not exist; run the experiment first")
-        done, costs, timing, log = pickle.loads(saved.read_bytes())
+        saved_run: tuple[list[Size], list[dict[str, Any]], list[dict[str, Any]], list[dict[str, Any]]]
+        saved_run = pickle.loads(saved.read_bytes())
+        done, costs, timing, log = saved_run
         ctx.csv("finite_size_costs.csv", costs)
         ctx.csv("finite_size_equilibration.csv", log)
         _write(ctx, done, n_boot, costs, timing, log, analysis_redone=True)
@@ -425,9 +427,9 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
 
     costs = [{"agents": n, "engine_s_per_sim_s": per_run_cost(n)} for n in ns]
     ctx.csv("finite_size_costs.csv", costs)
-    log: list[dict[str, Any]] = []
-    done: list[Size] = []
-    timing: list[dict[str, Any]] = []
+    log = []
+    done = []
+    timing = []
     for n in ns:
         t0 = time.perf_counter()
         count = seeds or (QUICK_SEEDS if ctx.quick else SEEDS.get(n, 16))
@@ -519,7 +521,7 @@ def plot(ctx: Context, sizes: list[Size], point: list[dict[str, float]],
     """Six panels: P, chi_P, largest-cluster share and the Binder cumulant against g_ali for every
     N; the locators and the chi_P peak height against N (log scales) with the fits."""
     fig, axes = plt.subplots(2, 3, figsize=(15, 8.5), constrained_layout=True)
-    fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
+    leave_margins(fig, 0.04)
     cmap = plt.get_cmap("viridis")
     colors = [cmap(i / max(1, len(sizes) - 1) * 0.9) for i in range(len(sizes))]
     g = np.asarray(sizes[0].g)

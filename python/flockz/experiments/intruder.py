@@ -20,7 +20,14 @@ from matplotlib.collections import LineCollection
 from matplotlib.colors import Normalize
 
 from flockz import Scenario, simulate
-from flockz.experiments._common import TRANSECT_G_ALI, Context, fig_caption, progress_iter, seeds_for
+from flockz.experiments._common import (
+    TRANSECT_G_ALI,
+    Context,
+    fig_caption,
+    leave_margins,
+    progress_iter,
+    seeds_for,
+)
 from flockz.experiments._transect import ATTACK_ANGLES
 from flockz.experiments.ramp import _series, draw_snapshots
 from flockz.model import analysis, table
@@ -115,7 +122,7 @@ def summarize(rows: list[dict[str, Any]], g_list: list[float]) -> list[dict[str,
 
 def _plot_response(ctx: Context, summary: list[dict[str, Any]], g_list: list[float], text: str) -> None:
     fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), sharex=True, constrained_layout=True)
-    fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
+    leave_margins(fig, 0.04)
     angles = sorted({r["angle"] for r in summary if r["angle"] != "all"})
     for ax, key in zip(axes.flat, METRICS, strict=True):
         for a in angles:
@@ -161,7 +168,7 @@ def _plot_example(ctx: Context, ex: Any, text: str) -> None:
     p0 = random_heading_polarization(n)
     dist = _distance(s)
     fig = plt.figure(figsize=(15, 12), constrained_layout=True)
-    fig.get_layout_engine().set(rect=(0, 0.03, 1, 0.97))
+    leave_margins(fig, 0.03)
     outer = fig.add_gridspec(4, 1, height_ratios=[1.2, 1.1, 1.1, 1.1])
     ax_a = fig.add_subplot(outer[0])
     _series(ax_a, s, p0, "A  P, D and $\\gamma_{Ali}$; red shading: intruder close to the barycentre "
@@ -217,7 +224,7 @@ def _plot_altitude(ctx: Context, ex: Any, text: str) -> None:
         if w is not None:
             picks.append((label, events[k].value, w))
     fig = plt.figure(figsize=(15, 8), constrained_layout=True)
-    fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
+    leave_margins(fig, 0.04)
     gs = fig.add_gridspec(2, max(1, len(picks)), height_ratios=[1, 1.3])
     ax_a = fig.add_subplot(gs[0, :])
     _series(ax_a, s, random_heading_polarization(ex.scenario.agents),
@@ -234,7 +241,7 @@ def _plot_altitude(ctx: Context, ex: Any, text: str) -> None:
         zi = s["intruder_pos"][sl, 2]
         pts = np.column_stack([t[sl], zi]).reshape(-1, 1, 2)
         segs = np.concatenate([pts[:-1], pts[1:]], axis=1)
-        lc = LineCollection(segs, cmap="viridis", norm=norm, lw=3)
+        lc = LineCollection(list(segs), cmap="viridis", norm=norm, lw=3)
         lc.set_array(s["P"][sl][:-1])
         ax.add_collection(lc)
         zs = np.concatenate([s["pos"][sl, :, 2].ravel(), zi[np.isfinite(zi)]])

@@ -23,7 +23,14 @@ import numpy as np
 from matplotlib.colors import LogNorm
 
 from flockz import Scenario
-from flockz.experiments._common import PHASE_G_ALI, PHASE_G_ATT, Context, fig_caption, seeds_for
+from flockz.experiments._common import (
+    PHASE_G_ALI,
+    PHASE_G_ATT,
+    Context,
+    fig_caption,
+    leave_margins,
+    seeds_for,
+)
 from flockz.model import analysis
 from flockz.model.batch import sweep
 from flockz.model.metrics import random_heading_polarization
@@ -74,7 +81,7 @@ def _lines(g_ali: list[float], g_att: list[float], p: np.ndarray, chi: np.ndarra
 
 def run_one(ctx: Context, n: int, arena: bool, seed_list: list[int], n_boot: int) -> int:
     g_ali, g_att = grids(ctx.quick)
-    base = Scenario.preset(ctx.preset, agents=n, arena=arena,
+    base = Scenario.from_preset(ctx.preset, agents=n, arena=arena,
                            duration=120.0 if ctx.quick else 300.0)
     if ctx.quick:
         base = base.with_params(t_skip=30.0)
@@ -160,10 +167,10 @@ def _plot(ctx: Context, n: int, arena: bool, g_ali: list[float], g_att: list[flo
           mean: dict[str, np.ndarray], peaks: np.ndarray, half: np.ndarray, strong: np.ndarray,
           slopes: tuple[float, float], a5: int, cubes: dict[str, np.ndarray], runs: int) -> None:
     fig, axes = plt.subplots(2, 2, figsize=(12, 9.5), constrained_layout=True)
-    fig.get_layout_engine().set(rect=(0, 0.03, 1, 0.97))
+    leave_margins(fig, 0.03)
     xe, ye = _edges(g_ali), _edges(g_att)
     d = np.clip(mean["mean_d"], 1e-3, None)
-    panels = [
+    panels: list[tuple[Any, np.ndarray, str, str, dict[str, Any]]] = [
         (axes[0, 0], mean["mean_p"], "A  mean polarization P", "viridis", {"vmin": 0, "vmax": 1}),
         (axes[0, 1], d, "B  mean dispersion D (m), log scale", "magma_r",
          {"norm": LogNorm(vmin=d.min(), vmax=d.max())}),

@@ -22,7 +22,7 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 
 from flockz import Scenario
-from flockz.experiments._common import Context, fig_caption, seeds_for
+from flockz.experiments._common import Context, fig_caption, leave_margins, seeds_for
 from flockz.model import analysis
 from flockz.model.batch import sweep
 from flockz.model.metrics import random_heading_polarization
@@ -163,7 +163,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     ctx.files.append(ctx.path("ramp_run.npz"))
 
     fig = plt.figure(figsize=(15, 11), constrained_layout=True)
-    fig.get_layout_engine().set(rect=(0, 0.03, 1, 0.97))
+    leave_margins(fig, 0.03)
     outer = fig.add_gridspec(4, 1, height_ratios=[1.2, 1.0, 1.1, 1.3])
     ax_a = fig.add_subplot(outer[0])
     _series(ax_a, s, p0, title="A  gain ramp: P and D against time, $\\gamma_{Ali}$ schedule "
@@ -218,4 +218,4 @@ def _series(ax: plt.Axes, s: dict[str, np.ndarray], p0: float, title: str, *, of
     ax.set_xlim(t[0], t[-1])
     ax.set_title(title, loc="left", fontsize=10, pad=pad)
     lines = [*ax.get_lines()[:1], *ax_d.get_lines(), *ax_g.get_lines()]
-    ax.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="upper left")
+    ax.legend(lines, [str(ln.get_label()) for ln in lines], fontsize=8, loc="upper left")

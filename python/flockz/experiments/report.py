@@ -630,7 +630,7 @@ def claim_attack_critical(data: Data) -> Claim:
     held = [k for k, v in checks.items() if v]
     failed = [k for k, v in checks.items() if not v]
     c.verdict = AGREE if not failed else PARTLY if held else DISAGREE
-    fastest = min(mean, key=mean.get)
+    fastest = min(mean, key=lambda k: mean[k])
     c.why = (f"Holds: {', '.join(held) or 'none'}; fails: {', '.join(failed) or 'none'}"
              + (f" (the {fastest} phase recovers fastest here)" if "fastest recovery" in failed
                 else "") + ".")
@@ -871,11 +871,11 @@ def tau_section(data: Data) -> tuple[str, list[str]]:
     for arena in (False, True):
         fast, slow = _tau_at(data, 0.1, arena), _tau_at(data, 1.119, arena)
         if fast and slow:
-            r, s = ratio_err(float(slow["halfway"]), float(slow["halfway_boot_std"]),
-                             float(fast["halfway"]), float(fast["halfway_boot_std"]))
+            ratio, err = ratio_err(float(slow["halfway"]), float(slow["halfway_boot_std"]),
+                                   float(fast["halfway"]), float(fast["halfway_boot_std"]))
             text += (f"- {'In the arena' if arena else 'Unbounded'}: the calibrated vehicle "
                      f"(tau = 1.119 s) moves the halfway crossing from {f(fast['halfway'])} "
-                     f"(tau = 0.1 s) to {f(slow['halfway'])}, x{pm(r, s, 2)}, and the saturation "
+                     f"(tau = 0.1 s) to {f(slow['halfway'])}, x{pm(ratio, err, 2)}, and the saturation "
                      f"from {f(fast['saturation'])} to {f(slow['saturation'])}.\n")
     taus = sorted({float(r["tau"]) for r in rows})
     on = [r for r in rows if str(r["arena"]) == "True"] or rows

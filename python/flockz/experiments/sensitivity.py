@@ -22,7 +22,7 @@ from scipy.optimize import differential_evolution
 
 from flockz.experiments import _claim_quantities as cq
 from flockz.experiments import _metric_definitions as md
-from flockz.experiments._common import Context, command_line, progress_iter
+from flockz.experiments._common import Context, command_line, leave_margins, progress_iter
 from flockz.model.scenario import DEFAULTS, preset_params
 
 DESCRIPTION = "global sensitivity of the claims' quantities: Morris, Sobol, causes, paper-fit"
@@ -286,7 +286,7 @@ def _heatmap(ctx: Context, names: Sequence[str], morris_rows: list[dict[str, Any
     fig, axes = plt.subplots(2, 1, figsize=(15, 0.32 * (len(names) + len(s_names)) + 5),
                              gridspec_kw={"height_ratios": [max(len(names), 1), max(len(s_names), 1)]},
                              constrained_layout=True)
-    fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
+    leave_margins(fig, 0.04)
     labels = [f"{q} ({cq.QUANTITIES[q][0]})" for q in qs]
     for ax, mat, rows, title, vmax in (
             (axes[0], m, names, "Morris $\\mu^*$ / std of the quantity over the sample", None),

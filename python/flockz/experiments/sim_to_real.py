@@ -17,7 +17,7 @@ from typing import Any
 import matplotlib.pyplot as plt
 
 from flockz import Scenario
-from flockz.experiments._common import TRANSECT_G_ALI, Context, fig_caption, seeds_for
+from flockz.experiments._common import TRANSECT_G_ALI, Context, fig_caption, leave_margins, seeds_for
 from flockz.experiments._transect import run_transect
 from flockz.experiments.transect import base_scenario, plot_transects
 from flockz.model.metrics import random_heading_polarization
@@ -46,7 +46,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     single_seeds = seed_list if ctx.quick else seed_list[:FULL_SEEDS_SINGLE]
     g = [0.025, 0.1, 0.2, 0.4] if ctx.quick else list(TRANSECT_G_ALI)
     sim = base_scenario(n, on, ctx.quick)
-    field_params = Scenario.preset("field").params
+    field_params = Scenario.from_preset("field").params
     conditions: list[tuple[str, Scenario, list[int]]] = [
         ("paper-sim", sim, seed_list),
         ("field", base_scenario(n, on, ctx.quick, preset="field"), seed_list),
@@ -67,7 +67,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
                    text, colors={"paper-sim": "tab:blue", "field": "tab:orange"})
 
     fig, (ax_p, ax_c) = plt.subplots(1, 2, figsize=(12, 4.5), constrained_layout=True)
-    fig.get_layout_engine().set(rect=(0, 0.05, 1, 0.95))
+    leave_margins(fig, 0.05)
     for k, tr in enumerate(trs):
         style = "-" if k < 2 else "--"
         gg = [p["g_ali"] for p in tr.points]

@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from flockz import Scenario
-from flockz.experiments._common import Context, fig_caption, seeds_for
+from flockz.experiments._common import Context, fig_caption, leave_margins, seeds_for
 from flockz.experiments.ramp import _series, draw_snapshots
 from flockz.model import analysis
 from flockz.model.batch import sweep
@@ -111,7 +111,7 @@ def _plot(ctx: Context, sc: Scenario, ex: Any, rows: list[dict[str, Any]],
     n = sc.agents
     p0 = random_heading_polarization(n)
     fig = plt.figure(figsize=(15, 11), constrained_layout=True)
-    fig.get_layout_engine().set(rect=(0, 0.03, 1, 0.97))
+    leave_margins(fig, 0.03)
     outer = fig.add_gridspec(3, 1, height_ratios=[1.1, 1.1, 1.2])
     ax_a = fig.add_subplot(outer[0])
     _series(ax_a, s, p0, f"A  P and D, $\\gamma_{{Ali}}$ switched {LOW:g} <-> {HIGH:g}; seed {ex.seed}")
@@ -128,7 +128,7 @@ def _plot(ctx: Context, sc: Scenario, ex: Any, rows: list[dict[str, Any]],
     _series(ax_b, {k: v[zoom] for k, v in s.items() if k in ("t", "P", "D", "g_ali")}, p0,
             "B  one cycle swarming -> schooling -> swarming, with T50 (dashed) and T90 (dotted)",
             offset=1.12, pad=14)
-    times = []
+    times: list[float] = []
     for x in rows:
         if x["seed"] == ex.seed and z0 <= x["t_switch"] <= z1:
             for key, ls in (("t50", "--"), ("t90", ":")):

@@ -16,7 +16,7 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 
-from flockz.experiments._common import PHASE_G_ALI, Context, fig_caption, seeds_for
+from flockz.experiments._common import PHASE_G_ALI, Context, fig_caption, leave_margins, seeds_for
 from flockz.experiments._transect import run_transect
 from flockz.experiments.transect import base_scenario
 from flockz.model.metrics import random_heading_polarization
@@ -54,7 +54,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
 
     fig, axes = plt.subplots(len(arenas), 3, figsize=(14, 4.2 * len(arenas)), squeeze=False,
                              constrained_layout=True)
-    fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
+    leave_margins(fig, 0.04)
     cmap = plt.get_cmap("viridis")
     for row, on in enumerate(arenas):
         ax_p, ax_c, ax_t = axes[row]

@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from flockz import Scenario
-from flockz.experiments._common import TRANSECT_G_ALI, Context, fig_caption, seeds_for
+from flockz.experiments._common import TRANSECT_G_ALI, Context, fig_caption, leave_margins, seeds_for
 from flockz.experiments._transect import Transect, run_transect
 from flockz.model.metrics import random_heading_polarization
 
@@ -37,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def base_scenario(agents: int, arena: bool, quick: bool, g_att: float = 0.5,
                   preset: str = "paper-sim", **params: Any) -> Scenario:
     """The transect's steady run: 300 s (quick: 120 s with a 30-s transient)."""
-    sc = Scenario.preset(preset, agents=agents, duration=120.0 if quick else 300.0,
+    sc = Scenario.from_preset(preset, agents=agents, duration=120.0 if quick else 300.0,
                          g_att=g_att, arena=arena, **params)
     return sc.with_params(t_skip=30.0) if quick else sc
 
@@ -50,7 +50,7 @@ def plot_transects(transects: list[Transect], path_ctx: Context, filename: str, 
                    caption_text: str, colors: dict[str, str] | None = None) -> None:
     """Four panels: P (with P0), chi_P, D and d_min against g_ali, mean +- standard deviation."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True, constrained_layout=True)
-    fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
+    leave_margins(fig, 0.04)
     n = transects[0].agents
     panels = [("mean_p", "std_p", "polarization P"), ("chi_p", "sem_chi_p",
               "fluctuations $\\chi_P = N(\\langle P^2\\rangle - \\langle P\\rangle^2)$"),

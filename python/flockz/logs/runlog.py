@@ -102,8 +102,9 @@ def batch_to_mcap(result: RunResult, path: str | Path, *, swarm: str = "batch",
                     row_i = telemetry[row][i]
                     if seqs[row] >= 0:
                         put(keys.state_key(swarm, i), state_message(i, seqs[row], tick, now, row_i), stamp)
-                    put(keys.cmd_key(swarm, i), command_message(i, tick, now, row_i, *commands[row][i], dt_c),
-                        stamp)
+                    omega, v_cmd, vz_cmd = commands[row][i]
+                    put(keys.cmd_key(swarm, i),
+                        command_message(i, tick, now, row_i, omega, v_cmd, vz_cmd, dt_c), stamp)
                     put(keys.diag_key(swarm, i), diag_message(i, tick, now, neighbours[row, i].tolist(),
                                                               influences[row, i].tolist(),
                                                               links[row, i].tolist()), stamp)
@@ -168,7 +169,7 @@ def result_from_mcap(path: str | Path, *, resample: bool | None = None, rate: fl
     if scenario_bytes is not None:
         scenario = Scenario.from_toml(scenario_bytes, source=f"{path}:{mcaplog.SCENARIO_ATTACHMENT}")
     else:
-        scenario = Scenario.preset("paper-sim", agents=n)
+        scenario = Scenario.from_preset("paper-sim", agents=n)
     if scenario.agents != n:
         scenario = scenario.replace(agents=n)
     t = np.array([tel[k][0][0] for k in ticks])

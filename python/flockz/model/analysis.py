@@ -343,7 +343,7 @@ def resample_log(t: ArrayLike | Sequence[ArrayLike], pos: ArrayLike | Sequence[A
     if not hi > lo:
         raise ValueError("the tracks share no time span")
     step = 1.0 / rate
-    grid = lo + step * np.arange(int(math.floor((hi - lo) / step + 1e-9)) + 1)
+    grid = np.asarray(lo + step * np.arange(int(math.floor((hi - lo) / step + 1e-9)) + 1), dtype=np.float64)
     w = int(round(sg_window * rate)) if sg_window > 0 else 0
     w = w + 1 if w % 2 == 0 and w > 0 else w  # Savitzky-Golay needs an odd window
     pos_out = np.empty((grid.size, len(tracks), 3))

@@ -68,13 +68,13 @@ class RunResult:
         """Write the series, summary and scenario to one ``.npz`` file."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(
-            path,
+        arrays: dict[str, Any] = {
             **self.series,
-            summary_json=np.array(json.dumps(self.summary)),
-            scenario_toml=np.array(self.scenario.to_toml()),
-            seed=np.array(self.seed),
-        )
+            "summary_json": np.array(json.dumps(self.summary)),
+            "scenario_toml": np.array(self.scenario.to_toml()),
+            "seed": np.array(self.seed),
+        }
+        np.savez_compressed(path, **arrays)
         return path
 
     @classmethod
@@ -163,7 +163,9 @@ def run_jobs(jobs: Sequence[Job], *, threads: int | None = None, series: bool = 
         chunk = jobs[start:start + size]
         cb = None
         if progress is not None:
-            def cb(done: int, base: int = start, report: Progress = progress) -> None:
+            to: Progress = progress
+
+            def cb(done: int, base: int = start, report: Progress = to) -> None:
                 report(base + done)
         raw = _core.sweep([j[0].to_json() for j in chunk], [int(j[1]) for j in chunk],
                           threads=threads, states=series, metrics=series, progress=cb)
@@ -268,11 +270,11 @@ def sweep(base: Scenario | str, axes: Mapping[str, Sequence[float]] | None = Non
 
 
 def summary_table(results: Sequence[RunResult], columns: Sequence[str] = ("g_ali", "g_att")
-                  ) -> list[dict[str, float]]:
+                  ) -> list[dict[str, Any]]:
     """One row per run: the scenario parameters named in ``columns``, the seed and the summary."""
     rows = []
     for r in results:
-        row: dict[str, float] = {c: r.scenario.params[c] for c in columns}
+        row: dict[str, Any] = {c: r.scenario.params[c] for c in columns}
         row["agents"] = r.scenario.agents
         row["seed"] = r.seed
         row.update({k: v for k, v in r.summary.items() if k not in ("agents", "seed")})

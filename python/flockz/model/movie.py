@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -100,7 +101,7 @@ def make_movie(run: RunResult, out_gif: str | Path, *, fps: float = 10.0, speed:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
 
-    def draw(k: int) -> list:
+    def draw(k: int) -> list[Any]:
         i = int(idx[k])
         lo = max(0, i - tail_rows)
         cx, cy = (pos[i, :, 0].mean(), pos[i, :, 1].mean()) if follow else (0.0, 0.0)
@@ -123,6 +124,7 @@ def make_movie(run: RunResult, out_gif: str | Path, *, fps: float = 10.0, speed:
     anim = FuncAnimation(fig, draw, frames=len(idx), blit=False)
     out = Path(out_gif)
     out.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(out, writer=PillowWriter(fps=fps), dpi=dpi)
+    # PillowWriter takes a float frame rate (its stub says int): the frame duration is 1000 / fps ms.
+    anim.save(out, writer=PillowWriter(fps=fps), dpi=dpi)  # type: ignore[arg-type]
     plt.close(fig)
     return out

@@ -782,7 +782,7 @@ def _build(doc: object, source: str | None, default_name: str) -> dict[str, Any]
             ck.bad(rule.path, problem)
     ck.end_phase()
 
-    duration = _round_duration(duration, params["dt_c"])
+    duration = _round_duration(duration, float(params["dt_c"]))
     intruder = _build_intruder(ck, top.get("intruder"), duration)
     events = _build_schedule(ck, top, duration)
     ck.end_phase()
@@ -993,7 +993,7 @@ def _check_along_schedule(ck: _Checker, params: Mapping[str, ParamValue], agents
 class Scenario:
     """One validated run: swarm size, duration, complete parameters, schedule and intruder.
 
-    Build it with `load`, `from_toml`, `from_dict`, `preset` or `builtin`; direct construction
+    Build it with `load`, `from_toml`, `from_dict`, `from_preset` or `builtin`; direct construction
     validates too. `params` is read-only (a mapping proxy) because it was validated as a whole:
     change it with `with_params`, which validates again.
     """
@@ -1085,7 +1085,7 @@ class Scenario:
         return cls.from_toml(text, source=f"scenarios/{name}.toml", default_name=name)
 
     @staticmethod
-    def _from_preset(preset: str = "paper-sim", /, **overrides: Any) -> Scenario:
+    def from_preset(preset: str = "paper-sim", /, **overrides: Any) -> Scenario:
         """A steady run of a preset, named after it; keyword arguments set scenario fields
         (name, agents, duration, ...) or parameters (g_ali=0.1, ...)."""
         named = isinstance(preset, str) and _NAME_RE.fullmatch(preset)
@@ -1243,13 +1243,6 @@ class Scenario:
                 f"duration={self.duration!r}, record_every={self.record_every}, "
                 f"overrides={self.overrides()!r}, schedule=<{len(self.schedule)} events>, "
                 f"intruder={intruder})")
-
-
-# `Scenario.preset(name, **overrides)` is the constructor and `scenario.preset` the instance's
-# preset name. A method named like a dataclass field would become the field's default, so the
-# constructor is attached after the dataclass is made; instances keep their own `preset` value in
-# their __dict__, which takes precedence over the class attribute.
-Scenario.preset = staticmethod(Scenario._from_preset)  # type: ignore[assignment]
 
 
 def _scenario_from_dict(doc: Mapping[str, Any]) -> Scenario:

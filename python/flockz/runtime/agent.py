@@ -17,7 +17,7 @@ import math
 import threading
 import time
 from collections.abc import Mapping
-from typing import Any, Final
+from typing import Any, Final, Protocol
 
 import numpy as np
 import zenoh
@@ -67,6 +67,12 @@ def default_phase(ident: int) -> float:
     period, which leaves a command time to reach the sim before it integrates."""
     return 0.05 + 0.75 * ((ident * 0.6180339887498949) % 1.0)
 
+
+
+class _Declared(Protocol):
+    """What the agent declares on its session: a token, a subscriber, a publisher."""
+
+    def undeclare(self) -> None: ...
 
 class LatencyStats:
     """Delivery latencies of a long run in bounded memory: samples are folded into the
@@ -248,7 +254,8 @@ class AgentNode:
         self._token = transport.declare_token(self.session, keys.alive_agent_key(s, me))
 
     def _undeclare(self) -> None:
-        for entity in [self._token, *self._subs, *self._publishers]:
+        entities: list[_Declared] = [self._token, *self._subs, *self._publishers]
+        for entity in entities:
             try:
                 entity.undeclare()
             except zenoh.ZError:
