@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -36,6 +37,15 @@ def test_python_types_check_with_mypy() -> None:
     if mypy is None:
         pytest.skip("mypy is not installed (it is in the test extras: pip install -e '.[test]')")
     r = _run([mypy])
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
+
+
+def test_the_engine_stub_matches_the_compiled_module() -> None:
+    """`_core.pyi` has every function and class of the compiled `flockz._core`, with the same
+    parameters, and nothing the module lacks (mypy's stubtest, on the installed build)."""
+    if shutil.which("mypy") is None:
+        pytest.skip("mypy is not installed (it is in the test extras: pip install -e '.[test]')")
+    r = _run([sys.executable, "-m", "mypy.stubtest", "flockz._core"])
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
 
 

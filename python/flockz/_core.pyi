@@ -5,23 +5,41 @@ Arrays are numpy float64 unless stated. Parameters and scenarios cross as JSON t
 """
 
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any, Literal, Self, final
 
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    "Agent",
+    "Model",
+    "RunSummary",
+    "Sim",
+    "__version__",
+    "agent_steps_per_s",
+    "check_scenario_json",
+    "decode_state",
+    "default_params_json",
+    "lane_copies",
+    "pair_interaction_ns",
+    "pair_interaction_ns_reference",
+    "simulate",
+    "swarm_pair_ns",
+    "sweep",
+]
+
 __version__: str
 
-Float = NDArray[np.float64]
-Verdict = Literal["delivered", "pending", "lost", "out_of_range", "ignored"]
-Heard = Verdict | Literal["tick_range", "inconsistent_time", "own", "replayed_seq", "not_flying"]
+_Float = NDArray[np.float64]
+_Verdict = Literal["delivered", "pending", "lost", "out_of_range", "ignored"]
+_Heard = _Verdict | Literal["tick_range", "inconsistent_time", "own", "replayed_seq", "not_flying"]
 
 def default_params_json() -> str:
     """The default parameters (preset ``paper-sim``) as a JSON object."""
 
 def decode_state(
     key: str, payload: bytes, n_agents: int | None = None
-) -> tuple[int, int, int, float, Float] | None:
+) -> tuple[int, int, int, float, _Float] | None:
     """A state broadcast on ``key`` as ``(id, seq, tick, t, [x, y, z, vx, vy, vz, phi_r])`` when
     the fast reader vouches for it; None otherwise (decode it with :mod:`flockz.bus.wire`, which
     accepts it or names the reason)."""
@@ -64,22 +82,24 @@ def sweep(
 ) -> list[dict[str, Any]]:
     """Run many (scenario, seed) jobs in parallel with the GIL released."""
 
+@final
 class Model:
     """The decision function with a fixed parameter set."""
 
-    def __init__(self, params_json: str) -> None: ...
+    def __new__(cls, params_json: str) -> Self: ...
     def params_json(self) -> str: ...
-    def decide(self, own: Float, peers: Float, intruders: Float, noise: Float) -> dict[str, Any]:
+    def decide(self, own: _Float, peers: _Float, intruders: _Float, noise: _Float) -> dict[str, Any]:
         """own (7,) [x,y,z,vx,vy,vz,phi_r]; peers (M,8) [id, ...]; intruders (K,3); noise (3,).
 
         Returns omega, v_cmd, vz_cmd (clamped), dphi, dv, dvz (totals), neighbours, influences."""
-    def pair_terms(self, own: Float, peer: Float) -> dict[str, float]:
+    def pair_terms(self, own: _Float, peer: _Float) -> dict[str, float]:
         """dphi_ali, dphi_att, dv, dvz and influence of ``peer`` (8,) on ``own`` (7,)."""
 
+@final
 class RunSummary:
     """The run summary fed one control tick at a time, as the batch engine computes it."""
 
-    def __init__(self, agents: int, t_skip: float, d_col: float) -> None: ...
+    def __new__(cls, agents: int, t_skip: float, d_col: float) -> Self: ...
     def add(self, now: float, pol: float, disp: float, dmin: float, mill: float) -> None: ...
     @property
     def samples(self) -> int: ...
@@ -87,10 +107,11 @@ class RunSummary:
         self, duration: float, seed: int, final_g_ali: float, final_g_att: float
     ) -> dict[str, Any]: ...
 
+@final
 class Sim:
     """The simulator's side of a run: truth, dynamics, intruders, schedule, clock."""
 
-    def __init__(self, scenario_json: str, seed: int) -> None: ...
+    def __new__(cls, scenario_json: str, seed: int) -> Self: ...
     @property
     def tick(self) -> int: ...
     @property
@@ -101,41 +122,42 @@ class Sim:
     def agents(self) -> int: ...
     def params_json(self) -> str: ...
     def apply_schedule(self) -> list[tuple[str, float]]: ...
-    def telemetry(self) -> Float:
+    def telemetry(self) -> _Float:
         """(N, 7) [x, y, z, vx, vy, vz, phi_r], GPS noise applied."""
-    def intruders(self) -> tuple[Float, list[int]]:
+    def intruders(self) -> tuple[_Float, list[int]]:
         """((K, 7) [x, y, z, vx, vy, vz, active], approach indices)."""
-    def intruder_positions(self) -> Float:
+    def intruder_positions(self) -> _Float:
         """(K, 3) positions of the intruders in flight."""
-    def truth(self) -> tuple[Float, Float, Float]:
+    def truth(self) -> tuple[_Float, _Float, _Float]:
         """(positions (N, 3), ground velocities (N, 3), course references (N,))."""
     def metrics(self) -> tuple[float, float, float, float]:
         """(polarization, dispersion, minimum distance, milling) of the true state."""
-    def step(self, commands: Float) -> None:
+    def step(self, commands: _Float) -> None:
         """Integrate to the next tick with (N, 3) [omega, v_cmd, vz_cmd]."""
 
+@final
 class Agent:
     """One agent's brain: its inbox, link-model receiver and decision."""
 
-    def __init__(self, id: int, seed: int, params_json: str, n_agents: int, ticks: int, dt_c: float) -> None:
+    def __new__(cls, id: int, seed: int, params_json: str, n_agents: int, ticks: int, dt_c: float) -> Self:
         """Agent ``id`` of a run of ``n_agents`` agents and ``ticks`` control ticks of ``dt_c`` s."""
     @property
     def id(self) -> int: ...
     def params_json(self) -> str: ...
     def set_param(self, name: str, value: float) -> None: ...
-    def broadcast(self, tick: int, t: float, telemetry: Float) -> int | None:
+    def broadcast(self, tick: int, t: float, telemetry: _Float) -> int | None:
         """The sequence number of this tick's state broadcast, or None off-period."""
-    def receive(self, id: int, seq: int, tick: int, t: float, state: Float, my_pos: Float,
-                now: float) -> Verdict: ...
+    def receive(self, id: int, seq: int, tick: int, t: float, state: _Float, my_pos: _Float,
+                now: float) -> _Verdict: ...
     def timely(self, tick: int, t: float) -> Literal["tick_range", "inconsistent_time"] | None:
         """None if a message stamped ``tick``, ``t`` belongs to the run, else why not."""
     def accept_seq(self, sender: int, seq: int) -> bool:
         """The replay guard: whether ``seq`` is new from ``sender`` (then noted)."""
     def hear_state(self, key: str, payload: bytes, my_pos: tuple[float, float, float] | None,
-                   now: float) -> Heard | None:
+                   now: float) -> _Heard | None:
         """Read, admit and offer a peer's broadcast in one call; None if the fast reader does
         not vouch for the payload (decode it strictly, then ``timely``, ``accept_seq``, ``receive``)."""
-    def decide(self, tick: int, t: float, telemetry: Float, intruders: Float) -> tuple[float, float, float]:
+    def decide(self, tick: int, t: float, telemetry: _Float, intruders: _Float) -> tuple[float, float, float]:
         """(omega, v_cmd, vz_cmd) for this tick."""
     def chosen(self) -> tuple[list[int], list[float]]: ...
     def diagnostics(self, tick: int, t: float) -> bytes:
