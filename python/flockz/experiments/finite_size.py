@@ -402,12 +402,10 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     if analyze_only:
         if not saved.is_file():
             raise ValueError(f"--analyze-only: {saved} does not exist; run the experiment first")
-        saved_run: tuple[list[Size], list[dict[str, Any]], list[dict[str, Any]], list[dict[str, Any]]]
-        saved_run = pickle.loads(saved.read_bytes())
-        done, costs, timing, log = saved_run
-        ctx.csv("finite_size_costs.csv", costs)
-        ctx.csv("finite_size_equilibration.csv", log)
-        _write(ctx, done, n_boot, costs, timing, log, analysis_redone=True)
+        saved_done, saved_costs, saved_timing, saved_log = pickle.loads(saved.read_bytes())
+        ctx.csv("finite_size_costs.csv", saved_costs)
+        ctx.csv("finite_size_equilibration.csv", saved_log)
+        _write(ctx, saved_done, n_boot, saved_costs, saved_timing, saved_log, analysis_redone=True)
         return
     on_cluster = current_runner() is not None
     if sizes:
@@ -427,9 +425,9 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
 
     costs = [{"agents": n, "engine_s_per_sim_s": per_run_cost(n)} for n in ns]
     ctx.csv("finite_size_costs.csv", costs)
-    log = []
-    done = []
-    timing = []
+    log: list[dict[str, Any]] = []
+    done: list[Size] = []
+    timing: list[dict[str, Any]] = []
     for n in ns:
         t0 = time.perf_counter()
         count = seeds or (QUICK_SEEDS if ctx.quick else SEEDS.get(n, 16))

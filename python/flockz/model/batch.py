@@ -163,9 +163,9 @@ def run_jobs(jobs: Sequence[Job], *, threads: int | None = None, series: bool = 
         chunk = jobs[start:start + size]
         cb = None
         if progress is not None:
-            to: Progress = progress
+            narrowed: Progress = progress
 
-            def cb(done: int, base: int = start, report: Progress = to) -> None:
+            def cb(done: int, base: int = start, report: Progress = narrowed) -> None:
                 report(base + done)
         raw = _core.sweep([j[0].to_json() for j in chunk], [int(j[1]) for j in chunk],
                           threads=threads, states=series, metrics=series, progress=cb)
