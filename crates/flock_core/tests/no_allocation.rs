@@ -5,6 +5,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use flock_core::bench::agent_steps_scenario;
 use flock_core::scenario::IntruderPlan;
 use flock_core::{simulate_with, LossModel, PairPath, Params, RunOptions, Scenario};
 
@@ -51,13 +52,6 @@ fn allocations(sc: &Scenario, duration: f64, path: PairPath) -> usize {
 
 #[test]
 fn a_runs_allocations_do_not_grow_with_its_length() {
-    let fast = Params {
-        arena: false,
-        dt_c: 0.05,
-        h: 0.05,
-        t_share: 0.05,
-        ..Params::default()
-    };
     let mut intruder = Scenario::steady(10, 0.0, Params::default());
     intruder.intruder = Some(IntruderPlan {
         start: 5.0,
@@ -65,13 +59,10 @@ fn a_runs_allocations_do_not_grow_with_its_length() {
         approaches: 0,
     });
     let cases = [
-        (
-            "N = 10, 20 Hz, no arena",
-            Scenario::steady(10, 0.0, fast.clone()),
-        ),
+        ("N = 10, 20 Hz, no arena", agent_steps_scenario(10, 0.0)),
         (
             "N = 40: several blocks of pairs",
-            Scenario::steady(40, 0.0, fast.clone()),
+            agent_steps_scenario(40, 0.0),
         ),
         (
             "paper-sim, arena",
