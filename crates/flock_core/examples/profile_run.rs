@@ -7,6 +7,7 @@
 //! runs the straightforward pair path instead of the fast one. It prints the last run's mean
 //! polarization in full (equal text, equal bits), so that two builds can be compared.
 
+use flock_core::bench::agent_steps_scenario;
 use flock_core::scenario::IntruderPlan;
 use flock_core::{simulate_with, PairPath, Params, RunOptions, Scenario};
 
@@ -35,17 +36,8 @@ fn main() {
                 ..Params::default()
             },
         ),
-        _ => (
-            10,
-            2000.0,
-            Params {
-                arena: false,
-                dt_c: 0.05,
-                h: 0.05,
-                t_share: 0.05,
-                ..Params::default()
-            },
-        ),
+        // `flockz bench`'s agent-steps workload, for 2000 s.
+        _ => (10, 2000.0, agent_steps_scenario(10, 2000.0).params),
     };
     let ticks = (duration / p.dt_c).round();
     let mut sc = Scenario::steady(n, duration, p);

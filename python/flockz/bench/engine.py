@@ -72,7 +72,8 @@ def _time_simulate(scenario_json: str, seed: int = 1) -> float:
     return time.perf_counter() - start
 
 
-def _verdict(met: bool) -> str:
+def verdict(met: bool) -> str:
+    """How every benchmark words whether a goal is met."""
     return "met" if met else "not met"
 
 
@@ -101,7 +102,7 @@ def agent_steps(repeats: int = 3, duration: float = 1000.0) -> list[Figure]:
                f"median of {repeats}: {statistics.median(fast):.3g}"),
         Figure("  the same, straightforward pair path", ref, "steps/s",
                f"fast / straightforward = {best / ref:.2f}; the engine goal >= 3: "
-               + _verdict(best / ref >= 3)),
+               + verdict(best / ref >= 3)),
     ]
 
 
@@ -117,7 +118,7 @@ def pair_costs(sizes: tuple[int, ...] = (10, 20, 100, 1000)) -> list[Figure]:
         for _ in range(3):
             fast.append(_core.pair_interaction_ns(n, reps))
             reference.append(_core.pair_interaction_ns_reference(n, reps))
-        goal = f"; the engine goal <= 12 ns: {_verdict(min(fast) <= 12)}" if n in (10, 20) else ""
+        goal = f"; the engine goal <= 12 ns: {verdict(min(fast) <= 12)}" if n in (10, 20) else ""
         out.append(Figure(f"pair interaction, N={n}", min(fast), "ns/pair",
                           f"straightforward {min(reference):.3g} ns, ratio {min(reference) / min(fast):.2f}"
                           + goal))
@@ -218,8 +219,8 @@ def campaign(threads: int | None = None, progress: bool = True) -> list[Figure]:
         total += elapsed
         out.append(Figure(label, elapsed, "s", f"{len(scs)} runs"))
     out.append(Figure("whole campaign (docs/model.md section 8)", total, "s",
-                      f"asked < 120 s: {_verdict(total < 120)}; the engine goal < 12 s: "
-                      + _verdict(total < 12)))
+                      f"asked < 120 s: {verdict(total < 120)}; the engine goal < 12 s: "
+                      + verdict(total < 12)))
     return out
 
 

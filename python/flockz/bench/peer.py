@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from flockz import _core
-from flockz.bench.engine import Figure
+from flockz.bench.engine import Figure, verdict
 from flockz.model.batch import simulate
 from flockz.model.scenario import Scenario
 
@@ -270,20 +270,18 @@ def figures(result: dict[str, Any]) -> list[Figure]:
     """The comparison as rows of ``flockz bench``'s figures (for ``--json``)."""
     peer, fz = result["peer"], result["flockz"]
     where = f"N={peer['agents']}, {peer['duration']:g} s, 20 Hz, no arena"
-    verdict = "met" if result["goal_met"] else "not met"
     return [
         Figure(f"peer (SwarmFish + Python loop) agent-steps/s, {where}", peer["agent_steps_per_s"],
                "steps/s", f"{peer['seconds']:.3g} s wall"),
         Figure("flockz agent-steps/s, same workload, same run", fz["agent_steps_per_s"], "steps/s",
                f"best of {fz['runs']}, median {fz['median']:.3g}"),
         Figure("flockz / peer per agent-step", result["ratio"], "x",
-               f"asked >= {result['goal_ratio']:g}x: {verdict}"),
+               f"asked >= {result['goal_ratio']:g}x: {verdict(result['goal_met'])}"),
     ]
 
 
 def format_report(result: dict[str, Any]) -> str:
     peer, fz = result["peer"], result["flockz"]
-    verdict = "met" if result["goal_met"] else "NOT met"
     share = 100 * peer["decision_seconds"] / peer["seconds"]
     sanity = ("neighbours all among the agents" if not peer["sanity_checks_failed"]
               else "FAILED: " + "; ".join(peer["sanity_checks_failed"]))
@@ -299,7 +297,8 @@ def format_report(result: dict[str, Any]) -> str:
         f"    flockz: best of {fz['runs']} runs of the same workload (median {fz['median']:.4g}); "
         f"straightforward pair path {fz['straightforward_agent_steps_per_s']:.4g}, "
         f"ratio {result['ratio_straightforward']:.4g}; ratio of the medians {result['ratio_of_medians']:.4g}",
-        f"  goal: flockz >= {result['goal_ratio']:g}x the peer per agent-step: {verdict}",
+        f"  goal: flockz >= {result['goal_ratio']:g}x the peer per agent-step: "
+        + verdict(result["goal_met"]),
         f"  sanity (not a differential test): peer's final polarization {peer['final_polarization']:.3f}, "
         + sanity,
     ]
