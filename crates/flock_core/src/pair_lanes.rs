@@ -634,14 +634,18 @@ impl Lanes {
             if !beats(isq[j], id[j], kth) || id[j] == own_id {
                 continue;
             }
+            // In at the end, then up past every kept one it beats: k is small, and
+            // `Vec::insert` would call `memmove` for each keep.
             if picked.len() == k {
                 picked.pop();
             }
-            let mut at = picked.len();
+            picked.push(j);
+            let mut at = picked.len() - 1;
             while at > 0 && beats(isq[j], id[j], (isq[picked[at - 1]], id[picked[at - 1]])) {
+                picked[at] = picked[at - 1];
                 at -= 1;
             }
-            picked.insert(at, j);
+            picked[at] = j;
             if picked.len() == k {
                 let last = picked[k - 1];
                 kth = (isq[last], id[last]);
