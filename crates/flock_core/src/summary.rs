@@ -58,14 +58,14 @@ impl SummaryAccumulator {
         }
     }
 
-    /// Whether the tick at time `now` enters the means (it is not before `T_skip`): a caller
-    /// that needs the metrics for nothing else may skip computing them when it does not.
     /// Room for `ticks` samples of P, so that a run of known length does not grow the series as
     /// it goes (no allocation per step).
     pub fn reserve(&mut self, ticks: usize) {
         self.series_p.reserve(ticks);
     }
 
+    /// Whether the tick at time `now` enters the means (it is not before `T_skip`): a caller
+    /// that needs the metrics for nothing else may skip computing them when it does not.
     pub fn counts(&self, now: f64) -> bool {
         now + 1e-9 >= self.t_skip
     }

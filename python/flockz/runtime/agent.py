@@ -68,11 +68,11 @@ def default_phase(ident: int) -> float:
     return 0.05 + 0.75 * ((ident * 0.6180339887498949) % 1.0)
 
 
-
 class _Declared(Protocol):
     """What the agent declares on its session: a token, a subscriber, a publisher."""
 
     def undeclare(self) -> None: ...
+
 
 class LatencyStats:
     """Delivery latencies of a long run in bounded memory: samples are folded into the
