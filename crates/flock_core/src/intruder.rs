@@ -136,10 +136,10 @@ impl IntruderPath {
                 self.fly(h, p);
             }
             Phase::Locked => {
-                self.fly(h, p);
+                let (cos_h, sin_h) = self.fly(h, p);
                 let ox = self.pos.x - barycentre.x;
                 let oy = self.pos.y - barycentre.y;
-                let away = ox * libm::cos(self.heading) + oy * libm::sin(self.heading) > 0.0;
+                let away = ox * cos_h + oy * sin_h > 0.0;
                 if away && libm::hypot(ox, oy) >= p.r_i {
                     self.phase = Phase::Waiting {
                         until: t + h + p.t_pause,
@@ -150,20 +150,21 @@ impl IntruderPath {
         }
     }
 
-    fn fly(&mut self, h: f64, p: &Params) {
-        self.pos.x += p.v_i * h * libm::cos(self.heading);
-        self.pos.y += p.v_i * h * libm::sin(self.heading);
+    /// One step along the heading; returns the heading's `(cos, sin)` (one `sincos`, the same
+    /// bits as `cos` and `sin` apart: test `sincos_gives_cos_and_sins_bits`).
+    fn fly(&mut self, h: f64, p: &Params) -> (f64, f64) {
+        let (sin_h, cos_h) = libm::sincos(self.heading);
+        self.pos.x += p.v_i * h * cos_h;
+        self.pos.y += p.v_i * h * sin_h;
         self.pos.z = p.z_i;
+        (cos_h, sin_h)
     }
 
     /// Velocity of the intruder (zero when not in flight).
     pub fn velocity(&self, p: &Params) -> Vector3<f64> {
         if self.active() {
-            Vector3::new(
-                p.v_i * libm::cos(self.heading),
-                p.v_i * libm::sin(self.heading),
-                0.0,
-            )
+            let (sin_h, cos_h) = libm::sincos(self.heading);
+            Vector3::new(p.v_i * cos_h, p.v_i * sin_h, 0.0)
         } else {
             Vector3::zeros()
         }
@@ -183,6 +184,38 @@ mod tests {
             Vector3::new(1.0, 0.0, 0.0),
             0.0,
         )
+    }
+
+    /// `fly` and `velocity` take the heading's cosine and sine from one `sincos`: the same bits
+    /// as the `libm` crate's `cos` and `sin` apart, which the path used before.
+    #[test]
+    fn sincos_gives_cos_and_sins_bits() {
+        use std::f64::consts::{FRAC_PI_4, PI};
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut cases = vec![0.0, -0.0, PI, -PI, 1e-300, -1e-300, 1e300, -1e300, 1e22];
+        for _ in 0..200_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let u = (state >> 11) as f64 / (1u64 << 53) as f64;
+            cases.push((u - 0.5) * 2.0 * PI); // headings from atan2
+            cases.push((u - 0.5) * 1e4);
+            // Near the octant boundaries where the reduction changes its branch.
+            let octant = ((state >> 3) % 17) as f64 - 8.0;
+            cases.push(octant * FRAC_PI_4 + (u - 0.5) * 1e-9);
+        }
+        for a in cases {
+            let (s, c) = libm::sincos(a);
+            assert_eq!(
+                (s.to_bits(), c.to_bits()),
+                (libm::sin(a).to_bits(), libm::cos(a).to_bits()),
+                "{a:e}"
+            );
+        }
+        for a in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let (s, c) = libm::sincos(a);
+            assert!(s.is_nan() && c.is_nan() && libm::sin(a).is_nan() && libm::cos(a).is_nan());
+        }
     }
 
     #[test]
