@@ -99,28 +99,40 @@ def test_recording_holds_every_message_every_process_published(up_run: UpRun) ->
 
 
 def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(tmp_path: Path) -> None:
-    """The recorder stops reading (SIGSTOP) for the last quarter of the flight and until a second
+    """The recorder stops reading (SIGSTOP) for the last tenth of the flight and until a second
     after the sim has exited, so that the sim's last scenes (7 kB, over Zenoh's shared-memory
     threshold) reach it only once their sender is gone. Nothing is lost: payloads are sent
-    inline, never as references into the sender's shared memory (which then lost them)."""
+    inline, never as references into the sender's shared memory (which then lost them).
+
+    The swarm flies at ten times real time, not in lockstep: what is sent while the recorder is
+    stopped must fit in the transport's buffers. Publishers block rather than drop, so a reader
+    stopped for longer stalls the swarm until its router drops it, and the recording then misses
+    messages (stopped from t = 9 s of a lockstep flight, it does). In lockstep the sim's status,
+    every 0.25 s of wall time, comes about every 10-20 s of flight, so the stop could fall
+    anywhere in the last quarter, with a recorder already behind on a loaded machine."""
     sc = harness.scenario(duration=120.0, agents=10)
     record = tmp_path / "run.mcap"
     stopped: list[float] = []
+    stopped_at: list[float] = []
 
     def slow_recorder(swarm: Swarm) -> None:
         recorder = swarm.children["recorder"].proc
-        # The sim's status comes every 0.25 s of wall time: on a quiet machine a few per flight.
-        swarm.wait_until(lambda s: s.t >= 0.75 * sc.duration, 120.0)
+        # At 10x real time the sim's status comes about every 2.5 s of flight.
+        swarm.wait_until(lambda s: s.t >= 0.9 * sc.duration, 120.0)
         os.kill(recorder.pid, signal.SIGSTOP)
         try:
+            if swarm.children["sim"].poll() is None:
+                stopped_at.append(swarm.snapshot().t)
             swarm.children["sim"].proc.wait(60.0)
             stopped.append(time.monotonic())
             time.sleep(1.0)  # the reader stays behind well after its sender's exit
         finally:
             os.kill(recorder.pid, signal.SIGCONT)
 
-    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder)
+    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder, clock="realtime", rate=10.0)
     assert stopped and outcome.code == 0, outcome.reason
+    # The recorder was stopped while the sim still had scenes to send (the last at t = 120 s).
+    assert stopped_at and stopped_at[0] < sc.duration, stopped_at
     assert outcome.sim_stats is not None
     check = check_recording(record, [outcome.sim_stats, *outcome.agent_stats.values()])
     assert check.lossless, check.missing
