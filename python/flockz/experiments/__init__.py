@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -34,8 +34,9 @@ from flockz.experiments import (
     tau,
     transect,
 )
-from flockz.experiments._common import DEFAULT_ROOT, Context
-from flockz.model.scenario import PRESETS
+from flockz.experiments._common import CAMPAIGN_AXES, DEFAULT_ROOT, Context
+from flockz.model.options import parse_assignments
+from flockz.model.scenario import PRESETS, Scenario
 
 #: Experiment name -> module with ``DESCRIPTION``, ``run(ctx, **options)`` and optionally
 #: ``add_arguments(parser)``. In the order "all" runs them (the report last).
@@ -51,6 +52,14 @@ EXPERIMENTS: dict[str, ModuleType] = {
     "finite-size": finite_size,
     "report": report,
 }
+#: The campaigns that run on another preset (``--preset``) or with changed parameters
+#: (``--set``), the ones the report's second column of verdicts reads; the others compare on
+#: paper-sim itself (tau, sim-to-real) or vary the parameters themselves
+#: (sensitivity, whose ``--preset`` is its starting point).
+ON_A_VARIANT: frozenset[str] = frozenset({"phase-diagram", "transect", "ramp", "switching",
+                                          "intruder", "finite-size"})
+#: The campaigns that compare on paper-sim itself and take neither ``--preset`` nor ``--set``.
+PAPER_SIM_ONLY: frozenset[str] = frozenset({"tau", "sim-to-real"})
 #: Experiments ``all`` does not run: the sensitivity analysis takes about half an hour and the
 #: finite-size campaign about an hour on a 2-core machine (run each on its own, then ``report``).
 NOT_IN_ALL: frozenset[str] = frozenset({"sensitivity", "finite-size"})
@@ -98,6 +107,13 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                         help="parameter preset of the campaign (default paper-sim, the authors' "
                              "configuration; the report reads a second preset's data from "
                              "OUT/<preset>/)")
+    parser.add_argument("--set", action="append", dest="changes", metavar="NAME=VALUE",
+                        default=None,
+                        help="change a model parameter from the preset for the whole campaign, "
+                             "e.g. --set l_ali=3.33 (repeatable; not the gains or the arena, "
+                             "which the campaigns choose; only " + ", ".join(sorted(ON_A_VARIANT))
+                             + "); write it to its own --out, the report puts its verdicts "
+                             "beside paper-sim's with --beside")
     parser.add_argument("--arena", action=argparse.BooleanOptionalAction, default=None,
                         help="fly inside the 50-m arena (default: as the paper did for this "
                              "experiment)")
@@ -114,6 +130,7 @@ def _module(name: str) -> ModuleType:
 def run_experiment(name: str, out_dir: str | Path = DEFAULT_ROOT, quick: bool = False, *,
                    agents: int | None = None, seeds: int | None = None,
                    arena: bool | None = None, progress: bool = True, preset: str | None = None,
+                   changes: Mapping[str, Any] | Sequence[str] | None = None,
                    argv: Sequence[str] | None = None, cluster: str | None = None,
                    cluster_timeout: float = 10.0, **options: Any) -> list[Path]:
     """Run experiment ``name`` into ``<out_dir>/<name>/`` and return the files it wrote.
@@ -122,33 +139,63 @@ def run_experiment(name: str, out_dir: str | Path = DEFAULT_ROOT, quick: bool = 
     defaults (None: as the paper did); ``options`` are the experiment's own (see
     :func:`add_arguments`; dashes in option names become underscores). ``argv`` is the command
     line recorded in meta.json (default ``sys.argv``). ``preset`` is the parameter preset the
-    campaigns run (default paper-sim). ``cluster`` (a Dask scheduler address) runs every sweep
+    campaigns run (default paper-sim); ``changes`` (``{name: value}``, or ``NAME=VALUE`` texts)
+    changes parameters from it for the whole campaign (:meth:`Context.rebase`), only in the
+    campaigns of :data:`ON_A_VARIANT`; a bad name or value is a :class:`ValueError` that names
+    it, before anything runs. ``cluster`` (a Dask scheduler address) runs every sweep
     there (``flockz.cluster``; the same bits). ``all`` runs every experiment in order but those
-    of :data:`NOT_IN_ALL`, then the report (not for another preset: the report is paper-sim's,
-    with the other preset beside it), forwarding to each only the options it accepts.
+    of :data:`NOT_IN_ALL`, then the report, forwarding to each only the options it accepts; on
+    another preset or with changes it runs only the campaigns of :data:`ON_A_VARIANT` (the
+    report is paper-sim's, with the variant beside it).
     """
+    wanted = _changes(changes, preset)
+    if wanted and name not in ON_A_VARIANT | {"all"}:
+        raise ValueError(f"--set: {name} does not run with changed parameters; only "
+                         + ", ".join(sorted(ON_A_VARIANT)) + " do")
+    if preset not in (None, "paper-sim") and name in PAPER_SIM_ONLY:
+        raise ValueError(f"--preset {preset}: {name} compares on paper-sim itself; only "
+                         + ", ".join(sorted(ON_A_VARIANT)) + " and sensitivity take a preset")
     if cluster is not None:
         with on_cluster(cluster, timeout=cluster_timeout, announce=progress) as runner:
             assert runner is not None
             return run_experiment(name, out_dir, quick, agents=agents, seeds=seeds, arena=arena,
-                                  progress=progress, preset=preset, argv=argv, where=runner.describe(),
-                                  **options)
+                                  progress=progress, preset=preset, changes=wanted, argv=argv,
+                                  where=runner.describe(), **options)
     root = Path(out_dir)
     where = str(options.pop("where", "this process"))
     if name == "all":
         files: list[Path] = []
-        skip = NOT_IN_ALL | ({"report"} if preset not in (None, "paper-sim") else set())
-        for sub in (n for n in EXPERIMENTS if n not in skip):
+        variant = wanted or preset not in (None, "paper-sim")
+        for sub in (n for n in EXPERIMENTS if n not in NOT_IN_ALL):
+            if variant and sub not in ON_A_VARIANT:
+                continue
             files += run_experiment(sub, root, quick, agents=agents, seeds=seeds, arena=arena,
-                                    progress=progress, argv=argv, preset=preset, where=where,
-                                    **_accepted(sub, options))
+                                    progress=progress, argv=argv, preset=preset, changes=wanted,
+                                    where=where, **_accepted(sub, options))
         return files
     mod = _module(name)
     ctx = Context(name=name, out=root / name, quick=quick, progress=progress,
                   argv=list(sys.argv if argv is None else argv), preset=preset or "paper-sim",
-                  where=where)
+                  changes=wanted, where=where)
     mod.run(ctx, agents=agents, seeds=seeds, arena=arena, **options)
     return ctx.files
+
+
+def _changes(changes: Mapping[str, Any] | Sequence[str] | None, preset: str | None
+             ) -> dict[str, Any]:
+    """The campaign's parameter changes as ``{name: value}``, checked on the preset: an unknown
+    name or a value out of its range is a ScenarioError (a ValueError) that names it."""
+    if not changes:
+        return {}
+    wanted = (dict(changes) if isinstance(changes, Mapping)
+              else parse_assignments([str(c) for c in changes]))
+    bad = sorted(CAMPAIGN_AXES & set(wanted))
+    if bad:
+        raise ValueError(f"--set {bad[0]}: the campaigns choose {', '.join(sorted(CAMPAIGN_AXES))} "
+                         "themselves (their grids and --arena); --set may change any other "
+                         "parameter")
+    Scenario.from_preset(preset or "paper-sim").with_params(**wanted)
+    return wanted
 
 
 def _accepted(name: str, options: dict[str, Any]) -> dict[str, Any]:

@@ -27,6 +27,7 @@ from matplotlib.layout_engine import ConstrainedLayoutEngine  # noqa: E402
 
 import flockz  # noqa: E402
 from flockz.model.figures import caption  # noqa: E402
+from flockz.model.scenario import Scenario  # noqa: E402
 from flockz.model.table import write_csv  # noqa: E402
 
 DEFAULT_ROOT = Path("out/experiments")
@@ -49,6 +50,9 @@ class Context:
     progress: bool = True
     #: The parameter preset the campaign runs (``--preset``; the paper's is paper-sim).
     preset: str = "paper-sim"
+    #: Parameters changed from the preset for the whole campaign (``--set NAME=VALUE``), by
+    #: :meth:`rebase`; the experiment's own choices (its axes, its scenario's settings) stay its own.
+    changes: dict[str, Any] = field(default_factory=dict)
     argv: Sequence[str] = field(default_factory=lambda: list(sys.argv))
     #: Where the sweeps ran: "this process", or the cluster's description.
     where: str = "this process"
@@ -59,6 +63,29 @@ class Context:
     def __post_init__(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         self.software = dict(software())
+
+    @property
+    def label(self) -> str:
+        """The parameters the campaign runs, for captions and tables: ``paper-sim``, or
+        ``paper-sim + l_ali=3.33`` with its changes."""
+        return preset_label(self.preset, self.changes)
+
+    def rebase(self, sc: Scenario, chosen: Iterable[str] = ()) -> Scenario:
+        """``sc`` on the campaign's preset with the campaign's changes. What the experiment
+        chooses itself cannot be changed: the gains and the arena (every campaign's axes, with
+        options of their own), the parameters ``sc`` sets or schedules and those in ``chosen``;
+        changing one is a :class:`ValueError` that names it."""
+        sc = sc.replace(preset=self.preset)
+        if not self.changes:
+            return sc
+        own = (set(CAMPAIGN_AXES) | set(sc.overrides()) | {e.param for e in sc.schedule}
+               | set(chosen))
+        clash = sorted(own & set(self.changes))
+        if clash:
+            raise ValueError(f"--set {clash[0]}={self.changes[clash[0]]!r}: the {self.name} "
+                             f"campaign chooses {', '.join(clash)} itself; --set may change any "
+                             f"other parameter")
+        return sc.with_params(**self.changes)
 
     def path(self, filename: str) -> Path:
         return self.out / filename
@@ -91,6 +118,7 @@ class Context:
             "runs": runs,
             "agents": agents,
             "preset": preset,
+            "changes": dict(self.changes),
             "arena": arena,
             **self.software,
             "python": platform.python_version(),
@@ -102,6 +130,19 @@ class Context:
             **extra,
         }
         return self.json("meta.json", data)
+
+
+#: What every campaign varies or chooses itself, with options of its own (``--arena``, the
+#: experiments' grids): ``--set`` cannot change them.
+CAMPAIGN_AXES: frozenset[str] = frozenset({"g_ali", "g_att", "arena"})
+
+
+def preset_label(preset: str, changes: Mapping[str, Any]) -> str:
+    """``paper-sim``, or ``paper-sim + l_ali=3.33, tau=1`` when parameters are changed from it."""
+    if not changes:
+        return preset
+    return preset + " + " + ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                                      for k, v in sorted(changes.items()))
 
 
 @functools.cache

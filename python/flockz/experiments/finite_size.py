@@ -143,17 +143,19 @@ def reduce_run(r: RunResult) -> RunResult:
 # Scenarios, costs, equilibration
 
 
-def scenario(n: int, duration: float) -> Scenario:
+def scenario(n: int, duration: float, ctx: Context | None = None) -> Scenario:
     """The transect's run for N agents: unbounded space, the initial disc of N = 10 scaled to the
-    same density (r_init = 5 m sqrt(N / 10)), transient SKIP_FRACTION of the run."""
+    same density (r_init = 5 m sqrt(N / 10)), transient SKIP_FRACTION of the run; on the
+    campaign's parameters (``ctx``'s preset and changes, :meth:`Context.rebase`) when given."""
     r_init = round(5.0 * math.sqrt(n / 10.0), 3)
-    return Scenario.from_preset("paper-sim", agents=n, duration=duration, g_att=G_ATT, arena=False,
-                           r_init=r_init).with_params(t_skip=SKIP_FRACTION * duration)
+    sc = Scenario.from_preset("paper-sim", agents=n, duration=duration, g_att=G_ATT, arena=False,
+                              r_init=r_init).with_params(t_skip=SKIP_FRACTION * duration)
+    return ctx.rebase(sc) if ctx is not None else sc
 
 
-def per_run_cost(n: int, probe_s: float = 30.0) -> float:
+def per_run_cost(n: int, probe_s: float = 30.0, ctx: Context | None = None) -> float:
     """Measured one-thread engine seconds of one run of ``n`` agents per simulated second."""
-    sc = scenario(n, probe_s)
+    sc = scenario(n, probe_s, ctx)
     best = math.inf
     for _ in range(2):
         start = time.perf_counter()
@@ -177,9 +179,9 @@ class Size:
 
 
 def run_size(n: int, duration: float, g: Sequence[float], seeds: Sequence[int],
-             progress: bool) -> Size:
-    res = sweep(scenario(n, duration), {"g_ali": list(g)}, seeds, series=True, reduce=reduce_run,
-                progress=progress)
+             progress: bool, ctx: Context | None = None) -> Size:
+    res = sweep(scenario(n, duration, ctx), {"g_ali": list(g)}, seeds, series=True,
+                reduce=reduce_run, progress=progress)
     keys = list(res[0].summary)
     runs = {k: np.array([r.summary[k] for r in res], dtype=float).reshape(len(g), len(seeds))
             for k in keys}
@@ -371,12 +373,13 @@ def shift_fit(ns: Sequence[int], y: Sequence[float], sig: Sequence[float], name:
 
 
 def choose_length(n: int, g: Sequence[float], pilot: Sequence[int], start: float, longest: float,
-                  progress: bool, log: list[dict[str, Any]]) -> tuple[float, Size]:
+                  progress: bool, log: list[dict[str, Any]], ctx: Context | None = None
+                  ) -> tuple[float, Size]:
     """Double the run (and its transient) from ``start`` until the pilot runs pass the rule or the
     length reaches ``longest``; returns the length and the pilot runs made at it."""
     duration = start
     while True:
-        size = run_size(n, duration, g, pilot, progress)
+        size = run_size(n, duration, g, pilot, progress, ctx)
         verdict = equilibration(size)
         log.append({**verdict, "stage": "pilot"})
         if verdict["equilibrated"] or duration * 2 > longest:
@@ -423,7 +426,9 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     longest = max_duration or (QUICK_MAX if ctx.quick else MAX_DURATION)
     pilots = QUICK_PILOT_SEEDS if ctx.quick else PILOT_SEEDS
 
-    costs = [{"agents": n, "engine_s_per_sim_s": per_run_cost(n)} for n in ns]
+    # Checked on the smallest run first: a change the campaign cannot take fails before any run.
+    scenario(ns[0], start, ctx)
+    costs = [{"agents": n, "engine_s_per_sim_s": per_run_cost(n, ctx=ctx)} for n in ns]
     ctx.csv("finite_size_costs.csv", costs)
     log: list[dict[str, Any]] = []
     done: list[Size] = []
@@ -432,10 +437,10 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
         t0 = time.perf_counter()
         count = seeds or (QUICK_SEEDS if ctx.quick else SEEDS.get(n, 16))
         pilot = list(range(min(pilots, count)))
-        duration, size = choose_length(n, g, pilot, start, longest, ctx.progress, log)
+        duration, size = choose_length(n, g, pilot, start, longest, ctx.progress, log, ctx)
         rest = list(range(len(pilot), count))
         if rest:
-            size = merge(size, run_size(n, duration, g, rest, ctx.progress))
+            size = merge(size, run_size(n, duration, g, rest, ctx.progress, ctx))
         log.append({**equilibration(size), "stage": "all runs"})
         done.append(size)
         timing.append({"agents": n, "wall_s": time.perf_counter() - t0})
@@ -502,7 +507,7 @@ def _write(ctx: Context, sizes: list[Size], n_boot: int, costs: list[dict[str, A
     plot(ctx, sizes, point, reps, fits, runs)
     ctx.meta(seeds=list(range(max(len(s.seeds) for s in sizes))), runs=runs + extra_runs, agents=ns,
              seeds_text=", ".join(f"{seed_text(s.seeds)} (N = {s.n})" for s in sizes),
-             preset="paper-sim", arena=False, g_att=G_ATT, g_ali=list(g),
+             preset=ctx.preset, arena=False, g_att=G_ATT, g_ali=list(g),
              durations={str(s.n): s.duration for s in sizes},
              seeds_per_size={str(s.n): len(s.seeds) for s in sizes},
              pilot_runs_discarded=extra_runs, link_distance_m=LINK_DISTANCE,
@@ -579,7 +584,7 @@ def plot(ctx: Context, sizes: list[Size], point: list[dict[str, float]],
     fig.suptitle(f"Finite-size scaling of the transect $\\gamma_{{Att}}$ = {G_ATT:g} "
                  "(paper figure 2D, supplementary figure 1D, extended to larger N)")
     ctx.figure(fig, "finite_size.png",
-               fig_caption(",".join(str(s.n) for s in sizes), runs, "paper-sim", False,
+               fig_caption(",".join(str(s.n) for s in sizes), runs, ctx.label, False,
                            "r_init = 5 m sqrt(N/10); run length per N by the equilibration rule; "
                            f"clusters: agents within {LINK_DISTANCE:g} m"))
 

@@ -74,7 +74,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     on = True if arena is None else arena
     seed_list = seeds_for(ctx.quick, FULL_SEEDS, QUICK_SEEDS, seeds)
     g_list = [0.025, 0.1, 0.3] if ctx.quick else list(TRANSECT_G_ALI)
-    sc = campaign_scenario(n, on, ctx.quick).replace(preset=ctx.preset)
+    sc = ctx.rebase(campaign_scenario(n, on, ctx.quick))
     rows: list[dict[str, Any]] = []
     # One chunk per g_ali: the 900-s series of 200 runs (about 0.3 GB) are reduced, then dropped.
     for g in progress_iter(g_list, "intruder campaign", ctx.progress):
@@ -89,15 +89,15 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     summary = summarize(rows, g_list)
     ctx.csv("intruder_summary.csv", summary)
     runs = len(g_list) * len(seed_list)
-    text = fig_caption(n, runs, sc.preset, on, f"{len(seed_list)} runs x {sc.duration:g} s per "
+    text = fig_caption(n, runs, ctx.label, on, f"{len(seed_list)} runs x {sc.duration:g} s per "
                        f"g_ali, {len(rows)} approaches, seeds {seed_list[0]}..{seed_list[-1]}; "
                        "error bars: standard error")
     _plot_response(ctx, summary, g_list, text)
-    ex_sc = example_scenario(n, on, ctx.quick).replace(preset=ctx.preset)
+    ex_sc = ctx.rebase(example_scenario(n, on, ctx.quick))
     ex = simulate(ex_sc, 0)
     ex.save(ctx.path("intruder_example.npz"))
     ctx.files.append(ctx.path("intruder_example.npz"))
-    ex_text = fig_caption(n, 1, ex_sc.preset, on, "example run, seed 0, g_att 0.5")
+    ex_text = fig_caption(n, 1, ctx.label, on, "example run, seed 0, g_att 0.5")
     _plot_example(ctx, ex, ex_text)
     _plot_altitude(ctx, ex, ex_text)
     ctx.meta(seeds=seed_list, runs=runs, agents=n, preset=sc.preset, arena=on,

@@ -81,10 +81,11 @@ def _lines(g_ali: list[float], g_att: list[float], p: np.ndarray, chi: np.ndarra
 
 def run_one(ctx: Context, n: int, arena: bool, seed_list: list[int], n_boot: int) -> int:
     g_ali, g_att = grids(ctx.quick)
-    base = Scenario.from_preset(ctx.preset, agents=n, arena=arena,
-                           duration=120.0 if ctx.quick else 300.0)
+    base = Scenario.from_preset("paper-sim", agents=n, arena=arena,
+                                duration=120.0 if ctx.quick else 300.0)
     if ctx.quick:
         base = base.with_params(t_skip=30.0)
+    base = ctx.rebase(base)
     results = sweep(base, {"g_att": g_att, "g_ali": g_ali}, seed_list, progress=ctx.progress)
     shape = (len(g_att), len(g_ali), len(seed_list))
     cubes = {k: _cube(results, k, shape) for k in ("mean_p", "chi_p", "mean_d", "mean_dmin",
@@ -219,7 +220,7 @@ def _plot(ctx: Context, n: int, arena: bool, g_ali: list[float], g_att: list[flo
     fig.suptitle(f"Phase diagram, N = {n} ({which})")
     s = cubes["mean_p"].shape[2]
     ctx.figure(fig, f"phase_N{n}.png", fig_caption(
-        n, runs, "paper-sim", arena, f"{s} runs x {300 if not ctx.quick else 120} s per grid "
+        n, runs, ctx.label, arena, f"{s} runs x {300 if not ctx.quick else 120} s per grid "
         f"point, seeds 0..{s - 1}, means over runs"))
 
 

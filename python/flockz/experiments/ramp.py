@@ -140,7 +140,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     n = agents or 10
     on = True if arena is None else arena
     seed_list = seeds_for(ctx.quick, FULL_SEEDS, QUICK_SEEDS, seeds)
-    sc = scenario(n, on, ctx.quick).replace(preset=ctx.preset)
+    sc = ctx.rebase(scenario(n, on, ctx.quick))
     results = sweep(sc, None, seed_list, series=True, progress=ctx.progress)
     ex = results[0]
     s = ex.series
@@ -191,7 +191,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     draw_snapshots(fig, snap, s["t"], s["pos"], s["P"], times, labels)
     fig.suptitle("Gain ramp (paper figure 4): C  X-Y snapshots (bottom) with 5-s tails")
     ctx.figure(fig, "ramp.png", fig_caption(
-        n, len(results), sc.preset, on, f"g_att 0.5, g_ali +0.025 every {every:g} s; "
+        n, len(results), ctx.label, on, f"g_att 0.5, g_ali +0.025 every {every:g} s; "
         f"example seed {ex.seed}, level means over seeds {seed_list[0]}..{seed_list[-1]}"))
     ctx.meta(seeds=seed_list, runs=len(results), agents=n, preset=sc.preset, arena=on,
              duration=sc.duration, snapshots=times)

@@ -18,7 +18,7 @@ import os
 import shlex
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +28,7 @@ from scipy.stats import spearmanr
 
 import flockz
 from flockz.experiments import _sensitivity_report as sens
-from flockz.experiments._common import Context, command_line
+from flockz.experiments._common import Context, command_line, preset_label
 from flockz.model.table import read_csv
 
 DESCRIPTION = "REPRODUCTION.md from the experiments' data"
@@ -47,8 +47,11 @@ SOURCES: dict[str, str] = {
     "sensitivity": "all claims (parameter sensitivity)",
     "finite-size": "figure 2D, supplementary figure 1D, N = 10 and up",
 }
+#: The campaigns a variant (``--preset``, ``--set``) runs, whose verdicts the second column shows.
+VARIANT_SOURCES: tuple[str, ...] = ("phase-diagram", "transect", "ramp", "switching", "intruder",
+                                     "finite-size")
 #: The calibrated preset whose campaigns, run with ``--preset paper-fit --out <root>/paper-fit``,
-#: give the report's second column of verdicts.
+#: give the report's second column of verdicts unless ``--beside`` names other campaigns.
 FIT_PRESET = "paper-fit"
 
 
@@ -56,6 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", type=Path, default=None,
                         help="where to write the report (default ./REPRODUCTION.md); its figures "
                              "go to docs/figures/ beside it")
+    parser.add_argument("--beside", type=Path, default=None,
+                        help="the root of the same campaigns run on a variant (--preset or --set, "
+                             "into its own --out): their verdicts go in a second column (default "
+                             f"OUT/{FIT_PRESET} when it holds them)")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -63,24 +70,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class Data:
-    """The experiments' outputs under ``root``; every reader returns None for a missing file."""
+    """The experiments' outputs under ``root``; every reader returns None for a missing file.
+    ``only``: read only these experiments, as if the others had not run (the report judges
+    paper-sim on a variant's campaigns alone, so that both columns come from the same ones)."""
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, only: Collection[str] | None = None) -> None:
         self.root = root
+        self.only = None if only is None else frozenset(only)
+
+    def _file(self, name: str, filename: str) -> Path | None:
+        p = self.root / name / filename
+        return p if (self.only is None or name in self.only) and p.is_file() else None
 
     def has(self, name: str) -> bool:
-        return (self.root / name / "meta.json").is_file()
+        return self._file(name, "meta.json") is not None
 
     def meta(self, name: str) -> dict[str, Any] | None:
         return self.json(name, "meta.json")
 
     def json(self, name: str, filename: str) -> Any:
-        p = self.root / name / filename
-        return json.loads(p.read_text(encoding="utf-8")) if p.is_file() else None
+        p = self._file(name, filename)
+        return json.loads(p.read_text(encoding="utf-8")) if p else None
 
     def csv(self, name: str, filename: str) -> list[dict[str, Any]] | None:
-        p = self.root / name / filename
-        return read_csv(p) if p.is_file() else None
+        p = self._file(name, filename)
+        return read_csv(p) if p else None
 
 
 # --------------------------------------------------------------------------------------------------
@@ -967,7 +981,8 @@ def campaigns_table(data: Data) -> str:
         total += float(m["wall_time_s"])
         agents = m["agents"] if not isinstance(m["agents"], list) else ", ".join(map(str, m["agents"]))
         arena = {True: "on", False: "off"}.get(m["arena"], str(m["arena"]))
-        lines.append(f"| {name} | {fig} | {m['runs']} | {agents} | {m['preset']} | {arena} | "
+        lines.append(f"| {name} | {fig} | {m['runs']} | {agents} | "
+                     f"{preset_label(str(m['preset']), m.get('changes') or {})} | {arena} | "
                      f"{m['seeds']} | {_fmt_time(float(m['wall_time_s']))} | "
                      f"{'yes' if m.get('quick') else 'no'} | {m.get('engine_sha256', '?')} | "
                      + " then ".join(f"`{command_line(shlex.split(cmd))}`"
@@ -991,8 +1006,16 @@ def _copy_figures(data: Data, figures: list[str], dest: Path) -> dict[str, str]:
     return out
 
 
-def build(data: Data, report: Path) -> tuple[str, list[Path]]:
-    """The markdown text and the figure files copied for it."""
+def variant_label(data: Data) -> str:
+    """The preset and parameter changes the campaigns under ``data`` ran, from their meta.json."""
+    labels = sorted({preset_label(str(m.get("preset", "?")), m.get("changes") or {})
+                     for m in (data.meta(n) for n in VARIANT_SOURCES) if m})
+    return " / ".join(labels) or "?"
+
+
+def build(data: Data, report: Path, beside: Path | None = None) -> tuple[str, list[Path]]:
+    """The markdown text and the figure files copied for it; ``beside``: the root of the same
+    campaigns on a variant, whose verdicts go in a second column (default ``root/paper-fit``)."""
     claims = [fn(data) for fn in CLAIMS]
     agree_now = [c.number for c in claims if c.verdict == AGREE]
     for c in claims:
@@ -1003,8 +1026,15 @@ def build(data: Data, report: Path) -> tuple[str, list[Path]]:
             if c.number in (7, 8):
                 extra.append(sens.window_definitions(data, c.number))
             c.why = " ".join([c.why, *(e for e in extra if e)])
-    fit_data = Data(data.root / FIT_PRESET)
+    fit_root = beside if beside is not None else data.root / FIT_PRESET
+    ran = [n for n in SOURCES if Data(fit_root).has(n)]
+    fit_data = Data(fit_root, only=ran)
     fit = [fn(fit_data) for fn in CLAIMS] if fit_data.has("transect") else None
+    if beside is not None and fit is None:
+        raise ValueError(f"--beside {beside}: no campaigns there (run them with --out {beside})")
+    fit_label = variant_label(fit_data) if fit else ""
+    # paper-sim judged on the variant's campaigns alone: what the variant's column compares with.
+    same = [fn(Data(data.root, only=ran)) for fn in CLAIMS] if fit else []
     sens_text, sens_figs = sens.section(data)
     tau_text, tau_figs = tau_section(data)
     s2r_text, s2r_figs = sim_to_real_section(data)
@@ -1053,13 +1083,20 @@ def build(data: Data, report: Path) -> tuple[str, list[Path]]:
                 "reproduction.", ""]
     if fit:
         fit_counts = {v: sum(1 for c in fit if c.verdict == v) for v in (AGREE, PARTLY, DISAGREE)}
-        table = ["| # | claim | verdict (paper-sim) | verdict (paper-fit) |", "|---|---|---|---|",
-                 *[f"| {c.number} | {c.title} | **{c.verdict}** | {c2.verdict} |"
-                   for c, c2 in zip(claims, fit, strict=True)]]
-        fit_line = [f"The second column is the calibrated preset `{FIT_PRESET}` (not the authors' "
-                    f"configuration; see the sensitivity section), from the same campaigns run "
-                    f"with `--preset {FIT_PRESET}` into `{fit_data.root}/`: {fit_counts[AGREE]} "
-                    f"agree, {fit_counts[PARTLY]} partly, {fit_counts[DISAGREE]} disagree.", ""]
+        base = variant_label(data)
+        table = [f"| # | claim | verdict ({base}) | {base}, on the campaigns of the next column | "
+                 f"verdict ({fit_label}) |", "|---|---|---|---|---|",
+                 *[f"| {c.number} | {c.title} | **{c.verdict}** | {c1.verdict} | {c2.verdict} |"
+                   for c, c1, c2 in zip(claims, same, fit, strict=True)]]
+        what = (f"the calibrated preset `{FIT_PRESET}`" if fit_label == FIT_PRESET
+                else f"`{fit_label}`")
+        fit_line = [f"The last column is {what} (not the authors' configuration; see the "
+                    f"sensitivity section), from campaigns run into `{fit_data.root}/` "
+                    f"({', '.join(ran)}): {fit_counts[AGREE]} agree, {fit_counts[PARTLY]} partly, "
+                    f"{fit_counts[DISAGREE]} disagree. The column before it judges {base} on "
+                    "those campaigns alone, as the last column is judged (some claims read the "
+                    "long campaigns too when they ran), so that the two differ only by the "
+                    "parameters.", ""]
     else:
         table = ["| # | claim | verdict |", "|---|---|---|",
                  *[f"| {c.number} | {c.title} | **{c.verdict}** |" for c in claims]]
@@ -1131,10 +1168,11 @@ def build(data: Data, report: Path) -> tuple[str, list[Path]]:
     return "\n".join(out), [fig_dir / n for n in names.values()]
 
 
-def run(ctx: Context, *, report: Path | None = None, **_: Any) -> None:
+def run(ctx: Context, *, report: Path | None = None, beside: Path | None = None,
+        **_: Any) -> None:
     data = Data(ctx.out.parent)
     path = Path(report) if report is not None else Path("REPRODUCTION.md")
-    text, figs = build(data, path)
+    text, figs = build(data, path, None if beside is None else Path(beside))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text, encoding="utf-8")
     ctx.files += [path, *figs]

@@ -61,7 +61,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     n = agents or 10
     on = True if arena is None else arena
     seed_list = seeds_for(ctx.quick, FULL_SEEDS, QUICK_SEEDS, seeds)
-    sc = scenario(n, on, ctx.quick).replace(preset=ctx.preset)
+    sc = ctx.rebase(scenario(n, on, ctx.quick))
     results = sweep(sc, None, seed_list, series=True, progress=ctx.progress)
     switch_t = sorted(e.t for e in sc.schedule if e.t > 0)
     rows: list[dict[str, Any]] = []
@@ -160,5 +160,5 @@ def _plot(ctx: Context, sc: Scenario, ex: Any, rows: list[dict[str, Any]],
     fig.suptitle("Switching between swarming and schooling (paper figure 5); D  X-Y snapshots "
                  "(bottom), 5-s tails")
     ctx.figure(fig, "switching.png", fig_caption(
-        n, runs, sc.preset, arena, f"g_att 0.5, switch every {every:g} s; boxes over seeds "
+        n, runs, ctx.label, arena, f"g_att 0.5, switch every {every:g} s; boxes over seeds "
         f"{seed_list[0]}..{seed_list[-1]}, example seed {ex.seed}"))

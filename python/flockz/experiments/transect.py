@@ -85,7 +85,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     on = True if arena is None else arena
     ga = 0.5 if g_att is None else g_att
     seed_list = seeds_for(ctx.quick, FULL_SEEDS, QUICK_SEEDS, seeds)
-    base = base_scenario(n, on, ctx.quick, ga, preset=ctx.preset)
+    base = ctx.rebase(base_scenario(n, on, ctx.quick, ga))
     g = grid(ctx.quick)
     trs = [run_transect(base, g, seed_list, condition=c, intruder=c == "intruder",
                         progress=ctx.progress) for c in ("baseline", "intruder")]
@@ -95,7 +95,7 @@ def run(ctx: Context, *, agents: int | None = None, seeds: int | None = None,
     runs = sum(len(tr.runs) for tr in trs)
     plot_transects(trs, ctx, "transect.png",
                    f"Transect $\\gamma_{{Att}}$ = {ga:g}: baseline and intruder (paper figure 3 B, D, F)",
-                   fig_caption(n, runs, base.preset, on, f"{len(seed_list)} runs x "
+                   fig_caption(n, runs, ctx.label, on, f"{len(seed_list)} runs x "
                                f"{base.duration:g} s per point and condition, seeds "
                                f"{seed_list[0]}..{seed_list[-1]}; intruder: samples within 25 m"))
     ctx.meta(seeds=seed_list, runs=runs, agents=n, preset=base.preset, arena=on, g_att=ga,

@@ -74,13 +74,20 @@ def apply_overrides(sc: Scenario, args: argparse.Namespace) -> Scenario:
         fields["duration"] = args.duration
     if fields:
         sc = sc.replace(**fields)
+    params = parse_assignments(getattr(args, "set", None) or [])
+    return sc.with_params(**params) if params else sc
+
+
+def parse_assignments(items: list[str]) -> dict[str, Any]:
+    """Every ``--set NAME=VALUE`` as ``{NAME: value}`` (values by :func:`parse_value`; a name
+    given twice takes its last value). The names and values are checked where they are applied."""
     params: dict[str, Any] = {}
-    for item in getattr(args, "set", None) or []:
+    for item in items:
         if "=" not in item:
             raise ScenarioError(f"--set {item!r}: write NAME=VALUE, e.g. --set g_ali=0.1")
         name, value = item.split("=", 1)
         params[name.strip()] = parse_value(value)
-    return sc.with_params(**params) if params else sc
+    return params
 
 
 def add_scenario_options(p: argparse.ArgumentParser, default: str | None = "paper-sim", *,
