@@ -312,4 +312,8 @@ def section(data: Any) -> tuple[str, list[str]]:
                           + ("; the search's best is paper-sim itself" if same else "")
                           + (". The closest others: " + "; ".join(texts) if texts else "") + ".")
         lines.append("")
+    lines += ["The verdicts of single sets above come from the reduced campaign. A change it "
+              "suggests is checked in the full campaigns with `flockz experiment all --set "
+              "NAME=VALUE --out DIR`, then `flockz experiment report --beside DIR`; "
+              "docs/sensitivity.md gives the changes checked so far and what they did."]
     return "\n".join(lines) + "\n", [f"{NAME}/sensitivity.png"]
