@@ -92,8 +92,10 @@ def test_the_comms_study_on_the_cluster_writes_the_local_table(cluster: Loopback
 def test_an_experiment_on_the_cluster_reduces_on_the_workers_and_matches_local(
         cluster: LoopbackCluster, tmp_path: Path) -> None:
     # finite-size reduces every run where it ran (positions to cluster counts): the workers run
-    # that code, and the tables are the local ones byte for byte.
-    args = ["experiment", "finite-size", "--quick", "--sizes", "10,20", "--boot", "50"]
+    # that code, and the tables are the local ones byte for byte; on a variant of paper-sim, whose
+    # change the workers' runs have too.
+    args = ["experiment", "finite-size", "--quick", "--sizes", "10,20", "--boot", "50",
+            "--set", "l_ali=3.33"]
     here = cli([*args, "--out", str(tmp_path / "local")], tmp_path)
     there = cli([*args, "--out", str(tmp_path / "cluster"), "--cluster", cluster.address], tmp_path)
     assert here.returncode == 0 and there.returncode == 0, there.stderr
@@ -103,6 +105,7 @@ def test_an_experiment_on_the_cluster_reduces_on_the_workers_and_matches_local(
             (tmp_path / "cluster" / "finite-size" / name).read_bytes(), name
     meta = json.loads((tmp_path / "cluster" / "finite-size" / "meta.json").read_text())
     assert meta["ran_on"].startswith(f"Dask cluster at {cluster.address}: 2 workers")
+    assert meta["changes"] == {"l_ali": 3.33}
 
 
 def test_a_worker_killed_mid_sweep_loses_and_doubles_nothing(tmp_path: Path) -> None:
