@@ -53,7 +53,7 @@ EXPERIMENTS: dict[str, ModuleType] = {
     "report": report,
 }
 #: The campaigns that run on another preset (``--preset``) or with changed parameters
-#: (``--set``), the ones the report's second column of verdicts reads; the others compare on
+#: (``--set``), the ones the report's column of a variant's verdicts reads; the others compare on
 #: paper-sim itself (tau, sim-to-real) or vary the parameters themselves
 #: (sensitivity, whose ``--preset`` is its starting point).
 ON_A_VARIANT: frozenset[str] = frozenset({"phase-diagram", "transect", "ramp", "switching",

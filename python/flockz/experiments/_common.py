@@ -70,16 +70,15 @@ class Context:
         ``paper-sim + l_ali=3.33`` with its changes."""
         return preset_label(self.preset, self.changes)
 
-    def rebase(self, sc: Scenario, chosen: Iterable[str] = ()) -> Scenario:
+    def rebase(self, sc: Scenario) -> Scenario:
         """``sc`` on the campaign's preset with the campaign's changes. What the experiment
         chooses itself cannot be changed: the gains and the arena (every campaign's axes, with
-        options of their own), the parameters ``sc`` sets or schedules and those in ``chosen``;
-        changing one is a :class:`ValueError` that names it."""
+        options of their own) and the parameters ``sc`` sets or schedules; changing one is a
+        :class:`ValueError` that names it."""
         sc = sc.replace(preset=self.preset)
         if not self.changes:
             return sc
-        own = (set(CAMPAIGN_AXES) | set(sc.overrides()) | {e.param for e in sc.schedule}
-               | set(chosen))
+        own = set(CAMPAIGN_AXES) | set(sc.overrides()) | {e.param for e in sc.schedule}
         clash = sorted(own & set(self.changes))
         if clash:
             raise ValueError(f"--set {clash[0]}={self.changes[clash[0]]!r}: the {self.name} "
