@@ -34,7 +34,7 @@ from flockz.experiments import (
     tau,
     transect,
 )
-from flockz.experiments._common import CAMPAIGN_AXES, DEFAULT_ROOT, Context
+from flockz.experiments._common import CAMPAIGN_AXES, DEFAULT_ROOT, ON_A_VARIANT, Context
 from flockz.model.options import parse_assignments
 from flockz.model.scenario import PRESETS, Scenario
 
@@ -52,19 +52,13 @@ EXPERIMENTS: dict[str, ModuleType] = {
     "finite-size": finite_size,
     "report": report,
 }
-#: The campaigns that run on another preset (``--preset``) or with changed parameters
-#: (``--set``), the ones the report's column of a variant's verdicts reads; the others compare on
-#: paper-sim itself (tau, sim-to-real) or vary the parameters themselves
-#: (sensitivity, whose ``--preset`` is its starting point).
-ON_A_VARIANT: frozenset[str] = frozenset({"phase-diagram", "transect", "ramp", "switching",
-                                          "intruder", "finite-size"})
 #: The campaigns that compare on paper-sim itself and take neither ``--preset`` nor ``--set``.
 PAPER_SIM_ONLY: frozenset[str] = frozenset({"tau", "sim-to-real"})
 #: Experiments ``all`` does not run: the sensitivity analysis takes about half an hour and the
 #: finite-size campaign about an hour on a 2-core machine (run each on its own, then ``report``).
 NOT_IN_ALL: frozenset[str] = frozenset({"sensitivity", "finite-size"})
 
-__all__ = ["DEFAULT_ROOT", "EXPERIMENTS", "add_arguments", "main", "names", "run_experiment"]
+__all__ = ["DEFAULT_ROOT", "EXPERIMENTS", "ON_A_VARIANT", "add_arguments", "main", "names", "run_experiment"]
 
 
 def names() -> list[str]:

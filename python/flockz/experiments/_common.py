@@ -131,6 +131,12 @@ class Context:
         return self.json("meta.json", data)
 
 
+#: The campaigns that run on another preset (``--preset``) or with changed parameters
+#: (``--set``), the ones the report's column of a variant's verdicts reads; the others compare on
+#: paper-sim itself (tau, sim-to-real) or vary the parameters themselves
+#: (sensitivity, whose ``--preset`` is its starting point).
+ON_A_VARIANT: frozenset[str] = frozenset({"phase-diagram", "transect", "ramp", "switching",
+                                          "intruder", "finite-size"})
 #: What every campaign varies or chooses itself, with options of its own (``--arena``, the
 #: experiments' grids): ``--set`` cannot change them.
 CAMPAIGN_AXES: frozenset[str] = frozenset({"g_ali", "g_att", "arena"})

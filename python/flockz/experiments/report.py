@@ -28,7 +28,7 @@ from scipy.stats import spearmanr
 
 import flockz
 from flockz.experiments import _sensitivity_report as sens
-from flockz.experiments._common import Context, command_line, preset_label
+from flockz.experiments._common import ON_A_VARIANT, Context, command_line, preset_label
 from flockz.model.table import read_csv
 
 DESCRIPTION = "REPRODUCTION.md from the experiments' data"
@@ -47,9 +47,6 @@ SOURCES: dict[str, str] = {
     "sensitivity": "all claims (parameter sensitivity)",
     "finite-size": "figure 2D, supplementary figure 1D, N = 10 and up",
 }
-#: The campaigns a variant (``--preset``, ``--set``) runs, whose verdicts the second column shows.
-VARIANT_SOURCES: tuple[str, ...] = ("phase-diagram", "transect", "ramp", "switching", "intruder",
-                                     "finite-size")
 #: The calibrated preset whose campaigns, run with ``--preset paper-fit --out <root>/paper-fit``,
 #: give the report's second column of verdicts unless ``--beside`` names other campaigns.
 FIT_PRESET = "paper-fit"
@@ -1009,7 +1006,7 @@ def _copy_figures(data: Data, figures: list[str], dest: Path) -> dict[str, str]:
 def variant_label(data: Data) -> str:
     """The preset and parameter changes the campaigns under ``data`` ran, from their meta.json."""
     labels = sorted({preset_label(str(m.get("preset", "?")), m.get("changes") or {})
-                     for m in (data.meta(n) for n in VARIANT_SOURCES) if m})
+                     for m in (data.meta(n) for n in ON_A_VARIANT) if m})
     return " / ".join(labels) or "?"
 
 
