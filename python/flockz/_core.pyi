@@ -62,9 +62,12 @@ def lane_copies() -> tuple[list[str], int]:
     """The compiled copies of the fast path's lane loops this CPU runs, widest first
     (``Avx512``, ``Avx2``, ``Baseline``), and the shortest loop the widest runs (0: every loop)."""
 
-def agent_steps_per_s(n: int, duration: float, reference: bool = False, seed: int = 1) -> float:
+def agent_steps_per_s(
+    n: int, duration: float, reference: bool = False, seed: int = 1, side_by_side: bool = False
+) -> float:
     """Agent-steps/s of one batch run on this thread (``n`` agents, 20 Hz, no arena); ``reference``
-    takes the straightforward pair path."""
+    takes the straightforward pair path; ``side_by_side``: four runs side by side, as a sweep
+    runs them."""
 
 def simulate(
     scenario_json: str, seed: int, states: bool = True, metrics: bool = True, messages: bool = False
@@ -79,8 +82,10 @@ def sweep(
     states: bool = False,
     metrics: bool = False,
     progress: Callable[[int], object] | None = None,
+    side_by_side: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run many (scenario, seed) jobs in parallel with the GIL released."""
+    """Run many (scenario, seed) jobs in parallel with the GIL released; runs of one swarm size and
+    length go four at a time side by side unless ``side_by_side`` is false (the same results)."""
 
 @final
 class Model:

@@ -56,7 +56,8 @@ def test_a_short_peer_run_prints_finite_figures_and_the_ratio(
     result = json.loads(out_json.read_text())["peer"]
     assert result["peer"]["agents"] == 4 and result["peer"]["ticks"] == 40
     for value in (result["peer"]["agent_steps_per_s"], result["flockz"]["agent_steps_per_s"],
-                  result["flockz"]["straightforward_agent_steps_per_s"], result["ratio"]):
+                  result["flockz"]["straightforward_agent_steps_per_s"],
+                  result["flockz"]["side_by_side_agent_steps_per_s"], result["ratio"]):
         assert math.isfinite(value) and value > 0
     assert result["ratio"] == pytest.approx(result["flockz"]["agent_steps_per_s"]
                                             / result["peer"]["agent_steps_per_s"])
@@ -64,6 +65,7 @@ def test_a_short_peer_run_prints_finite_figures_and_the_ratio(
     assert result["peer"]["sanity_checks_failed"] == []
     assert 0 <= result["peer"]["final_polarization"] <= 1
     assert f"{result['ratio']:.4g}" in text
+    assert "side by side" in text and f"{result['ratio_side_by_side']:.4g}" in text
 
 
 @pytest.mark.slow

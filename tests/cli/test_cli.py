@@ -82,3 +82,4 @@ def test_bench_quick_prints_its_figures_and_machine() -> None:
     out = subprocess.run([sys.executable, "-m", "flockz", "bench", "--quick"], capture_output=True,
                          text=True, timeout=600, check=True).stdout
     assert "agent-steps/s" in out and "ns/pair" in out and "cores" in out
+    assert "four runs side by side" in out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -11,8 +12,9 @@ import numpy as np
 import pytest
 
 import flockz
+from flockz import _core
 from flockz.model.batch import RunResult, grid, summary_table, sweep
-from flockz.model.scenario import Scenario
+from flockz.model.scenario import IntruderPlan, Scenario
 
 ARRAYS = ("t", "pos", "vel", "phi_r", "neighbours", "P", "D", "dmin", "milling", "g_ali", "g_att")
 
@@ -48,6 +50,26 @@ def test_one_thread_and_all_threads_give_identical_arrays() -> None:
         _same_bits(a, b)
     # And a sweep run equals the same run on its own.
     _same_bits(one[4], flockz.simulate(one[4].scenario, one[4].seed))
+
+
+def test_runs_side_by_side_give_each_runs_own_bits() -> None:
+    # A sweep runs swarms of one size and length four at a time, one run to a SIMD lane: ten
+    # runs make two groups of four and two alone. Every array of every run must be the run's
+    # own, as when it runs alone, the gains differing from run to run and one run with an intruder.
+    sc = Scenario.from_preset("paper-sim", agents=10, duration=60.0).with_params(t_skip=10.0)
+    runs = sweep(sc, {"g_ali": [0.0, 0.1, 0.2, 0.3, 0.4]}, seeds=range(2), series=True, progress=False)
+    intruded = dataclasses.replace(sc, intruder=IntruderPlan(start=20.0, attack_angles=(30.0,),
+                                                             approaches=1))
+    runs += sweep(intruded, {"g_ali": [0.1, 0.3]}, seeds=range(2), series=True, progress=False)
+    for run in runs:
+        _same_bits(run, flockz.simulate(run.scenario, run.seed))
+    jsons = [r.scenario.to_json() for r in runs]
+    seeds = [r.seed for r in runs]
+    together = _core.sweep(jsons, seeds, states=True, metrics=True)
+    alone = _core.sweep(jsons, seeds, states=True, metrics=True, side_by_side=False)
+    for a, b in zip(together, alone, strict=True):
+        assert a["summary"] == b["summary"]
+        assert a["pos"].tobytes() == b["pos"].tobytes()
 
 
 #: glibc picks its sin, cos, exp, ... by the CPU's extensions. This tunable makes it take the
@@ -135,7 +157,6 @@ def test_grid_and_summary_table() -> None:
 
 
 def test_engine_refuses_bad_scenarios_clearly() -> None:
-    from flockz import _core
 
     with pytest.raises(ValueError, match="agents"):
         _core.simulate('{"agents": 1, "duration": 10}', 0)

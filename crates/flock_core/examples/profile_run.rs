@@ -4,10 +4,13 @@
 //! 100 s from t = 60 s, as in the campaign's intruder job, `t_pause` = 70 s), `profile_run
 //! range` (N = 1000 at R_comm = 5 m); a second argument
 //! repeats the run that many times, for a profile with enough samples; a third, `reference`,
-//! runs the straightforward pair path instead of the fast one. It prints the last run's mean
+//! runs the straightforward pair path instead of the fast one, and `side` runs the repeats
+//! after the first four at a time side by side (`run_lanes.rs`). It prints the last run's mean
 //! polarization in full (equal text, equal bits), so that two builds can be compared.
 
 use flock_core::bench::agent_steps_scenario;
+use flock_core::engine::simulate_side_by_side;
+use flock_core::run_lanes::RUNS;
 use flock_core::scenario::IntruderPlan;
 use flock_core::{simulate_with, PairPath, Params, RunOptions, Scenario};
 
@@ -57,14 +60,25 @@ fn main() {
     let repeats: u64 = std::env::args()
         .nth(2)
         .map_or(1, |r| r.parse().expect("repeats"));
-    let path = match std::env::args().nth(3).as_deref() {
-        None | Some("fast") => PairPath::Fast,
+    let third = std::env::args().nth(3);
+    let side = third.as_deref() == Some("side");
+    let path = match third.as_deref() {
+        None | Some("fast") | Some("side") => PairPath::Fast,
         Some("reference") => PairPath::Reference,
-        Some(other) => panic!("pair path {other:?}: fast or reference"),
+        Some(other) => panic!("pair path {other:?}: fast, reference or side"),
     };
     let mut run = simulate_with(&sc, 1, opts, path).expect("valid scenario");
-    for seed in 2..=repeats {
-        run = simulate_with(&sc, seed, opts, path).expect("valid scenario");
+    let mut seed = 2;
+    while seed <= repeats {
+        if side && seed + RUNS as u64 - 1 <= repeats {
+            let s = seed;
+            let runs = simulate_side_by_side(std::array::from_fn(|r| (&sc, s + r as u64)), opts);
+            run = runs.into_iter().last().unwrap().expect("valid scenario");
+            seed += RUNS as u64;
+        } else {
+            run = simulate_with(&sc, seed, opts, path).expect("valid scenario");
+            seed += 1;
+        }
     }
     let dt = start.elapsed().as_secs_f64() / repeats as f64;
     println!(

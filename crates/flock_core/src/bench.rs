@@ -1,18 +1,20 @@
 //! Micro-benchmarks that `flockz bench` reports, measured in Rust so that no binding overhead is
 //! counted: the cost of one pair interaction inside the decision function and the agent-steps
 //! per second of the batch engine, each for the fast pair path and for the straightforward one
-//! (`PairPath::Reference`), so that a speed-up is a ratio of two figures of the same run.
+//! (`PairPath::Reference`), and for runs side by side (`run_lanes.rs`), so that a speed-up is a
+//! ratio of two figures of the same run.
 
 use std::time::Instant;
 
 use nalgebra::Vector3;
 
 use crate::decision::{decide_all_with, decide_with, Decision, PairPath};
-use crate::engine::{simulate_with, RunOptions};
+use crate::engine::{simulate_side_by_side, simulate_with, RunOptions};
 use crate::geometry::Kinematics;
 use crate::neighbors::TopK;
 use crate::params::Params;
 use crate::rng::{Draws, Purpose};
+use crate::run_lanes::RUNS;
 use crate::scenario::Scenario;
 
 /// Nanoseconds per pair interaction (fast path) for a swarm of `n` agents where every agent
@@ -124,6 +126,26 @@ pub fn agent_steps_per_s(path: PairPath, n: usize, duration: f64, seed: u64) -> 
     steps / elapsed
 }
 
+/// Agent-steps per second of [`RUNS`] runs of [`agent_steps_scenario`] side by side on the
+/// calling thread (seeds `seed` to `seed + RUNS - 1`), as a sweep runs them; only the summaries
+/// are kept.
+pub fn agent_steps_side_by_side_per_s(n: usize, duration: f64, seed: u64) -> f64 {
+    let sc = agent_steps_scenario(n, duration);
+    let steps = (RUNS * n) as f64 * sc.ticks() as f64;
+    let opts = RunOptions {
+        states: false,
+        metrics: false,
+        ..RunOptions::default()
+    };
+    let start = Instant::now();
+    let runs = simulate_side_by_side(std::array::from_fn(|r| (&sc, seed + r as u64)), opts);
+    let elapsed = start.elapsed().as_secs_f64();
+    for run in runs {
+        std::hint::black_box(run.expect("the bench scenario is valid").summary.mean_p);
+    }
+    steps / elapsed
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -142,5 +164,7 @@ mod tests {
             let rate = agent_steps_per_s(path, 4, 2.0, 1);
             assert!(rate.is_finite() && rate > 0.0);
         }
+        let rate = agent_steps_side_by_side_per_s(4, 2.0, 1);
+        assert!(rate.is_finite() && rate > 0.0);
     }
 }

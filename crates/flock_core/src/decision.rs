@@ -24,6 +24,7 @@ use crate::neighbors::{influence_squared, Chosen, TopK};
 use crate::pair_lanes::with_scratch;
 use crate::params::{Params, Scales};
 use crate::rng::{Draws, Purpose};
+use crate::run_lanes::{with_run_lanes, RUNS};
 
 /// The command vector of one control tick (the paper's `(v_i, v_i^z, omega_i)`), and the
 /// unclamped totals it came from.
@@ -141,6 +142,28 @@ pub fn decide_all(
             out[a] = finish(&agents[a], top, intruders, noises[a], p);
         });
     });
+}
+
+/// [`decide_all`] for [`RUNS`] runs at once, one to a lane (`run_lanes.rs`): each run's
+/// decisions and chosen neighbours are what [`decide_all`] gives it alone, bit for bit. The
+/// runs must be [`crate::run_lanes::alike`], with the same agents' ids in the same order.
+pub fn decide_all_side_by_side(
+    agents: [&[Kinematics]; RUNS],
+    intruders: [&[Vector3<f64>]; RUNS],
+    noises: [&[[f64; 3]]; RUNS],
+    p: [&Params; RUNS],
+    mut tops: [&mut [TopK]; RUNS],
+    out: [&mut [Decision]; RUNS],
+) {
+    for r in 0..RUNS {
+        assert!(noises[r].len() == agents[r].len() && out[r].len() == agents[r].len());
+    }
+    with_run_lanes(|lanes| lanes.choose_each(agents, p, tops.each_mut().map(|t| &mut **t)));
+    for (r, out) in out.into_iter().enumerate() {
+        for (a, d) in out.iter_mut().enumerate() {
+            *d = finish(&agents[r][a], &tops[r][a], intruders[r], noises[r][a], p[r]);
+        }
+    }
 }
 
 /// [`decide_all`] through the given pair path.

@@ -10,12 +10,15 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use crate::agent::AgentBrain;
-use crate::decision::{decide_all_with, decision_noise, Decision, PairPath};
+use crate::decision::{
+    decide_all_side_by_side, decide_all_with, decision_noise, Decision, PairPath,
+};
 use crate::geometry::Kinematics;
 use crate::link::{self, StateMsg};
 use crate::metrics;
 use crate::neighbors::TopK;
 use crate::params::ParamError;
+use crate::run_lanes::{self, RUNS};
 use crate::scenario::Scenario;
 pub use crate::summary::{Summary, SummaryAccumulator};
 use crate::world::{Telemetry, World};
@@ -191,57 +194,192 @@ pub fn simulate_with(
     opts: RunOptions,
     path: PairPath,
 ) -> Result<Run, ParamError> {
-    let mut world = World::new(scenario, seed)?;
-    let n = world.n();
-    let k = scenario.params.k;
-    let ticks = scenario.ticks();
-    let mut brains: Vec<AgentBrain> = (0..n as u32).map(|i| AgentBrain::new(i, seed)).collect();
-    let mut rec = Recording {
-        agents: n,
-        k,
-        ..Recording::default()
-    };
-    let mut broadcaster = Broadcaster {
-        cells: Vec::new(),
-        everyone: opts.messages,
-    };
-    let mut tel: Vec<Telemetry> = Vec::with_capacity(n);
-    let mut msgs: Vec<StateMsg> = Vec::with_capacity(n);
-    let mut known: Vec<Kinematics> = Vec::with_capacity(n);
-    let mut noises: Vec<[f64; 3]> = Vec::with_capacity(n);
-    let mut pos: Vec<Vector3<f64>> = Vec::with_capacity(n);
-    let mut intruders: Vec<Vector3<f64>> = Vec::with_capacity(1);
-    let mut vel: Vec<Vector3<f64>> = Vec::with_capacity(n);
-    let mut tops: Vec<TopK> = vec![TopK::new(k); n];
-    let mut cmds: Vec<Decision> = vec![Decision::default(); n];
-    let mut summary = SummaryAccumulator::new(n, world.params.t_skip, world.params.d_col);
-    summary.reserve(ticks as usize + 1);
-    let log = opts.messages;
-    rec.intruders = world.intruder_tracks().len();
+    let mut run = RunState::new(scenario, seed, opts, path)?;
+    while run.observe() {
+        run.decide();
+        run.act();
+    }
+    Ok(run.into_run())
+}
 
-    for tick in 0..=ticks {
+/// [`RUNS`] runs at once: each gives, bit for bit, what [`simulate`] gives it alone. Runs of
+/// swarms of one size and one number of ticks go in lockstep, and at every tick where all of them
+/// decide over perfect links with parameters that [`run_lanes::fits`] takes, their decisions go
+/// through the lanes together ([`decide_all_side_by_side`]); otherwise, and for runs that differ
+/// in size or length, each decides alone.
+pub fn simulate_side_by_side(
+    jobs: [(&Scenario, u64); RUNS],
+    opts: RunOptions,
+) -> [Result<Run, ParamError>; RUNS] {
+    let alone = || jobs.map(|(sc, seed)| simulate(sc, seed, opts));
+    let Ok(runs) = jobs
+        .iter()
+        .map(|&(sc, seed)| RunState::new(sc, seed, opts, PairPath::Fast))
+        .collect::<Result<Vec<_>, _>>()
+    else {
+        return alone();
+    };
+    let Ok(mut runs): Result<[RunState; RUNS], _> = runs.try_into() else {
+        unreachable!("RUNS states from RUNS jobs")
+    };
+    if runs
+        .iter()
+        .any(|r| r.n != runs[0].n || r.ticks != runs[0].ticks)
+    {
+        return alone();
+    }
+    loop {
+        let going = runs.each_mut().map(RunState::observe);
+        if !going[0] {
+            assert!(going.iter().all(|g| !g), "the runs have the same length");
+            break;
+        }
+        let [a, b, c, d] = &mut runs;
+        let together = [&*a, &*b, &*c, &*d].iter().all(|r| r.perfect)
+            && run_lanes::fits(
+                a.n,
+                [
+                    &a.world.params,
+                    &b.world.params,
+                    &c.world.params,
+                    &d.world.params,
+                ],
+            );
+        if together {
+            decide_all_side_by_side(
+                [&a.known, &b.known, &c.known, &d.known],
+                [&a.intruders, &b.intruders, &c.intruders, &d.intruders],
+                [&a.noises, &b.noises, &c.noises, &d.noises],
+                [
+                    &a.world.params,
+                    &b.world.params,
+                    &c.world.params,
+                    &d.world.params,
+                ],
+                [&mut a.tops, &mut b.tops, &mut c.tops, &mut d.tops],
+                [&mut a.cmds, &mut b.cmds, &mut c.cmds, &mut d.cmds],
+            );
+        } else {
+            runs.iter_mut().for_each(RunState::decide);
+        }
+        runs.iter_mut().for_each(RunState::act);
+    }
+    runs.map(|r| Ok(r.into_run()))
+}
+
+/// One run between ticks: the world, the agents' brains, the per-tick buffers (reused, so that
+/// the step does not allocate) and what is kept. A tick is [`RunState::observe`] (schedule,
+/// telemetry, metrics, recording), [`RunState::decide`] and [`RunState::act`] (the physics).
+struct RunState<'a> {
+    scenario: &'a Scenario,
+    seed: u64,
+    opts: RunOptions,
+    path: PairPath,
+    world: World,
+    n: usize,
+    k: usize,
+    ticks: u64,
+    tick: u64,
+    /// Whether this tick's decision is over perfect links ([`decide_all_with`]).
+    perfect: bool,
+    /// Whether this tick is recorded.
+    recorded: bool,
+    brains: Vec<AgentBrain>,
+    rec: Recording,
+    broadcaster: Broadcaster,
+    tel: Vec<Telemetry>,
+    msgs: Vec<StateMsg>,
+    known: Vec<Kinematics>,
+    noises: Vec<[f64; 3]>,
+    pos: Vec<Vector3<f64>>,
+    intruders: Vec<Vector3<f64>>,
+    vel: Vec<Vector3<f64>>,
+    tops: Vec<TopK>,
+    cmds: Vec<Decision>,
+    summary: SummaryAccumulator,
+}
+
+impl<'a> RunState<'a> {
+    fn new(
+        scenario: &'a Scenario,
+        seed: u64,
+        opts: RunOptions,
+        path: PairPath,
+    ) -> Result<Self, ParamError> {
+        let world = World::new(scenario, seed)?;
+        let n = world.n();
+        let k = scenario.params.k;
+        let ticks = scenario.ticks();
+        let mut summary = SummaryAccumulator::new(n, world.params.t_skip, world.params.d_col);
+        summary.reserve(ticks as usize + 1);
+        let rec = Recording {
+            agents: n,
+            k,
+            intruders: world.intruder_tracks().len(),
+            ..Recording::default()
+        };
+        Ok(RunState {
+            scenario,
+            seed,
+            opts,
+            path,
+            n,
+            k,
+            ticks,
+            tick: 0,
+            perfect: false,
+            recorded: false,
+            brains: (0..n as u32).map(|i| AgentBrain::new(i, seed)).collect(),
+            rec,
+            broadcaster: Broadcaster {
+                cells: Vec::new(),
+                everyone: opts.messages,
+            },
+            tel: Vec::with_capacity(n),
+            msgs: Vec::with_capacity(n),
+            known: Vec::with_capacity(n),
+            noises: Vec::with_capacity(n),
+            pos: Vec::with_capacity(n),
+            intruders: Vec::with_capacity(1),
+            vel: Vec::with_capacity(n),
+            tops: vec![TopK::new(k); n],
+            cmds: vec![Decision::default(); n],
+            summary,
+            world,
+        })
+    }
+
+    /// The start of the tick: schedule, telemetry, metrics and recording; then, unless this was
+    /// the last tick (`false`), what the decision needs.
+    fn observe(&mut self) -> bool {
+        let (n, k, opts) = (self.n, self.k, self.opts);
+        let world = &mut self.world;
+        let rec = &mut self.rec;
+        let log = opts.messages;
         world.apply_schedule();
         let now = world.time();
-        tel.clear();
-        tel.extend((0..n).map(|i| world.telemetry(i)));
+        self.tel.clear();
+        self.tel.extend((0..n).map(|i| world.telemetry(i)));
 
-        let recorded = tick.is_multiple_of(scenario.record_every as u64);
+        let recorded = self.tick.is_multiple_of(self.scenario.record_every as u64);
+        self.recorded = recorded;
         // The metrics of a tick that neither enters the summary nor is recorded are not needed.
-        let (pol, disp, dmin, mill) = if summary.counts(now) || (recorded && opts.metrics) {
+        let (pol, disp, dmin, mill) = if self.summary.counts(now) || (recorded && opts.metrics) {
+            let (pos, vel) = (&mut self.pos, &mut self.vel);
             pos.clear();
             pos.extend(world.vehicles.iter().map(|v| v.pos));
             vel.clear();
             vel.extend(world.vehicles.iter().map(|v| v.ground_velocity()));
             (
-                metrics::polarization(&vel),
-                metrics::dispersion(&pos),
-                metrics::min_distance(&pos),
-                metrics::milling(&pos, &vel),
+                metrics::polarization(vel),
+                metrics::dispersion(pos),
+                metrics::min_distance(pos),
+                metrics::milling(pos, vel),
             )
         } else {
             (f64::NAN, f64::NAN, f64::NAN, f64::NAN)
         };
-        summary.add(now, pol, disp, dmin, mill);
+        self.summary.add(now, pol, disp, dmin, mill);
         if recorded {
             rec.t.push(now);
             if opts.metrics {
@@ -270,12 +408,12 @@ pub fn simulate_with(
                 }
             }
             if log {
-                rec.telemetry.extend(tel.iter().flat_map(|t| t.row()));
+                rec.telemetry.extend(self.tel.iter().flat_map(|t| t.row()));
                 rec.intruder_tracks
                     .extend(world.intruder_tracks().iter().flat_map(|x| x.row));
             }
         }
-        if tick == ticks {
+        if self.tick == self.ticks {
             if recorded && opts.states {
                 rec.neighbours.extend(std::iter::repeat_n(-1, n * k));
             }
@@ -285,49 +423,72 @@ pub fn simulate_with(
                 rec.influences.extend(std::iter::repeat_n(f64::NAN, n * k));
                 rec.links.extend(std::iter::repeat_n(-1, n * n * 3));
             }
-            break;
+            return false;
         }
 
-        world.intruder_positions_into(&mut intruders);
-        let perfect = !opts.full_links && !log && link::is_perfect(&world.params);
-        if perfect {
-            known.clear();
-            known.extend(
-                tel.iter()
+        world.intruder_positions_into(&mut self.intruders);
+        self.perfect = !opts.full_links && !log && link::is_perfect(&world.params);
+        if self.perfect {
+            self.known.clear();
+            self.known.extend(
+                self.tel
+                    .iter()
                     .map(|t| Kinematics::new(t.id, t.pos, t.vel, t.phi_r)),
             );
-            noises.clear();
-            noises.extend(
-                tel.iter()
+            self.noises.clear();
+            let seed = self.seed;
+            self.noises.extend(
+                self.tel
+                    .iter()
                     .map(|t| decision_noise(seed, t.id, t.tick, &world.params)),
             );
+        }
+        true
+    }
+
+    /// This tick's decisions, over perfect links or through the agents' brains.
+    fn decide(&mut self) {
+        let world = &self.world;
+        if self.perfect {
             decide_all_with(
-                path,
-                &known,
-                &intruders,
-                &noises,
+                self.path,
+                &self.known,
+                &self.intruders,
+                &self.noises,
                 &world.params,
-                &mut tops,
-                &mut cmds,
+                &mut self.tops,
+                &mut self.cmds,
             );
         } else {
-            msgs.clear();
-            msgs.extend(
-                brains
+            self.msgs.clear();
+            self.msgs.extend(
+                self.brains
                     .iter()
-                    .zip(&tel)
+                    .zip(&self.tel)
                     .filter_map(|(b, t)| b.broadcast(t, &world.params)),
             );
-            if !msgs.is_empty() {
-                broadcaster.offer_all(&mut brains, &msgs, &tel, now, &world);
+            if !self.msgs.is_empty() {
+                let now = world.time();
+                self.broadcaster
+                    .offer_all(&mut self.brains, &self.msgs, &self.tel, now, world);
             }
-            for ((brain, t), cmd) in brains.iter_mut().zip(&tel).zip(cmds.iter_mut()) {
-                *cmd = brain.decide_with(path, t, &intruders, &world.params);
+            for ((brain, t), cmd) in self
+                .brains
+                .iter_mut()
+                .zip(&self.tel)
+                .zip(self.cmds.iter_mut())
+            {
+                *cmd = brain.decide_with(self.path, t, &self.intruders, &world.params);
             }
         }
-        if recorded && opts.states {
-            for (brain, top) in brains.iter().zip(&tops) {
-                let chosen = if perfect {
+    }
+
+    /// The end of the tick: what is recorded of the decisions, then the physics.
+    fn act(&mut self) {
+        let (k, rec) = (self.k, &mut self.rec);
+        if self.recorded && self.opts.states {
+            for (brain, top) in self.brains.iter().zip(&self.tops) {
+                let chosen = if self.perfect {
                     top.chosen()
                 } else {
                     brain.chosen()
@@ -336,30 +497,44 @@ pub fn simulate_with(
                     .extend((0..k).map(|c| chosen.get(c).map_or(-1, |x| x.id as i64)));
             }
         }
-        if recorded && log {
-            log_answers(&mut rec, &brains, &cmds, &msgs);
+        if self.recorded && self.opts.messages {
+            log_answers(rec, &self.brains, &self.cmds, &self.msgs);
         }
-        world.step(&cmds);
+        self.world.step(&self.cmds);
+        self.tick += 1;
     }
 
-    let summary = summary.finish(
-        scenario.duration,
-        seed,
-        world.params.g_ali,
-        world.params.g_att,
-    );
-    Ok(Run {
-        summary,
-        recording: rec,
-    })
+    fn into_run(self) -> Run {
+        let p = &self.world.params;
+        Run {
+            summary: self
+                .summary
+                .finish(self.scenario.duration, self.seed, p.g_ali, p.g_att),
+            recording: self.rec,
+        }
+    }
 }
 
 /// Run many (scenario, seed) jobs in parallel on `threads` threads (all cores when `None`).
 /// Every job is independent and deterministic, so the results never depend on the thread count.
+/// Jobs of swarms of one size and length go [`RUNS`] at a time through
+/// [`simulate_side_by_side`], which gives each the bits [`simulate`] gives it alone.
 pub fn simulate_many(
     jobs: &[(Scenario, u64)],
     threads: Option<usize>,
     opts: RunOptions,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Vec<Result<Run, ParamError>>, ParamError> {
+    simulate_many_with(jobs, threads, opts, true, progress)
+}
+
+/// [`simulate_many`], with the runs side by side or (`side_by_side = false`, for the benchmarks
+/// that time both) every run alone: the same results either way.
+pub fn simulate_many_with(
+    jobs: &[(Scenario, u64)],
+    threads: Option<usize>,
+    opts: RunOptions,
+    side_by_side: bool,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Vec<Result<Run, ParamError>>, ParamError> {
     let mut builder = rayon::ThreadPoolBuilder::new();
@@ -369,21 +544,70 @@ pub fn simulate_many(
     let pool = builder
         .build()
         .map_err(|e| ParamError(format!("thread pool: {e}")))?;
-    Ok(pool.install(|| {
-        jobs.par_iter()
-            .map(|(sc, seed)| {
-                let r = simulate(sc, *seed, opts);
-                progress(1);
-                r
+    let groups = if side_by_side {
+        side_by_side_groups(jobs)
+    } else {
+        (0..jobs.len()).map(|i| vec![i]).collect()
+    };
+    let done: Vec<Vec<(usize, Result<Run, ParamError>)>> = pool.install(|| {
+        groups
+            .par_iter()
+            .map(|g| {
+                let out: Vec<(usize, Result<Run, ParamError>)> =
+                    match <[usize; RUNS]>::try_from(&g[..]) {
+                        Ok(four) => {
+                            let runs =
+                                simulate_side_by_side(four.map(|i| (&jobs[i].0, jobs[i].1)), opts);
+                            g.iter().copied().zip(runs).collect()
+                        }
+                        Err(_) => g
+                            .iter()
+                            .map(|&i| (i, simulate(&jobs[i].0, jobs[i].1, opts)))
+                            .collect(),
+                    };
+                progress(g.len());
+                out
             })
             .collect()
-    }))
+    });
+    let mut results: Vec<Option<Result<Run, ParamError>>> = (0..jobs.len()).map(|_| None).collect();
+    for (i, r) in done.into_iter().flatten() {
+        results[i] = Some(r);
+    }
+    Ok(results
+        .into_iter()
+        .map(|r| r.expect("every job ran once"))
+        .collect())
+}
+
+/// The jobs in groups of [`RUNS`] that can run side by side (the same number of agents and of
+/// ticks, in the order they come), and the rest one by one.
+fn side_by_side_groups(jobs: &[(Scenario, u64)]) -> Vec<Vec<usize>> {
+    let mut open: Vec<((usize, u64), Vec<usize>)> = Vec::new();
+    let mut groups = Vec::new();
+    for (i, (sc, _)) in jobs.iter().enumerate() {
+        let key = (sc.agents, sc.ticks());
+        match open.iter_mut().position(|(k, _)| *k == key) {
+            Some(at) => {
+                open[at].1.push(i);
+                if open[at].1.len() == RUNS {
+                    groups.push(open.swap_remove(at).1);
+                }
+            }
+            None => open.push((key, vec![i])),
+        }
+    }
+    for (_, rest) in open {
+        groups.extend(rest.into_iter().map(|i| vec![i]));
+    }
+    groups
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::params::{LossModel, Params};
+    use crate::scenario::{Event, IntruderPlan};
 
     fn short(agents: usize, duration: f64, p: Params) -> Scenario {
         Scenario::steady(agents, duration, p)
@@ -507,6 +731,148 @@ mod tests {
         )
         .unwrap();
         assert_eq!(format!("{fast:?}"), format!("{full:?}"));
+    }
+
+    /// Four jobs through [`simulate_side_by_side`] and through [`simulate`], one by one: the
+    /// same bits, whatever the runs have in common.
+    fn side_by_side_is_each_alone(jobs: [(Scenario, u64); RUNS], opts: RunOptions) {
+        let together = simulate_side_by_side(jobs.each_ref().map(|(sc, s)| (sc, *s)), opts);
+        for ((sc, seed), run) in jobs.iter().zip(&together) {
+            let alone = simulate(sc, *seed, opts);
+            assert_eq!(
+                format!("{run:?}"),
+                format!("{alone:?}"),
+                "{} seed {seed}",
+                sc.name
+            );
+        }
+    }
+
+    #[test]
+    fn runs_side_by_side_give_each_runs_own_bits() {
+        let named = |name: &str, sc: Scenario| Scenario {
+            name: name.into(),
+            ..sc
+        };
+        let gains = [(0.0, 0.2), (0.1, 0.5), (0.3, 0.35), (0.4, 0.8)];
+        let quick = RunOptions {
+            states: false,
+            ..RunOptions::default()
+        };
+        // paper-sim with its arena, four pairs of gains, one of them with an intruder.
+        let paper = |r: usize| {
+            let (g_ali, g_att) = gains[r];
+            let mut sc = short(
+                10,
+                60.0,
+                Params {
+                    g_ali,
+                    g_att,
+                    t_skip: 10.0,
+                    ..Params::default()
+                },
+            );
+            if r == 2 {
+                sc.intruder = Some(IntruderPlan {
+                    start: 20.0,
+                    attack_angles: vec![1.0],
+                    approaches: 2,
+                });
+            }
+            (named("paper", sc), r as u64 + 7)
+        };
+        for opts in [RunOptions::default(), quick] {
+            side_by_side_is_each_alone(std::array::from_fn(paper), opts);
+        }
+        // N = 40 (several blocks of pairs), no arena, 20 Hz, wind and GPS noise, k = 3.
+        let wide = |r: usize| {
+            let p = Params {
+                arena: false,
+                dt_c: 0.05,
+                h: 0.05,
+                t_share: 0.05,
+                sigma_wind: 0.3,
+                sigma_gps: 0.2,
+                k: 3,
+                g_ali: gains[r].0,
+                ..Params::default()
+            };
+            (named("wide", short(40, 5.0, p)), 3)
+        };
+        side_by_side_is_each_alone(std::array::from_fn(wide), RunOptions::default());
+        // One lossy run: its ticks go alone, the others' too.
+        let lossy = |r: usize| {
+            let p = Params {
+                p_loss: if r == 1 { 0.2 } else { 0.0 },
+                ..Params::default()
+            };
+            (named("lossy", short(8, 30.0, p)), r as u64)
+        };
+        side_by_side_is_each_alone(std::array::from_fn(lossy), RunOptions::default());
+        // Constants that differ beyond the gains, and a schedule that changes the gains.
+        let unlike = |r: usize| {
+            let p = Params {
+                l_ali: if r == 3 { 4.0 } else { Params::default().l_ali },
+                ..Params::default()
+            };
+            let mut sc = short(10, 40.0, p);
+            sc.schedule = vec![Event {
+                t: 10.0 + r as f64,
+                param: "g_ali".into(),
+                value: 0.05 * r as f64,
+            }];
+            (named("unlike", sc), 11)
+        };
+        side_by_side_is_each_alone(std::array::from_fn(unlike), RunOptions::default());
+        // Different sizes and lengths, and an invalid job.
+        let mixed = |r: usize| {
+            let sc = match r {
+                0 => short(10, 30.0, Params::default()),
+                1 => short(12, 30.0, Params::default()),
+                2 => short(10, 31.0, Params::default()),
+                _ => short(1, 30.0, Params::default()),
+            };
+            (named("mixed", sc), 5)
+        };
+        side_by_side_is_each_alone(std::array::from_fn(mixed), RunOptions::default());
+    }
+
+    #[test]
+    fn a_sweep_gives_the_same_bits_whatever_its_grouping_and_threads() {
+        // Nine jobs of two sizes: one group of four side by side and the rest alone; each the
+        // same as when it comes alone.
+        let jobs: Vec<(Scenario, u64)> = (0..9)
+            .map(|i| {
+                let p = Params {
+                    g_ali: 0.05 * i as f64,
+                    ..Params::default()
+                };
+                (short(if i % 3 == 0 { 6 } else { 10 }, 30.0, p), i)
+            })
+            .collect();
+        assert_eq!(
+            side_by_side_groups(&jobs),
+            vec![
+                vec![1, 2, 4, 5],
+                vec![0],
+                vec![3],
+                vec![6],
+                vec![7],
+                vec![8]
+            ]
+        );
+        let opts = RunOptions::default();
+        let all = simulate_many(&jobs, Some(2), opts, &|_| {}).unwrap();
+        let alone = simulate_many_with(&jobs, Some(1), opts, false, &|_| {}).unwrap();
+        for (i, job) in jobs.iter().enumerate() {
+            let one = simulate_many(std::slice::from_ref(job), Some(1), opts, &|_| {}).unwrap();
+            assert_eq!(format!("{:?}", all[i]), format!("{:?}", one[0]), "job {i}");
+            assert_eq!(
+                format!("{:?}", all[i]),
+                format!("{:?}", alone[i]),
+                "job {i}"
+            );
+        }
     }
 
     fn with_messages() -> RunOptions {

@@ -2,7 +2,8 @@
 //!
 //! One file per concept of the paper: [`interaction`] (the four pairwise terms), [`neighbors`]
 //! (influence and the k most influential), [`arena`], [`navigation`], [`intruder`],
-//! [`decision`] (the one decision function; [`pair_lanes`] its fast pair path), [`dynamics`],
+//! [`decision`] (the one decision function; [`pair_lanes`] its fast pair path, [`run_lanes`]
+//! the same path for runs side by side), [`dynamics`],
 //! [`link`], [`rng`] (with [`ziggurat`], its normals), [`metrics`], [`summary`] (the run
 //! summary); [`world`] and [`agent`] are the simulator's and an agent's sides, [`engine`] the
 //! batch engine, [`wire`] the fast reader of the state broadcasts agents exchange, [`inbox`]
@@ -27,6 +28,7 @@ pub mod neighbors;
 pub mod pair_lanes;
 pub mod params;
 pub mod rng;
+pub mod run_lanes;
 pub mod scenario;
 pub mod summary;
 pub mod wire;

@@ -72,20 +72,20 @@ impl Simd {
 }
 
 /// The constants of the pair terms, read once per decision.
-#[derive(Clone, Copy, Debug)]
-struct Consts {
-    s: Scales,
-    d0_z: f64,
-    g_ali: f64,
-    a_ali: f64,
-    g_att: f64,
-    a_att: f64,
-    g_acc: f64,
-    g_z: f64,
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Consts {
+    pub(crate) s: Scales,
+    pub(crate) d0_z: f64,
+    pub(crate) g_ali: f64,
+    pub(crate) a_ali: f64,
+    pub(crate) g_att: f64,
+    pub(crate) a_att: f64,
+    pub(crate) g_acc: f64,
+    pub(crate) g_z: f64,
 }
 
 impl Consts {
-    fn of(p: &Params) -> Self {
+    pub(crate) fn of(p: &Params) -> Self {
         Consts {
             s: Scales::of(p),
             d0_z: p.d0_z,
@@ -176,14 +176,22 @@ impl Shared {
 
 /// The terms of one pair from its shared part and the two courses: `(dphi_ali, dphi_att, dv,
 /// dvz, I^2)`, the same operations as `Separation::seen_by`, `terms_with` and
-/// `influence_squared`.
+/// `influence_squared`. The gains `(g_ali, g_att)` come apart from `k`: runs side by side
+/// (`run_lanes.rs`) each have their own.
 #[inline(always)]
-fn terms(o: &Own, k: &Consts, h: &Shared, cj: f64, sj: f64) -> (f64, f64, f64, f64, f64) {
+fn terms(
+    o: &Own,
+    k: &Consts,
+    (g_ali, g_att): (f64, f64),
+    h: &Shared,
+    cj: f64,
+    sj: f64,
+) -> (f64, f64, f64, f64, f64) {
     let cos_psi = fma(h.bx, o.c, h.by * o.s);
     let sin_psi = fma(h.by, o.c, -(h.bx * o.s));
     let sin_dphi = fma(sj, o.c, -(cj * o.s));
-    let ali = k.g_ali * h.f_ali * sin_dphi * fma(k.a_ali, cos_psi, 1.0);
-    let att = k.g_att * h.f_att * sin_psi * fma(-k.a_att, cos_psi, 1.0);
+    let ali = g_ali * h.f_ali * sin_dphi * fma(k.a_ali, cos_psi, 1.0);
+    let att = g_att * h.f_att * sin_psi * fma(-k.a_att, cos_psi, 1.0);
     let dv = k.g_acc * cos_psi * h.f_v;
     let dvz = k.g_z * h.f_z;
     let turn = o.speed * (ali + att);
@@ -203,7 +211,7 @@ fn pair(
     sj: f64,
 ) -> (f64, f64, f64, f64, f64) {
     let h = shared(k, xj - o.x, yj - o.y, zj - o.z);
-    terms(o, k, &h, cj, sj)
+    terms(o, k, (k.g_ali, k.g_att), &h, cj, sj)
 }
 
 /// The candidates of one decision (inputs) and their terms (outputs), one array per quantity.
@@ -233,7 +241,7 @@ pub struct Lanes {
 
 /// Pairs per block of the whole-swarm pass: its arrays (about 50 KB) stay in the first-level
 /// and second-level caches whatever the size of the swarm.
-const PAIR_BLOCK: usize = 256;
+pub(crate) const PAIR_BLOCK: usize = 256;
 
 /// One block of unordered pairs (a, b), a < b: their agents' indices; the separation `b - a` and
 /// both agents' course and speed (inputs); the terms and influence of b seen by a (`ab`) and of
@@ -354,6 +362,7 @@ impl PairBlock {
         let [ba0, ba1, ba2, ba3, ba4] = &mut self.ba;
         both_directions(
             k,
+            |_| (k.g_ali, k.g_att),
             [
                 &self.dx[..m],
                 &self.dy[..m],
@@ -404,12 +413,14 @@ impl PairBlock {
 }
 
 /// [`shared`] once per pair, then [`terms`] for a looking at b and, with [`Shared::reversed`],
-/// for b looking at a. Branch-free; every output a parameter of its own, so that the compiler
-/// knows they do not overlap and vectorises the loop over the pairs without alias checks.
+/// for b looking at a, with the gains `gains(q)` of pair q. Branch-free; every output a
+/// parameter of its own, so that the compiler knows they do not overlap and vectorises the loop
+/// over the pairs without alias checks.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn both_directions(
+pub(crate) fn both_directions(
     k: &Consts,
+    gains: impl Fn(usize) -> (f64, f64),
     [dx, dy, dz, ca, sa, va, cb, sb, vb]: [&[f64]; 9],
     ab0: &mut [f64],
     ab1: &mut [f64],
@@ -457,7 +468,8 @@ fn both_directions(
             s: sa[q],
             speed: va[q],
         };
-        let t = terms(&oa, k, &h, cb[q], sb[q]);
+        let g = gains(q);
+        let t = terms(&oa, k, g, &h, cb[q], sb[q]);
         ab0[q] = t.0;
         ab1[q] = t.1;
         ab2[q] = t.2;
@@ -471,7 +483,7 @@ fn both_directions(
             s: sb[q],
             speed: vb[q],
         };
-        let u = terms(&ob, k, &h.reversed(dz[q]), ca[q], sa[q]);
+        let u = terms(&ob, k, g, &h.reversed(dz[q]), ca[q], sa[q]);
         ba0[q] = u.0;
         ba1[q] = u.1;
         ba2[q] = u.2;

@@ -13,7 +13,7 @@ use pyo3::types::{PyBytes, PyDict, PyList};
 
 use crate::agent::AgentBrain;
 use crate::decision::{decide, Decision};
-use crate::engine::{simulate as run_one, simulate_many, Run, RunOptions};
+use crate::engine::{simulate as run_one, simulate_many_with, Run, RunOptions};
 use crate::geometry::{relative_geometry, Kinematics};
 use crate::inbox::Inbox;
 use crate::interaction::pair_terms;
@@ -170,23 +170,36 @@ fn swarm_pair_ns(
 }
 
 /// Agent-steps per second of one batch run on the calling thread (`n` agents, 20 Hz, no arena),
-/// through the fast pair path or, with `reference`, the straightforward one.
+/// through the fast pair path or, with `reference`, the straightforward one; with
+/// `side_by_side`, of four runs side by side (the fast path), as a sweep runs them.
 #[pyfunction]
-#[pyo3(signature = (n, duration, reference=false, seed=1))]
+#[pyo3(signature = (n, duration, reference=false, seed=1, side_by_side=false))]
 fn agent_steps_per_s(
     py: Python<'_>,
     n: usize,
     duration: f64,
     reference: bool,
     seed: u64,
+    side_by_side: bool,
 ) -> PyResult<f64> {
     if n < 1 || !(duration > 0.0 && duration.is_finite()) {
         return Err(PyValueError::new_err(
             "need n >= 1 and a finite duration > 0",
         ));
     }
+    if reference && side_by_side {
+        return Err(PyValueError::new_err(
+            "runs side by side take the fast pair path only: reference=True and side_by_side=True",
+        ));
+    }
     let path = pair_path(reference);
-    Ok(py.allow_threads(|| crate::bench::agent_steps_per_s(path, n, duration, seed)))
+    Ok(py.allow_threads(|| {
+        if side_by_side {
+            crate::bench::agent_steps_side_by_side_per_s(n, duration, seed)
+        } else {
+            crate::bench::agent_steps_per_s(path, n, duration, seed)
+        }
+    }))
 }
 
 /// The default parameters (preset `paper-sim`) as a JSON object.
@@ -408,9 +421,12 @@ fn simulate<'py>(
 
 /// Run many (scenario, seed) jobs on `threads` threads (all cores when None), the GIL released.
 /// `progress(done)` is called from the calling thread a few times a second; Ctrl-C is honoured
-/// between those calls (the runs in flight finish, the rest is abandoned).
+/// between those calls (the runs in flight finish, the rest is abandoned). Runs of one swarm size
+/// and length go four at a time side by side unless `side_by_side` is false (for the benchmarks
+/// that time both): the results are the same bits either way.
 #[pyfunction]
-#[pyo3(signature = (scenario_jsons, seeds, threads=None, states=false, metrics=false, progress=None))]
+#[pyo3(signature = (scenario_jsons, seeds, threads=None, states=false, metrics=false, progress=None, side_by_side=true))]
+#[allow(clippy::too_many_arguments)]
 fn sweep<'py>(
     py: Python<'py>,
     scenario_jsons: Vec<String>,
@@ -419,6 +435,7 @@ fn sweep<'py>(
     states: bool,
     metrics: bool,
     progress: Option<Bound<'py, PyAny>>,
+    side_by_side: bool,
 ) -> PyResult<Bound<'py, PyList>> {
     if scenario_jsons.len() != seeds.len() {
         return Err(PyValueError::new_err(format!(
@@ -445,7 +462,7 @@ fn sweep<'py>(
     let results = py.allow_threads(|| {
         std::thread::scope(|scope| {
             let worker = scope.spawn(|| {
-                simulate_many(&jobs, threads, opts, &|n| {
+                simulate_many_with(&jobs, threads, opts, side_by_side, &|n| {
                     done.fetch_add(n, Ordering::Relaxed);
                 })
             });

@@ -1,11 +1,13 @@
-//! A run allocates what it needs when it starts and then nothing per step: the number of
-//! allocations does not grow with the run's length. Counted with a global allocator of this test
+//! A run, alone or side by side with others, allocates what it needs when it starts and then
+//! nothing per step: the number of allocations does not grow with the run's length. Counted with a global allocator of this test
 //! binary's own (one test in the file, so no other test allocates meanwhile).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use flock_core::bench::agent_steps_scenario;
+use flock_core::engine::simulate_side_by_side;
+use flock_core::run_lanes::RUNS;
 use flock_core::scenario::IntruderPlan;
 use flock_core::{simulate_with, LossModel, PairPath, Params, RunOptions, Scenario};
 
@@ -35,6 +37,31 @@ static COUNTING: Counting = Counting;
 
 /// Allocations of one run of `duration` seconds, recording only its first tick.
 fn allocations(sc: &Scenario, duration: f64, path: PairPath) -> usize {
+    allocations_seed(sc, duration, path, 7)
+}
+
+/// [`allocations`] with the given seed.
+fn allocations_seed(sc: &Scenario, duration: f64, path: PairPath, seed: u64) -> usize {
+    counted(sc, duration, |sc, opts| {
+        drop(simulate_with(sc, seed, opts, path).expect("valid scenario"))
+    })
+}
+
+/// Allocations of [`RUNS`] runs of `duration` seconds side by side (seeds 7 to 10), recording
+/// only their first tick.
+fn allocations_side_by_side(sc: &Scenario, duration: f64) -> usize {
+    counted(sc, duration, |sc, opts| {
+        drop(simulate_side_by_side(
+            std::array::from_fn(|r| (sc, 7 + r as u64)),
+            opts,
+        ))
+    })
+}
+
+/// Allocations of `run` on `sc` lasting `duration` seconds and recording only its first tick,
+/// with neither states nor metrics kept. What `run` returns is dropped inside, so its frees do
+/// not matter (only allocations are counted).
+fn counted(sc: &Scenario, duration: f64, run: impl FnOnce(&Scenario, RunOptions)) -> usize {
     let mut sc = sc.clone();
     sc.duration = duration;
     sc.record_every = usize::MAX / 2;
@@ -44,10 +71,8 @@ fn allocations(sc: &Scenario, duration: f64, path: PairPath) -> usize {
         ..RunOptions::default()
     };
     let before = ALLOCATIONS.load(Ordering::Relaxed);
-    let run = simulate_with(&sc, 7, opts, path).expect("valid scenario");
-    let after = ALLOCATIONS.load(Ordering::Relaxed);
-    drop(run);
-    after - before
+    run(&sc, opts);
+    ALLOCATIONS.load(Ordering::Relaxed) - before
 }
 
 #[test]
@@ -109,5 +134,21 @@ fn a_runs_allocations_do_not_grow_with_its_length() {
                 "{name}, {path:?}: {short} allocations in 100 s, {long} in 400 s"
             );
         }
+        // Side by side, the runs allocate what each would alone, and what the lockstep adds
+        // does not grow with the length either. (Alone, a run of the lossy scenario with
+        // seed 10 allocates a few times more in 400 s than in 100 s: its link buffers reach a
+        // new largest size late in that history. Seed 7, above, does not.)
+        let extra = |duration: f64| {
+            let alone: usize = (7..7 + RUNS as u64)
+                .map(|seed| allocations_seed(sc, duration, PairPath::Fast, seed))
+                .sum();
+            allocations_side_by_side(sc, duration) as i64 - alone as i64
+        };
+        extra(100.0);
+        let (short, long) = (extra(100.0), extra(400.0));
+        assert_eq!(
+            short, long,
+            "{name}, side by side: {short} allocations more than alone in 100 s, {long} in 400 s"
+        );
     }
 }

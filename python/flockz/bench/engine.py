@@ -90,19 +90,23 @@ class Figure:
 
 
 def agent_steps(repeats: int = 3, duration: float = 1000.0) -> list[Figure]:
-    """N = 10, k = 2, control and physics at 20 Hz, no arena, one core: the fast pair path and the
-    straightforward one, timed interleaved in this run (best of ``repeats``)."""
-    fast, reference = [], []
+    """N = 10, k = 2, control and physics at 20 Hz, no arena, one core: the fast pair path, the
+    straightforward one, and four runs side by side as a sweep runs them, timed interleaved in
+    this run (best of ``repeats``)."""
+    fast, reference, side = [], [], []
     for _ in range(repeats):
         fast.append(_core.agent_steps_per_s(10, duration))
         reference.append(_core.agent_steps_per_s(10, duration, True))
-    best, ref = max(fast), max(reference)
+        side.append(_core.agent_steps_per_s(10, duration, side_by_side=True))
+    best, ref, four = max(fast), max(reference), max(side)
     return [
         Figure("agent-steps/s, N=10, k=2, 20 Hz, no arena, 1 core", best, "steps/s",
                f"median of {repeats}: {statistics.median(fast):.3g}"),
         Figure("  the same, straightforward pair path", ref, "steps/s",
                f"fast / straightforward = {best / ref:.2f}; the engine goal >= 3: "
                + verdict(best / ref >= 3)),
+        Figure("  the same, four runs side by side (a sweep)", four, "steps/s",
+               f"side by side / one run = {four / best:.2f}; / straightforward = {four / ref:.2f}"),
     ]
 
 
@@ -197,9 +201,11 @@ def campaign_jobs() -> list[tuple[str, list[str], list[int]]]:
 
 
 def campaign(threads: int | None = None, progress: bool = True) -> list[Figure]:
-    """Wall time of the whole campaign, run on all cores (summaries and metric series kept)."""
+    """Wall time of the whole campaign, run on all cores (summaries and metric series kept), as
+    sweeps run it (four runs side by side); then, job by job in the same run, every run alone."""
     out = []
     total = 0.0
+    alone = 0.0
     for label, scs, seeds in campaign_jobs():
         bar = None
         cb = None
@@ -216,11 +222,18 @@ def campaign(threads: int | None = None, progress: bool = True) -> list[Figure]:
         elapsed = time.perf_counter() - start
         if bar is not None:
             bar.close()
+        start = time.perf_counter()
+        _core.sweep(scs, seeds, threads=threads, states=False, metrics=True, side_by_side=False)
+        one_by_one = time.perf_counter() - start
         total += elapsed
-        out.append(Figure(label, elapsed, "s", f"{len(scs)} runs"))
+        alone += one_by_one
+        out.append(Figure(label, elapsed, "s",
+                          f"{len(scs)} runs; every run alone {one_by_one:.3g} s"))
     out.append(Figure("whole campaign (docs/model.md section 8)", total, "s",
                       f"asked < 120 s: {verdict(total < 120)}; the engine goal < 12 s: "
                       + verdict(total < 12)))
+    out.append(Figure("  the same, every run alone", alone, "s",
+                      f"alone / side by side = {alone / total:.2f}"))
     return out
 
 

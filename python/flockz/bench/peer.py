@@ -202,13 +202,16 @@ def run_peer(sf: ModuleType, agents: int = 10, duration: float = 120.0, seed: in
 
 def flockz_rates(agents: int, duration: float, repeats: int, seed: int = 1) -> dict[str, list[float]]:
     """flockz's agent-steps/s on the same workload (``_core.agent_steps_per_s``: the Rust
-    ``agent_steps_scenario``), fast and straightforward pair paths interleaved."""
+    ``agent_steps_scenario``), fast and straightforward pair paths and four runs side by side (as
+    a sweep runs them) interleaved."""
     fast: list[float] = []
     reference: list[float] = []
+    side: list[float] = []
     for _ in range(repeats):
         fast.append(_core.agent_steps_per_s(agents, duration, False, seed))
         reference.append(_core.agent_steps_per_s(agents, duration, True, seed))
-    return {"fast": fast, "straightforward": reference}
+        side.append(_core.agent_steps_per_s(agents, duration, False, seed, side_by_side=True))
+    return {"fast": fast, "straightforward": reference, "side_by_side": side}
 
 
 def compare(directory: str | Path, agents: int = 10, duration: float = 120.0, repeats: int = 3,
@@ -228,15 +231,18 @@ def compare_with(sf: ModuleType, directory: str | Path, agents: int = 10, durati
     """
     fast: list[float] = []
     reference: list[float] = []
+    side: list[float] = []
     runs: list[PeerRun] = []
     for _ in range(repeats):
         rates = flockz_rates(agents, duration, flockz_repeats)
         fast += rates["fast"]
         reference += rates["straightforward"]
+        side += rates["side_by_side"]
         runs.append(run_peer(sf, agents, duration))
     rates = flockz_rates(agents, duration, flockz_repeats)
     fast += rates["fast"]
     reference += rates["straightforward"]
+    side += rates["side_by_side"]
     best = max(runs, key=lambda r: r.agent_steps_per_s)
     checks = sorted({c for r in runs for c in r.checks})
     if len({r.final_polarization for r in runs}) != 1:
@@ -260,8 +266,10 @@ def compare_with(sf: ModuleType, directory: str | Path, agents: int = 10, durati
             "agent_steps_per_s": y, "median": y_med,
             "straightforward_agent_steps_per_s": y_ref,
             "straightforward_median": statistics.median(reference), "runs": len(fast),
+            "side_by_side_agent_steps_per_s": max(side),
         },
         "ratio": ratio, "ratio_of_medians": y_med / x_med, "ratio_straightforward": y_ref / x,
+        "ratio_side_by_side": max(side) / x,
         "goal_ratio": GOAL_RATIO, "goal_met": ratio >= GOAL_RATIO,
     }
 
@@ -297,6 +305,8 @@ def format_report(result: dict[str, Any]) -> str:
         f"    flockz: best of {fz['runs']} runs of the same workload (median {fz['median']:.4g}); "
         f"straightforward pair path {fz['straightforward_agent_steps_per_s']:.4g}, "
         f"ratio {result['ratio_straightforward']:.4g}; ratio of the medians {result['ratio_of_medians']:.4g}",
+        f"    flockz, four runs side by side (as a sweep runs them): "
+        f"{fz['side_by_side_agent_steps_per_s']:.4g} agent-steps/s, ratio {result['ratio_side_by_side']:.4g}",
         f"  goal: flockz >= {result['goal_ratio']:g}x the peer per agent-step: "
         + verdict(result["goal_met"]),
         f"  sanity (not a differential test): peer's final polarization {peer['final_polarization']:.3f}, "

@@ -1,0 +1,518 @@
+//! Runs side by side: [`RUNS`] independent runs of swarms of one size, one run to a SIMD lane,
+//! whose whole-swarm decisions go through the fast pair path together (a sweep's runs, in
+//! `engine::simulate_side_by_side`).
+//!
+//! Every pair (a, b) of the swarm takes [`RUNS`] neighbouring lanes, one per run, and all of them
+//! go through `pair_lanes::both_directions`, each lane with its run's gains. Then each
+//! observer's k places, one lane per run, held in registers, take its candidates one after the
+//! other by compare-and-select, without a branch: the candidates are the same agents in every
+//! run, so the lanes never diverge. Each run gets, bit for bit, what
+//! [`crate::decision::decide_all`] gives it alone: the same operations on the same inputs, lane
+//! by lane, and the same ranking rule ([`TopK::offer`]'s). docs/engine.md, "Runs side by side",
+//! gives the measurements.
+
+use std::cell::RefCell;
+
+use crate::geometry::Kinematics;
+use crate::interaction::PairTerms;
+use crate::neighbors::{Chosen, TopK};
+use crate::pair_lanes::{both_directions, Consts, Simd};
+use crate::params::{Params, Scales};
+
+/// Runs per pass: one to each lane of an AVX2 vector of `f64`.
+pub const RUNS: usize = 4;
+
+/// What a place holds, lane by lane: `I^2`, the id, and where the terms are (`2 q` for pair q
+/// seen by its first agent, `2 q + 1` by its second).
+const FIELDS: usize = 3;
+
+/// Whether the runs' decisions can go through the lanes together: the same k, and the same
+/// constants of the pair terms bit for bit, except the gains `g_ali` and `g_att`, which each lane
+/// carries for itself.
+pub fn alike(p: [&Params; RUNS]) -> bool {
+    let first = Consts::of(p[0]);
+    p.iter()
+        .all(|q| q.k == p[0].k && same_but_gains(&Consts::of(q), &first))
+}
+
+/// Every field of the two constants but the gains has the same bits. The destructuring names
+/// every field, so that a field added to [`Consts`] cannot be forgotten here.
+fn same_but_gains(x: &Consts, y: &Consts) -> bool {
+    let bits = |c: &Consts| {
+        let Consts {
+            s:
+                Scales {
+                    inv_d0_ali,
+                    inv_l_ali,
+                    inv_d0_att,
+                    inv_l_att,
+                    inv_d0_v,
+                    inv_l_acc,
+                    inv_a_z,
+                    inv_l_z,
+                    inv_sigma_z,
+                },
+            d0_z,
+            g_ali: _,
+            a_ali,
+            g_att: _,
+            a_att,
+            g_acc,
+            g_z,
+        } = *c;
+        [
+            inv_d0_ali,
+            inv_l_ali,
+            inv_d0_att,
+            inv_l_att,
+            inv_d0_v,
+            inv_l_acc,
+            inv_a_z,
+            inv_l_z,
+            inv_sigma_z,
+            d0_z,
+            a_ali,
+            a_att,
+            g_acc,
+            g_z,
+        ]
+        .map(f64::to_bits)
+    };
+    bits(x) == bits(y)
+}
+
+/// The largest swarm whose runs go side by side: its pairs' lanes (about 330 KB at 32 agents)
+/// stay in the second-level cache.
+pub const MAX_AGENTS: usize = 32;
+
+/// The largest k whose places are held in registers.
+pub const MAX_K: usize = 4;
+
+/// Every unordered pair (a, b), a < b, of the swarm, in row order, [`RUNS`] lanes each (lane
+/// `q * RUNS + r` is pair q of run r): the separation `b - a`, both agents' course and speed and
+/// the run's gains (inputs); the terms and influence of b seen by a (`ab`) and of a seen by b
+/// (`ba`), each `[dphi_ali, dphi_att, dv, dvz, I^2]` (outputs).
+#[derive(Clone, Debug, Default)]
+struct Pairs {
+    /// `dx, dy, dz, ca, sa, va, cb, sb, vb, g_ali, g_att`.
+    inputs: [Vec<f64>; 11],
+    ab: [Vec<f64>; 5],
+    ba: [Vec<f64>; 5],
+}
+
+/// Lanes `q * RUNS ..` of `w`: pair q in every run.
+#[inline(always)]
+fn lanes_mut(w: &mut [f64], q: usize) -> &mut [f64; RUNS] {
+    (&mut w[q * RUNS..(q + 1) * RUNS])
+        .try_into()
+        .expect("RUNS lanes")
+}
+
+/// Pair q of `w` in every run, to read.
+#[inline(always)]
+fn lanes(w: &[f64], q: usize) -> [f64; RUNS] {
+    w[q * RUNS..(q + 1) * RUNS].try_into().expect("RUNS lanes")
+}
+
+/// Pair (a, b), a < b, of n agents: its place in row order.
+#[inline(always)]
+fn pair_index(n: usize, a: usize, b: usize) -> usize {
+    a * (2 * n - a - 1) / 2 + (b - a - 1)
+}
+
+impl Pairs {
+    /// Lay out every pair of the agents, given lane by lane (`agents[f][a]` is quantity f of
+    /// agent a in every run: x, y, z, cos phi, sin phi, V), with each run's gains.
+    fn fill(&mut self, agents: &[Vec<[f64; RUNS]>; 6], gains: [(f64, f64); RUNS]) {
+        let n = agents[0].len();
+        let m = n * (n - 1) / 2 * RUNS;
+        for v in self
+            .inputs
+            .iter_mut()
+            .chain(self.ab.iter_mut())
+            .chain(self.ba.iter_mut())
+        {
+            v.resize(m, 0.0);
+        }
+        let [x, y, z, c, s, v] = agents;
+        let [dx, dy, dz, ca, sa, va, cb, sb, vb, ga, gt] = &mut self.inputs;
+        let mut q = 0;
+        for a in 0..n {
+            for b in a + 1..n {
+                *lanes_mut(dx, q) = std::array::from_fn(|r| x[b][r] - x[a][r]);
+                *lanes_mut(dy, q) = std::array::from_fn(|r| y[b][r] - y[a][r]);
+                *lanes_mut(dz, q) = std::array::from_fn(|r| z[b][r] - z[a][r]);
+                *lanes_mut(ca, q) = c[a];
+                *lanes_mut(sa, q) = s[a];
+                *lanes_mut(va, q) = v[a];
+                *lanes_mut(cb, q) = c[b];
+                *lanes_mut(sb, q) = s[b];
+                *lanes_mut(vb, q) = v[b];
+                *lanes_mut(ga, q) = gains.map(|g| g.0);
+                *lanes_mut(gt, q) = gains.map(|g| g.1);
+                q += 1;
+            }
+        }
+    }
+
+    /// Both directions of every pair, in every lane.
+    #[inline(always)]
+    fn lane_loop(&mut self, k: &Consts) {
+        let [dx, dy, dz, ca, sa, va, cb, sb, vb, ga, gt] = &self.inputs;
+        let m = dx.len();
+        let (ga, gt) = (&ga[..m], &gt[..m]);
+        let [ab0, ab1, ab2, ab3, ab4] = &mut self.ab;
+        let [ba0, ba1, ba2, ba3, ba4] = &mut self.ba;
+        both_directions(
+            k,
+            |q| (ga[q], gt[q]),
+            [
+                &dx[..m],
+                &dy[..m],
+                &dz[..m],
+                &ca[..m],
+                &sa[..m],
+                &va[..m],
+                &cb[..m],
+                &sb[..m],
+                &vb[..m],
+            ],
+            &mut ab0[..m],
+            &mut ab1[..m],
+            &mut ab2[..m],
+            &mut ab3[..m],
+            &mut ab4[..m],
+            &mut ba0[..m],
+            &mut ba1[..m],
+            &mut ba2[..m],
+            &mut ba3[..m],
+            &mut ba4[..m],
+        );
+    }
+
+    /// Observer a's K places in every lane, its candidates carried down them one after the
+    /// other ([`offer`]); the places stay in registers throughout.
+    #[inline(always)]
+    fn select<const K: usize>(&self, n: usize, a: usize) -> [[[f64; RUNS]; FIELDS]; K] {
+        let mut places = [EMPTY; K];
+        for b in (0..n).filter(|&b| b != a) {
+            let (q, isq, slot) = if a < b {
+                let q = pair_index(n, a, b);
+                (q, &self.ab[4], 2 * q)
+            } else {
+                let q = pair_index(n, b, a);
+                (q, &self.ba[4], 2 * q + 1)
+            };
+            let mut candidate = [lanes(isq, q), [b as f64; RUNS], [slot as f64; RUNS]];
+            for place in places.iter_mut() {
+                offer(place, &mut candidate);
+            }
+        }
+        places
+    }
+}
+
+/// An empty place: `(-inf, +inf)`, which every finite influence beats.
+const EMPTY: [[f64; RUNS]; FIELDS] = [
+    [f64::NEG_INFINITY; RUNS],
+    [f64::INFINITY; RUNS],
+    [0.0; RUNS],
+];
+
+/// Where a candidate ranks before the one kept in `place`, in every lane at once
+/// ([`TopK::offer`]'s rule: larger `I^2` first, ties to the lower id, a non-finite influence
+/// never), the two change places. Carried down an observer's ranked places, this keeps them
+/// ranked, and what falls off the last one is dropped. No branch: the comparisons are combined
+/// with `&` and `|`, and the values chosen by selections.
+#[inline(always)]
+fn offer(place: &mut [[f64; RUNS]; FIELDS], candidate: &mut [[f64; RUNS]; FIELDS]) {
+    let mut before = [false; RUNS];
+    for (r, b) in before.iter_mut().enumerate() {
+        let (isq, id, t, t_id) = (candidate[0][r], candidate[1][r], place[0][r], place[1][r]);
+        *b = (isq <= f64::MAX) & ((isq > t) | ((isq == t) & (id < t_id)));
+    }
+    for f in 0..FIELDS {
+        let (kept, new) = (place[f], candidate[f]);
+        place[f] = std::array::from_fn(|r| if before[r] { new[r] } else { kept[r] });
+        candidate[f] = std::array::from_fn(|r| if before[r] { kept[r] } else { new[r] });
+    }
+}
+
+/// Whether runs of `n` agents with these parameters can go side by side: at most
+/// [`MAX_AGENTS`] agents, k at most [`MAX_K`], and [`alike`] parameters.
+pub fn fits(n: usize, p: [&Params; RUNS]) -> bool {
+    (2..=MAX_AGENTS).contains(&n) && p[0].k <= MAX_K && alike(p)
+}
+
+/// The scratch of the passes: the agents lane by lane and every pair.
+#[derive(Clone, Debug, Default)]
+pub struct RunLanes {
+    agents: [Vec<[f64; RUNS]>; 6],
+    pairs: Pairs,
+    /// The copy of the lane loops to run; `None`: by the CPU and the loop's length.
+    simd: Option<Simd>,
+}
+
+impl RunLanes {
+    /// Every agent's chosen neighbours among all the others, in each of the runs: what
+    /// [`crate::pair_lanes::Lanes::choose_each`] gives each run alone, bit for bit. The runs
+    /// must [`fit`](fits), and in each of them agent a must have id a.
+    pub fn choose_each(
+        &mut self,
+        agents: [&[Kinematics]; RUNS],
+        p: [&Params; RUNS],
+        tops: [&mut [TopK]; RUNS],
+    ) {
+        let n = agents[0].len();
+        assert!(fits(n, p), "these runs cannot go side by side");
+        assert!(
+            agents.iter().all(
+                |run| run.len() == n && run.iter().enumerate().all(|(a, j)| j.id as usize == a)
+            ),
+            "in every run, agent a must have id a"
+        );
+        assert!(tops.iter().all(|t| t.len() == n));
+        for (f, lanes) in self.agents.iter_mut().enumerate() {
+            lanes.clear();
+            lanes.extend((0..n).map(|a| {
+                std::array::from_fn(|r| {
+                    let j = &agents[r][a];
+                    match f {
+                        0 => j.pos.x,
+                        1 => j.pos.y,
+                        2 => j.pos.z,
+                        3 => j.cos_phi,
+                        4 => j.sin_phi,
+                        _ => j.speed,
+                    }
+                })
+            }));
+        }
+        self.pairs.fill(&self.agents, p.map(|q| (q.g_ali, q.g_att)));
+        let k = Consts::of(p[0]);
+        match p[0].k {
+            0 => self.pass::<0>(&k, tops),
+            1 => self.pass::<1>(&k, tops),
+            2 => self.pass::<2>(&k, tops),
+            3 => self.pass::<3>(&k, tops),
+            _ => self.pass::<4>(&k, tops),
+        }
+    }
+
+    /// Every pair through the lanes, every observer's selection, by the widest copy this CPU
+    /// runs, and the choices into `tops`.
+    fn pass<const K: usize>(&mut self, k: &Consts, tops: [&mut [TopK]; RUNS]) {
+        let simd = self
+            .simd
+            .unwrap_or_else(|| Simd::detect().for_length(self.pairs.inputs[0].len()));
+        match simd {
+            // SAFETY: `simd` is `Simd::detect()`'s (or AVX2, which it implies) or one of
+            // `Simd::available()`.
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => unsafe { self.pass_avx512::<K>(k, tops) },
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2 => unsafe { self.pass_avx2::<K>(k, tops) },
+            _ => self.pass_here::<K>(k, tops),
+        }
+    }
+
+    #[inline(always)]
+    fn pass_here<const K: usize>(&mut self, k: &Consts, tops: [&mut [TopK]; RUNS]) {
+        self.pairs.lane_loop(k);
+        let n = self.agents[0].len();
+        let [t0, t1, t2, t3] = tops;
+        for (a, tops) in t0.iter_mut().zip(t1).zip(t2).zip(t3).enumerate() {
+            let (((t0, t1), t2), t3) = tops;
+            let places = self.pairs.select::<K>(n, a);
+            for (r, top) in [t0, t1, t2, t3].into_iter().enumerate() {
+                top.reset(K);
+                for place in places.iter().filter(|place| place[1][r].is_finite()) {
+                    let slot = place[2][r] as usize;
+                    let out = if slot.is_multiple_of(2) {
+                        &self.pairs.ab
+                    } else {
+                        &self.pairs.ba
+                    };
+                    let at = slot / 2 * RUNS + r;
+                    top.push_ranked(Chosen {
+                        id: place[1][r] as u32,
+                        influence_sq: place[0][r],
+                        terms: PairTerms {
+                            dphi_ali: out[0][at],
+                            dphi_att: out[1][at],
+                            dv: out[2][at],
+                            dvz: out[3][at],
+                        },
+                    });
+                }
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
+    unsafe fn pass_avx512<const K: usize>(&mut self, k: &Consts, tops: [&mut [TopK]; RUNS]) {
+        self.pass_here::<K>(k, tops);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn pass_avx2<const K: usize>(&mut self, k: &Consts, tops: [&mut [TopK]; RUNS]) {
+        self.pass_here::<K>(k, tops);
+    }
+}
+
+thread_local! {
+    static SCRATCH: RefCell<RunLanes> = RefCell::new(RunLanes::default());
+}
+
+/// Run `f` with this thread's scratch (rayon's workers keep theirs from batch to batch).
+pub fn with_run_lanes<R>(f: impl FnOnce(&mut RunLanes) -> R) -> R {
+    SCRATCH.with(|s| match s.try_borrow_mut() {
+        Ok(mut lanes) => f(&mut lanes),
+        Err(_) => f(&mut RunLanes::default()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pair_lanes::Lanes;
+    use nalgebra::Vector3;
+    use proptest::prelude::*;
+
+    /// One run's choices, every bit of them.
+    fn bits(tops: &[TopK]) -> Vec<Vec<[u64; 6]>> {
+        tops.iter()
+            .map(|t| {
+                t.chosen()
+                    .iter()
+                    .map(|c| {
+                        let t = &c.terms;
+                        [
+                            c.id as f64,
+                            c.influence_sq,
+                            t.dphi_ali,
+                            t.dphi_att,
+                            t.dv,
+                            t.dvz,
+                        ]
+                        .map(f64::to_bits)
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// An agent: position (now and then astronomically far), course, speed; or, with `twin`, a copy of the agent before it (the
+    /// same influence on every observer: a tie that only the ids break).
+    fn agent() -> impl Strategy<Value = ([f64; 3], f64, f64, bool)> {
+        (
+            (
+                // The last family is so far that the distance overflows: no finite influence.
+                prop_oneof![8 => -30.0..30.0f64, 1 => -1e4..1e4f64, 1 => 1e155..1e160f64],
+                prop_oneof![-30.0..30.0f64, -1e4..1e4f64],
+                prop_oneof![Just(10.0f64), 5.0..15.0f64],
+            )
+                .prop_map(|(x, y, z)| [x, y, z]),
+            -4.0..4.0f64,
+            prop_oneof![Just(0.0), Just(0.01), 0.0..2.0f64],
+            prop::bool::weighted(0.15),
+        )
+    }
+
+    fn swarm(spec: &[([f64; 3], f64, f64, bool)]) -> Vec<Kinematics> {
+        let mut out: Vec<Kinematics> = Vec::new();
+        for (a, &(x, phi, v, twin)) in spec.iter().enumerate() {
+            let mut j = match out.last() {
+                Some(&last) if twin => last,
+                _ => Kinematics::new(
+                    0,
+                    Vector3::from(x),
+                    Vector3::new(v * libm::cos(phi), v * libm::sin(phi), 0.1 * phi),
+                    phi,
+                ),
+            };
+            j.id = a as u32;
+            out.push(j);
+        }
+        out
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(500))]
+
+        /// Four runs side by side choose, bit for bit, what each chooses alone through the
+        /// whole-swarm pass: every copy of the lane loops, each run with its own gains, k from 0
+        /// to [`MAX_K`], coincident agents and ties.
+        #[test]
+        fn side_by_side_choices_are_each_runs_own(
+            n in 2usize..=MAX_AGENTS,
+            specs in prop::collection::vec(prop::collection::vec(agent(), MAX_AGENTS), RUNS),
+            gains in prop::collection::vec((0.0..0.5f64, 0.0..1.0f64), RUNS),
+            k in 0usize..=MAX_K,
+        ) {
+            let runs: Vec<Vec<Kinematics>> = specs.iter().map(|s| swarm(&s[..n])).collect();
+            let params: Vec<Params> = gains
+                .iter()
+                .map(|&(g_ali, g_att)| Params { g_ali, g_att, k, ..Params::default() })
+                .collect();
+            let alone: Vec<_> = runs
+                .iter()
+                .zip(&params)
+                .map(|(run, p)| {
+                    let mut tops = vec![TopK::new(k); n];
+                    Lanes::default().choose_each(run, p, &mut tops, |_, _| {});
+                    bits(&tops)
+                })
+                .collect();
+            for simd in Simd::available() {
+                let mut lanes = RunLanes { simd: Some(simd), ..RunLanes::default() };
+                let mut tops = vec![vec![TopK::new(k); n]; RUNS];
+                let [t0, t1, t2, t3] = &mut tops[..] else { unreachable!() };
+                lanes.choose_each(
+                    std::array::from_fn(|r| &runs[r][..]),
+                    std::array::from_fn(|r| &params[r]),
+                    [t0, t1, t2, t3],
+                );
+                for (r, tops) in tops.iter().enumerate() {
+                    prop_assert_eq!(&bits(tops), &alone[r], "run {} {:?}", r, simd);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn runs_go_side_by_side_only_when_their_pair_constants_agree() {
+        let p = Params::default();
+        let gains = Params {
+            g_ali: 0.3,
+            g_att: 0.1,
+            ..p.clone()
+        };
+        assert!(fits(10, [&p, &gains, &p, &gains]));
+        let other = Params {
+            l_ali: p.l_ali * 1.5,
+            ..p.clone()
+        };
+        assert!(!fits(10, [&p, &p, &other, &p]));
+        let k = Params { k: 3, ..p.clone() };
+        assert!(!fits(10, [&p, &p, &p, &k]));
+        let many = Params {
+            k: MAX_K + 1,
+            ..p.clone()
+        };
+        assert!(!fits(10, [&many, &many, &many, &many]));
+        assert!(!fits(MAX_AGENTS + 1, [&p, &p, &p, &p]));
+        // -0 and +0 are equal numbers with different bits: the runs would not give the same bits.
+        let zero = Params {
+            a_att: 0.0,
+            ..p.clone()
+        };
+        let minus = Params {
+            a_att: -0.0,
+            ..p.clone()
+        };
+        assert!(!fits(10, [&zero, &minus, &zero, &zero]));
+    }
+}
