@@ -8,6 +8,7 @@ use crate::decision::Decision;
 use crate::geometry::wrap;
 use crate::params::Params;
 use crate::rng::{Draws, Purpose};
+use crate::run_lanes::RUNS;
 
 /// The true state of one vehicle, owned by the simulator.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -121,6 +122,204 @@ pub fn integrate_step_at(s: &mut VehicleState, cmd: &Decision, mid: &MidCourse, 
     s.pos += v_cmd * c.h + gap * c.lag + s.wind * c.h;
     s.vel = v_cmd + gap * c.decay;
     s.phi_r = wrap(s.phi_r + cmd.omega * c.h);
+}
+
+/// A tick's `substeps` physics steps of [`RUNS`] vehicles at once, one run to a lane (runs side
+/// by side, `run_lanes.rs`): what [`integrate_step_at`] then [`MidCourse::advance`] give each
+/// vehicle alone, step after step, bit for bit (the same operations, lane by lane; `wrap` by
+/// selections, and by [`wrap`] itself in a lane whose angle is more than a turn away). Without
+/// wind: the gusts' draws are not in lanes. In AVX2 instructions where the CPU has them, else in
+/// portable code; the same bits (no fused operation in either).
+pub fn substeps_side_by_side(
+    v: [&mut VehicleState; RUNS],
+    cmd: [&Decision; RUNS],
+    mid: [MidCourse; RUNS],
+    c: [&StepConstants; RUNS],
+    substeps: usize,
+) {
+    let mut x = SubstepLanes::gather(&v, cmd, mid, c);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            unsafe { x.substeps_avx2(substeps) };
+            return x.scatter(v);
+        }
+    }
+    x.substeps(substeps);
+    x.scatter(v);
+}
+
+/// What a tick's substeps read and write, a lane per vehicle.
+#[derive(Clone, Copy, Debug)]
+struct SubstepLanes {
+    h: [f64; RUNS],
+    lag: [f64; RUNS],
+    decay: [f64; RUNS],
+    v_cmd: [f64; RUNS],
+    vz_cmd: [f64; RUNS],
+    omega: [f64; RUNS],
+    wind: [[f64; RUNS]; 3],
+    pos: [[f64; RUNS]; 3],
+    vel: [[f64; RUNS]; 3],
+    phi_r: [f64; RUNS],
+    cos_m: [f64; RUNS],
+    sin_m: [f64; RUNS],
+    cos_step: [f64; RUNS],
+    sin_step: [f64; RUNS],
+}
+
+impl SubstepLanes {
+    fn gather(
+        v: &[&mut VehicleState; RUNS],
+        cmd: [&Decision; RUNS],
+        mid: [MidCourse; RUNS],
+        c: [&StepConstants; RUNS],
+    ) -> Self {
+        let lanes = |f: &dyn Fn(usize) -> f64| -> [f64; RUNS] { std::array::from_fn(f) };
+        SubstepLanes {
+            h: lanes(&|r| c[r].h),
+            lag: lanes(&|r| c[r].lag),
+            decay: lanes(&|r| c[r].decay),
+            v_cmd: lanes(&|r| cmd[r].v_cmd),
+            vz_cmd: lanes(&|r| cmd[r].vz_cmd),
+            omega: lanes(&|r| cmd[r].omega),
+            wind: [0, 1, 2].map(|a| lanes(&|r| v[r].wind[a])),
+            pos: [0, 1, 2].map(|a| lanes(&|r| v[r].pos[a])),
+            vel: [0, 1, 2].map(|a| lanes(&|r| v[r].vel[a])),
+            phi_r: lanes(&|r| v[r].phi_r),
+            cos_m: lanes(&|r| mid[r].cos),
+            sin_m: lanes(&|r| mid[r].sin),
+            cos_step: lanes(&|r| mid[r].cos_step),
+            sin_step: lanes(&|r| mid[r].sin_step),
+        }
+    }
+
+    fn scatter(&self, v: [&mut VehicleState; RUNS]) {
+        let (pos, vel) = (&self.pos, &self.vel);
+        for (r, v) in v.into_iter().enumerate() {
+            v.pos = Vector3::new(pos[0][r], pos[1][r], pos[2][r]);
+            v.vel = Vector3::new(vel[0][r], vel[1][r], vel[2][r]);
+            v.phi_r = self.phi_r[r];
+        }
+    }
+
+    /// The substeps in portable code. Its loops index several arrays by axis or by lane at once.
+    #[allow(clippy::needless_range_loop)]
+    fn substeps(&mut self, substeps: usize) {
+        use std::f64::consts::{PI, TAU};
+        let (h, lag, decay) = (self.h, self.lag, self.decay);
+        for _ in 0..substeps {
+            let target = [
+                std::array::from_fn(|r| self.v_cmd[r] * self.cos_m[r]),
+                std::array::from_fn(|r| self.v_cmd[r] * self.sin_m[r]),
+                self.vz_cmd,
+            ];
+            for a in 0..3 {
+                let (t, w, pos, vel) =
+                    (target[a], self.wind[a], &mut self.pos[a], &mut self.vel[a]);
+                let gap: [f64; RUNS] = std::array::from_fn(|r| vel[r] - t[r]);
+                *pos =
+                    std::array::from_fn(|r| pos[r] + (t[r] * h[r] + gap[r] * lag[r] + w[r] * h[r]));
+                *vel = std::array::from_fn(|r| t[r] + gap[r] * decay[r]);
+            }
+            for r in 0..RUNS {
+                let turned = self.phi_r[r] + self.omega[r] * h[r];
+                let b = turned + PI;
+                self.phi_r[r] = if !(-TAU..2.0 * TAU).contains(&b) {
+                    wrap(turned)
+                } else if b >= TAU {
+                    b - TAU - PI
+                } else if b < 0.0 {
+                    b + TAU - PI
+                } else {
+                    b - PI
+                };
+            }
+            let (cos_m, sin_m) = (self.cos_m, self.sin_m);
+            let (cs, ss) = (self.cos_step, self.sin_step);
+            self.cos_m = std::array::from_fn(|r| cos_m[r] * cs[r] - sin_m[r] * ss[r]);
+            self.sin_m = std::array::from_fn(|r| sin_m[r] * cs[r] + cos_m[r] * ss[r]);
+        }
+    }
+
+    /// [`SubstepLanes::substeps`] in AVX2 instructions (the compiler left the portable code half
+    /// in scalar registers). Each `_mm256` operation is the portable code's IEEE operation in
+    /// every lane, so the bits are the same.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::needless_range_loop)]
+    unsafe fn substeps_avx2(&mut self, substeps: usize) {
+        use std::arch::x86_64::*;
+        use std::f64::consts::{PI, TAU};
+        let load = |x: &[f64; RUNS]| _mm256_loadu_pd(x.as_ptr());
+        let store = |x: &mut [f64; RUNS], y: __m256d| _mm256_storeu_pd(x.as_mut_ptr(), y);
+        let (h, lag, decay) = (load(&self.h), load(&self.lag), load(&self.decay));
+        let (v_cmd, vz_cmd, omega) = (load(&self.v_cmd), load(&self.vz_cmd), load(&self.omega));
+        let wind = self.wind.each_ref().map(load);
+        let mut pos = self.pos.each_ref().map(load);
+        let mut vel = self.vel.each_ref().map(load);
+        let (mut phi_r, mut cos_m, mut sin_m) =
+            (load(&self.phi_r), load(&self.cos_m), load(&self.sin_m));
+        let (cos_step, sin_step) = (load(&self.cos_step), load(&self.sin_step));
+        let (pi, tau, zero) = (_mm256_set1_pd(PI), _mm256_set1_pd(TAU), _mm256_setzero_pd());
+        let (minus_tau, two_tau) = (_mm256_set1_pd(-TAU), _mm256_set1_pd(2.0 * TAU));
+        for _ in 0..substeps {
+            let target = [
+                _mm256_mul_pd(v_cmd, cos_m),
+                _mm256_mul_pd(v_cmd, sin_m),
+                vz_cmd,
+            ];
+            for a in 0..3 {
+                let (t, w) = (target[a], wind[a]);
+                let gap = _mm256_sub_pd(vel[a], t);
+                let step = _mm256_add_pd(
+                    _mm256_add_pd(_mm256_mul_pd(t, h), _mm256_mul_pd(gap, lag)),
+                    _mm256_mul_pd(w, h),
+                );
+                pos[a] = _mm256_add_pd(pos[a], step);
+                vel[a] = _mm256_add_pd(t, _mm256_mul_pd(gap, decay));
+            }
+            let turned = _mm256_add_pd(phi_r, _mm256_mul_pd(omega, h));
+            let b = _mm256_add_pd(turned, pi);
+            // Within [-2 pi, 4 pi) (NaN is not): b - 2 pi from 2 pi up, b + 2 pi below 0, else b.
+            let within = _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_GE_OQ>(b, minus_tau),
+                _mm256_cmp_pd::<_CMP_LT_OQ>(b, two_tau),
+            );
+            let above = _mm256_cmp_pd::<_CMP_GE_OQ>(b, tau);
+            let x = _mm256_blendv_pd(b, _mm256_sub_pd(b, tau), above);
+            let below = _mm256_cmp_pd::<_CMP_LT_OQ>(b, zero);
+            let x = _mm256_blendv_pd(x, _mm256_add_pd(b, tau), below);
+            phi_r = _mm256_sub_pd(x, pi);
+            let far = !_mm256_movemask_pd(within) & 0b1111;
+            if far != 0 {
+                let (mut ph, mut tu) = ([0.0; RUNS], [0.0; RUNS]);
+                store(&mut ph, phi_r);
+                store(&mut tu, turned);
+                for r in (0..RUNS).filter(|&r| far & (1 << r) != 0) {
+                    ph[r] = wrap(tu[r]);
+                }
+                phi_r = load(&ph);
+            }
+            let cos = _mm256_sub_pd(
+                _mm256_mul_pd(cos_m, cos_step),
+                _mm256_mul_pd(sin_m, sin_step),
+            );
+            sin_m = _mm256_add_pd(
+                _mm256_mul_pd(sin_m, cos_step),
+                _mm256_mul_pd(cos_m, sin_step),
+            );
+            cos_m = cos;
+        }
+        for a in 0..3 {
+            store(&mut self.pos[a], pos[a]);
+            store(&mut self.vel[a], vel[a]);
+        }
+        store(&mut self.phi_r, phi_r);
+        store(&mut self.cos_m, cos_m);
+        store(&mut self.sin_m, sin_m);
+    }
 }
 
 /// Advance the gust of vehicle `id` over physics step `step` (exact OU update).
@@ -258,5 +457,77 @@ mod tests {
         }
         let std = (sum2 / n as f64).sqrt();
         assert!((std - 0.3).abs() < 0.03, "gust std {std}");
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(2000))]
+
+        /// Four vehicles' substeps side by side, each lane with its own step, lag and command,
+        /// give what each gets alone from `integrate_step_at` and `MidCourse::advance`, bit
+        /// for bit, in the AVX2 copy (where the CPU has it) and the portable one: courses near
+        /// the wrap's edges and many turns away included.
+        #[test]
+        fn substeps_side_by_side_give_each_vehicles_own_bits(
+            lanes in proptest::collection::vec((
+                proptest::array::uniform3(-1e3..1e3f64),
+                proptest::array::uniform3(-3.0..3.0f64),
+                proptest::prop_oneof![-4.0..4.0f64, -1e4..1e4f64, -1e15..1e15f64,
+                                      proptest::strategy::Just(std::f64::consts::PI),
+                                      proptest::strategy::Just(-std::f64::consts::PI)],
+                (-1.0..1.0f64, 0.0..3.0f64, -1.0..1.0f64),
+                (0.01..0.2f64, 0.1..3.0f64),
+            ), RUNS),
+            substeps in 1usize..12,
+        ) {
+            let mut alone = Vec::new();
+            let mut states = Vec::new();
+            let (mut cmds, mut mids, mut consts) = (Vec::new(), Vec::new(), Vec::new());
+            for &(pos, vel, phi_r, (omega, v_cmd, vz_cmd), (h, tau)) in &lanes {
+                let p = Params { h, tau, ..Params::default() };
+                let c = StepConstants::new(&p);
+                let cmd = Decision { omega, v_cmd, vz_cmd, ..Decision::default() };
+                let s = VehicleState {
+                    pos: Vector3::from(pos),
+                    vel: Vector3::from(vel),
+                    phi_r,
+                    wind: Vector3::zeros(),
+                };
+                let mid = MidCourse::new(phi_r, omega, h);
+                let (mut one, mut m) = (s, mid);
+                for _ in 0..substeps {
+                    integrate_step_at(&mut one, &cmd, &m, &c);
+                    m.advance();
+                }
+                alone.push(one);
+                states.push(s);
+                cmds.push(cmd);
+                mids.push(mid);
+                consts.push(c);
+            }
+            // The copy this CPU takes, then the portable one.
+            let mut portable = states.clone();
+            {
+                let [s0, s1, s2, s3] = &mut portable[..] else { unreachable!() };
+                let v = [s0, s1, s2, s3];
+                let mut x = SubstepLanes::gather(
+                    &v,
+                    std::array::from_fn(|r| &cmds[r]),
+                    std::array::from_fn(|r| mids[r]),
+                    std::array::from_fn(|r| &consts[r]),
+                );
+                x.substeps(substeps);
+                x.scatter(v);
+            }
+            let [s0, s1, s2, s3] = &mut states[..] else { unreachable!() };
+            substeps_side_by_side(
+                [s0, s1, s2, s3],
+                std::array::from_fn(|r| &cmds[r]),
+                std::array::from_fn(|r| mids[r]),
+                std::array::from_fn(|r| &consts[r]),
+                substeps,
+            );
+            proptest::prop_assert_eq!(format!("{states:?}"), format!("{alone:?}"));
+            proptest::prop_assert_eq!(format!("{portable:?}"), format!("{alone:?}"));
+        }
     }
 }

@@ -262,7 +262,15 @@ pub fn simulate_side_by_side(
         } else {
             runs.iter_mut().for_each(RunState::decide);
         }
-        runs.iter_mut().for_each(RunState::act);
+        runs.iter_mut().for_each(RunState::record_decisions);
+        let [a, b, c, d] = &mut runs;
+        World::step_side_by_side(
+            [&mut a.world, &mut b.world, &mut c.world, &mut d.world],
+            [&a.cmds, &b.cmds, &c.cmds, &d.cmds],
+        );
+        for r in runs.iter_mut() {
+            r.tick += 1;
+        }
     }
     runs.map(|r| Ok(r.into_run()))
 }
@@ -485,6 +493,13 @@ impl<'a> RunState<'a> {
 
     /// The end of the tick: what is recorded of the decisions, then the physics.
     fn act(&mut self) {
+        self.record_decisions();
+        self.world.step(&self.cmds);
+        self.tick += 1;
+    }
+
+    /// What is recorded of this tick's decisions.
+    fn record_decisions(&mut self) {
         let (k, rec) = (self.k, &mut self.rec);
         if self.recorded && self.opts.states {
             for (brain, top) in self.brains.iter().zip(&self.tops) {
@@ -500,8 +515,6 @@ impl<'a> RunState<'a> {
         if self.recorded && self.opts.messages {
             log_answers(rec, &self.brains, &self.cmds, &self.msgs);
         }
-        self.world.step(&self.cmds);
-        self.tick += 1;
     }
 
     fn into_run(self) -> Run {

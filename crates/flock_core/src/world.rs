@@ -6,12 +6,13 @@ use nalgebra::Vector3;
 
 use crate::decision::Decision;
 use crate::dynamics::{
-    gps_position, gust_step, initial_gust, integrate_step_at, MidCourse, StepConstants,
-    VehicleState,
+    gps_position, gust_step, initial_gust, integrate_step_at, substeps_side_by_side, MidCourse,
+    StepConstants, VehicleState,
 };
 use crate::intruder::IntruderPath;
 use crate::params::{ParamError, Params};
 use crate::rng::{Draws, Purpose};
+use crate::run_lanes::RUNS;
 use crate::scenario::{Event, Scenario};
 
 /// Initial agents are at least this far apart (docs/model.md section 6).
@@ -277,6 +278,58 @@ impl World {
             self.physics_step += 1;
         }
         self.tick += 1;
+    }
+
+    /// [`World::step`] for [`RUNS`] worlds at once (runs side by side): each gets, bit for bit,
+    /// what its own step gives it. Worlds of one size whose tick has the same number of physics
+    /// steps, no intruder in flight and no wind go through [`substeps_side_by_side`], one vehicle
+    /// of each world at a time; the others step alone.
+    pub fn step_side_by_side(worlds: [&mut World; RUNS], commands: [&[Decision]; RUNS]) {
+        let substeps = worlds[0].params.substeps();
+        let together = worlds.iter().all(|w| {
+            let last = w.time() + w.params.substeps().saturating_sub(1) as f64 * w.consts.h;
+            w.n() == worlds[0].n()
+                && w.params.substeps() == substeps
+                && w.consts.wind_kick == 0.0
+                && w.intruder.as_ref().is_none_or(|x| x.idle_at(last))
+        });
+        if !together {
+            for (w, c) in worlds.into_iter().zip(commands) {
+                w.step(c);
+            }
+            return;
+        }
+        let h = worlds.each_ref().map(|w| w.consts.h);
+        let course = if substeps == 1 {
+            MidCourse::single
+        } else {
+            MidCourse::new
+        };
+        let [w0, w1, w2, w3] = worlds;
+        // `i` indexes the four worlds' vehicles and commands at once.
+        #[allow(clippy::needless_range_loop)]
+        for i in 0..w0.n() {
+            let cmd = std::array::from_fn(|r| &commands[r][i]);
+            let phi_r = [&*w0, &*w1, &*w2, &*w3].map(|w| w.vehicles[i].phi_r);
+            let mid = std::array::from_fn(|r| course(phi_r[r], cmd[r].omega, h[r]));
+            let c = [&w0.consts, &w1.consts, &w2.consts, &w3.consts];
+            substeps_side_by_side(
+                [
+                    &mut w0.vehicles[i],
+                    &mut w1.vehicles[i],
+                    &mut w2.vehicles[i],
+                    &mut w3.vehicles[i],
+                ],
+                cmd,
+                mid,
+                c,
+                substeps,
+            );
+        }
+        for w in [w0, w1, w2, w3] {
+            w.physics_step += substeps as u64;
+            w.tick += 1;
+        }
     }
 
     /// True positions of every vehicle.
