@@ -36,18 +36,33 @@ pub fn wall_terms(i: &Kinematics, p: &Params) -> (f64, f64) {
     if !p.arena {
         return (1.0, 0.0);
     }
-    let rho = norm2(i.pos.x, i.pos.y);
+    wall_terms_at(i.pos.x, i.pos.y, i.cos_phi, i.sin_phi, p, exp1)
+}
+
+/// [`wall_terms`] inside the arena for an agent at `(x, y)` on course `(cos phi, sin phi)`, with
+/// the given `exp` (the lane loops of runs side by side pass `exp::exp` itself, which is what
+/// [`exp1`] runs).
+#[inline(always)]
+pub(crate) fn wall_terms_at(
+    x: f64,
+    y: f64,
+    cos_phi: f64,
+    sin_phi: f64,
+    p: &Params,
+    exp: impl Fn(f64) -> f64,
+) -> (f64, f64) {
+    let rho = norm2(x, y);
     let (nx, ny) = if rho > 0.0 {
-        (i.pos.x / rho, i.pos.y / rho)
+        (x / rho, y / rho)
     } else {
         (1.0, 0.0)
     };
-    let cos_t = i.cos_phi * nx + i.sin_phi * ny;
-    let sin_t = i.sin_phi * nx - i.cos_phi * ny;
+    let cos_t = cos_phi * nx + sin_phi * ny;
+    let sin_t = sin_phi * nx - cos_phi * ny;
     let cos_2t = 2.0 * cos_t * cos_t - 1.0;
     // `wall_distance`, with the rho already at hand.
     let r = (p.r_a - rho).max(0.0) / p.l_w;
-    let g = exp1(-r * r);
+    let g = exp(-r * r);
     (
         1.0 - g,
         p.g_w * sin_t * (1.0 + p.e_w1 * cos_t + p.e_w2 * cos_2t) * g,
@@ -60,9 +75,14 @@ pub fn floor_ceiling(i: &Kinematics, p: &Params) -> f64 {
     if !p.arena {
         return 0.0;
     }
-    let z = i.pos.z;
-    let up = 2.0 * p.g_zw / (1.0 + exp1((z - p.z_min - p.dz_w) / p.dz_w));
-    let down = 2.0 * p.g_zw / (1.0 + exp1((p.z_max - z - p.dz_w) / p.dz_w));
+    floor_ceiling_at(i.pos.z, p, exp1)
+}
+
+/// [`floor_ceiling`] inside the arena at height `z`, with the given `exp`.
+#[inline(always)]
+pub(crate) fn floor_ceiling_at(z: f64, p: &Params, exp: impl Fn(f64) -> f64) -> f64 {
+    let up = 2.0 * p.g_zw / (1.0 + exp((z - p.z_min - p.dz_w) / p.dz_w));
+    let down = 2.0 * p.g_zw / (1.0 + exp((p.z_max - z - p.dz_w) / p.dz_w));
     up - down
 }
 

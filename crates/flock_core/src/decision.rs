@@ -158,12 +158,18 @@ pub fn decide_all_side_by_side(
     for r in 0..RUNS {
         assert!(noises[r].len() == agents[r].len() && out[r].len() == agents[r].len());
     }
-    with_run_lanes(|lanes| lanes.choose_each(agents, p, tops.each_mut().map(|t| &mut **t)));
-    for (r, out) in out.into_iter().enumerate() {
-        for (a, d) in out.iter_mut().enumerate() {
-            *d = finish(&agents[r][a], &tops[r][a], intruders[r], noises[r][a], p[r]);
+    with_run_lanes(|lanes| {
+        lanes.choose_each(agents, p, tops.each_mut().map(|t| &mut **t));
+        for (r, out) in out.into_iter().enumerate() {
+            for (a, d) in out.iter_mut().enumerate() {
+                let (own, top) = (&agents[r][a], &tops[r][a]);
+                *d = match lanes.own_terms(a, r) {
+                    Some(given) => finish_given(own, top, intruders[r], noises[r][a], p[r], given),
+                    None => finish(own, top, intruders[r], noises[r][a], p[r]),
+                };
+            }
         }
-    }
+    });
 }
 
 /// [`decide_all`] through the given pair path.
@@ -241,15 +247,31 @@ fn finish(
     noise: [f64; 3],
     p: &Params,
 ) -> Decision {
+    let (attenuation, wall) = wall_terms(own, p);
+    let vertical = floor_ceiling(own, p) + altitude_hold(own, p);
+    finish_given(own, top, intruders, noise, p, [attenuation, wall, vertical])
+}
+
+/// [`finish`] with the terms that come from the agent's own state alone given: the wall's
+/// attenuation and course term and `floor_ceiling + altitude_hold` (runs side by side compute
+/// them in lanes, `run_lanes.rs`).
+#[inline]
+fn finish_given(
+    own: &Kinematics,
+    top: &TopK,
+    intruders: &[Vector3<f64>],
+    noise: [f64; 3],
+    p: &Params,
+    [attenuation, wall, vertical]: [f64; 3],
+) -> Decision {
     let (mut turn, mut dv, mut dvz) = (0.0, 0.0, 0.0);
     for c in top.chosen() {
         turn += c.terms.dphi_ali + c.terms.dphi_att;
         dv += c.terms.dv;
         dvz += c.terms.dvz;
     }
-    let (attenuation, wall) = wall_terms(own, p);
     let mut dphi = attenuation * turn + wall + course_target(own, p);
-    dvz += floor_ceiling(own, p) + altitude_hold(own, p) + vertical_smoothing(own, p);
+    dvz += vertical + vertical_smoothing(own, p);
     for k in intruders {
         dphi += intruder_course(own, k, p);
         dvz += intruder_climb(own, k, p);

@@ -813,6 +813,26 @@ mod tests {
             (named("wide", short(40, 5.0, p)), 3)
         };
         side_by_side_is_each_alone(std::array::from_fn(wide), RunOptions::default());
+        // No arena, as the phase diagrams; then an arena of another size in one run, whose own
+        // terms (wall, floor, altitude hold) then go run by run while the pairs stay in lanes.
+        let open = |r: usize| {
+            let p = Params {
+                arena: false,
+                g_ali: gains[r].0,
+                g_att: gains[r].1,
+                ..Params::default()
+            };
+            (named("no arena", short(10, 60.0, p)), 20 + r as u64)
+        };
+        side_by_side_is_each_alone(std::array::from_fn(open), quick);
+        let arenas = |r: usize| {
+            let p = Params {
+                r_a: if r == 2 { 30.0 } else { Params::default().r_a },
+                ..Params::default()
+            };
+            (named("arenas", short(10, 60.0, p)), 30 + r as u64)
+        };
+        side_by_side_is_each_alone(std::array::from_fn(arenas), quick);
         // One lossy run: its ticks go alone, the others' too.
         let lossy = |r: usize| {
             let p = Params {

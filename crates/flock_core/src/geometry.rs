@@ -24,7 +24,13 @@ pub fn norm2(x: f64, y: f64) -> f64 {
 /// the value itself is below 1e-8.
 #[inline]
 pub fn tanh(x: f64) -> f64 {
-    let e = crate::exp::exp1(-2.0 * x.abs());
+    tanh_with(x, crate::exp::exp1)
+}
+
+/// [`tanh`] with the given `exp`.
+#[inline(always)]
+pub(crate) fn tanh_with(x: f64, exp: impl Fn(f64) -> f64) -> f64 {
+    let e = exp(-2.0 * x.abs());
     ((1.0 - e) / (1.0 + e)).copysign(x)
 }
 

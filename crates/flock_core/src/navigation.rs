@@ -1,12 +1,18 @@
 //! Altitude hold, vertical smoothing and course target (docs/model.md section 5, paper eqs. 19-20).
 
-use crate::geometry::{tanh, wrap, Kinematics};
+use crate::geometry::{tanh_with, wrap, Kinematics};
 use crate::params::Params;
 
 /// Altitude hold (paper eq. 19) with the \[fix\] restoring sign: `-g_perp tanh((z - z_alt) / a_z)`.
 #[inline]
 pub fn altitude_hold(i: &Kinematics, p: &Params) -> f64 {
-    -p.g_perp * tanh((i.pos.z - p.z_alt) / p.a_z)
+    altitude_hold_at(i.pos.z, p, crate::exp::exp1)
+}
+
+/// [`altitude_hold`] at height `z`, with the given `exp` (for the lane loops of runs side by side).
+#[inline(always)]
+pub(crate) fn altitude_hold_at(z: f64, p: &Params, exp: impl Fn(f64) -> f64) -> f64 {
+    -p.g_perp * tanh_with((z - p.z_alt) / p.a_z, exp)
 }
 
 /// Vertical smoothing with the \[fix\] damping sign: `-g_par sin(vz / max(|v|, 0.1))`.

@@ -13,8 +13,11 @@
 
 use std::cell::RefCell;
 
+use crate::arena::{floor_ceiling_at, wall_terms_at};
+use crate::exp::exp;
 use crate::geometry::Kinematics;
 use crate::interaction::PairTerms;
+use crate::navigation::altitude_hold_at;
 use crate::neighbors::{Chosen, TopK};
 use crate::pair_lanes::{both_directions, Consts, Simd};
 use crate::params::{Params, Scales};
@@ -238,6 +241,24 @@ fn offer(place: &mut [[f64; RUNS]; FIELDS], candidate: &mut [[f64; RUNS]; FIELDS
     }
 }
 
+/// Whether the runs have the same parameters, bit for bit, wherever the terms of a decision that
+/// come from the agent's own state alone read them (`arena::wall_terms_at`,
+/// `arena::floor_ceiling_at`, `navigation::altitude_hold_at`), so that these terms can be
+/// computed in lanes with one set of constants.
+pub fn own_alike(p: [&Params; RUNS]) -> bool {
+    let read = |q: &Params| {
+        (
+            q.arena,
+            [
+                q.r_a, q.l_w, q.g_w, q.e_w1, q.e_w2, q.z_min, q.z_max, q.dz_w, q.g_zw, q.g_perp,
+                q.z_alt, q.a_z,
+            ]
+            .map(f64::to_bits),
+        )
+    };
+    p.iter().all(|q| read(q) == read(p[0]))
+}
+
 /// Whether runs of `n` agents with these parameters can go side by side: at most
 /// [`MAX_AGENTS`] agents, k at most [`MAX_K`], and [`alike`] parameters.
 pub fn fits(n: usize, p: [&Params; RUNS]) -> bool {
@@ -249,6 +270,10 @@ pub fn fits(n: usize, p: [&Params; RUNS]) -> bool {
 pub struct RunLanes {
     agents: [Vec<[f64; RUNS]>; 6],
     pairs: Pairs,
+    /// Each agent's terms of `finish` from its own state alone, lane by lane: the wall's
+    /// attenuation and course term, `floor_ceiling + altitude_hold`; empty unless the runs share
+    /// the parameters they read ([`own_alike`]).
+    own: [Vec<[f64; RUNS]>; 3],
     /// The copy of the lane loops to run; `None`: by the CPU and the loop's length.
     simd: Option<Simd>,
 }
@@ -289,19 +314,70 @@ impl RunLanes {
             }));
         }
         self.pairs.fill(&self.agents, p.map(|q| (q.g_ali, q.g_att)));
+        let own = own_alike(p).then_some(p[0]);
+        for v in self.own.iter_mut() {
+            v.clear();
+            if own.is_some() {
+                v.resize(n, [0.0; RUNS]);
+            }
+        }
         let k = Consts::of(p[0]);
         match p[0].k {
-            0 => self.pass::<0>(&k, tops),
-            1 => self.pass::<1>(&k, tops),
-            2 => self.pass::<2>(&k, tops),
-            3 => self.pass::<3>(&k, tops),
-            _ => self.pass::<4>(&k, tops),
+            0 => self.pass::<0>(&k, own, tops),
+            1 => self.pass::<1>(&k, own, tops),
+            2 => self.pass::<2>(&k, own, tops),
+            3 => self.pass::<3>(&k, own, tops),
+            _ => self.pass::<4>(&k, own, tops),
+        }
+    }
+
+    /// Agent a's terms of `finish` from its own state alone in run r, if the last
+    /// [`RunLanes::choose_each`] computed them.
+    pub fn own_terms(&self, a: usize, r: usize) -> Option<[f64; 3]> {
+        let [att, wall, vertical] = &self.own;
+        (att.len() > a).then(|| [att[a][r], wall[a][r], vertical[a][r]])
+    }
+
+    /// The terms of [`RunLanes::own_terms`] for every agent in every lane, one loop the compiler
+    /// vectorises: the same functions as one agent's decision, with `exp::exp` itself.
+    #[inline(always)]
+    fn own_lane_loop(&mut self, p: &Params) {
+        let [x, y, z, c, s, _] = &self.agents;
+        let m = x.len() * RUNS;
+        let (x, y, z, c, s) = (
+            &x.as_flattened()[..m],
+            &y.as_flattened()[..m],
+            &z.as_flattened()[..m],
+            &c.as_flattened()[..m],
+            &s.as_flattened()[..m],
+        );
+        let [att, wall, vertical] = &mut self.own;
+        let (att, wall, vertical) = (
+            &mut att.as_flattened_mut()[..m],
+            &mut wall.as_flattened_mut()[..m],
+            &mut vertical.as_flattened_mut()[..m],
+        );
+        if p.arena {
+            for e in 0..m {
+                (att[e], wall[e]) = wall_terms_at(x[e], y[e], c[e], s[e], p, exp);
+                vertical[e] = floor_ceiling_at(z[e], p, exp) + altitude_hold_at(z[e], p, exp);
+            }
+        } else {
+            for e in 0..m {
+                (att[e], wall[e]) = (1.0, 0.0);
+                vertical[e] = 0.0 + altitude_hold_at(z[e], p, exp);
+            }
         }
     }
 
     /// Every pair through the lanes, every observer's selection, by the widest copy this CPU
     /// runs, and the choices into `tops`.
-    fn pass<const K: usize>(&mut self, k: &Consts, tops: [&mut [TopK]; RUNS]) {
+    fn pass<const K: usize>(
+        &mut self,
+        k: &Consts,
+        own: Option<&Params>,
+        tops: [&mut [TopK]; RUNS],
+    ) {
         let simd = self
             .simd
             .unwrap_or_else(|| Simd::detect().for_length(self.pairs.inputs[0].len()));
@@ -309,16 +385,24 @@ impl RunLanes {
             // SAFETY: `simd` is `Simd::detect()`'s (or AVX2, which it implies) or one of
             // `Simd::available()`.
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx512 => unsafe { self.pass_avx512::<K>(k, tops) },
+            Simd::Avx512 => unsafe { self.pass_avx512::<K>(k, own, tops) },
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx2 => unsafe { self.pass_avx2::<K>(k, tops) },
-            _ => self.pass_here::<K>(k, tops),
+            Simd::Avx2 => unsafe { self.pass_avx2::<K>(k, own, tops) },
+            _ => self.pass_here::<K>(k, own, tops),
         }
     }
 
     #[inline(always)]
-    fn pass_here<const K: usize>(&mut self, k: &Consts, tops: [&mut [TopK]; RUNS]) {
+    fn pass_here<const K: usize>(
+        &mut self,
+        k: &Consts,
+        own: Option<&Params>,
+        tops: [&mut [TopK]; RUNS],
+    ) {
         self.pairs.lane_loop(k);
+        if let Some(p) = own {
+            self.own_lane_loop(p);
+        }
         let n = self.agents[0].len();
         let [t0, t1, t2, t3] = tops;
         for (a, tops) in t0.iter_mut().zip(t1).zip(t2).zip(t3).enumerate() {
@@ -351,14 +435,24 @@ impl RunLanes {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
-    unsafe fn pass_avx512<const K: usize>(&mut self, k: &Consts, tops: [&mut [TopK]; RUNS]) {
-        self.pass_here::<K>(k, tops);
+    unsafe fn pass_avx512<const K: usize>(
+        &mut self,
+        k: &Consts,
+        own: Option<&Params>,
+        tops: [&mut [TopK]; RUNS],
+    ) {
+        self.pass_here::<K>(k, own, tops);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn pass_avx2<const K: usize>(&mut self, k: &Consts, tops: [&mut [TopK]; RUNS]) {
-        self.pass_here::<K>(k, tops);
+    unsafe fn pass_avx2<const K: usize>(
+        &mut self,
+        k: &Consts,
+        own: Option<&Params>,
+        tops: [&mut [TopK]; RUNS],
+    ) {
+        self.pass_here::<K>(k, own, tops);
     }
 }
 
