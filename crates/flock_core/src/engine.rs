@@ -5,6 +5,10 @@
 //! `R_comm`, broadcasts are offered only to receivers in the neighbouring cells of a grid of side
 //! `R_comm`, so the cost per agent-step does not grow with N (messages beyond range would be
 //! dropped by the link model anyway, without drawing anything).
+//!
+//! A sweep runs four runs of one size and length side by side, one run to a SIMD lane
+//! ([`simulate_side_by_side`], `run_lanes.rs`): each gets the bits it gets alone
+//! (docs/engine.md, "Runs side by side").
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
@@ -203,10 +207,11 @@ pub fn simulate_with(
 }
 
 /// [`RUNS`] runs at once: each gives, bit for bit, what [`simulate`] gives it alone. Runs of
-/// swarms of one size and one number of ticks go in lockstep, and at every tick where all of them
+/// swarms of one size and one number of ticks go in lockstep. At every tick where all of them
 /// decide over perfect links with parameters that [`run_lanes::fits`] takes, their decisions go
-/// through the lanes together ([`decide_all_side_by_side`]); otherwise, and for runs that differ
-/// in size or length, each decides alone.
+/// through the lanes together ([`decide_all_side_by_side`]); their physics does too where
+/// [`World::step_side_by_side`] takes them. Otherwise, and for runs that differ in size or
+/// length, each run goes alone.
 pub fn simulate_side_by_side(
     jobs: [(&Scenario, u64); RUNS],
     opts: RunOptions,
