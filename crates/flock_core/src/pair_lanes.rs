@@ -72,7 +72,7 @@ impl Simd {
 }
 
 /// The constants of the pair terms, read once per decision.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug)]
 pub(crate) struct Consts {
     pub(crate) s: Scales,
     pub(crate) d0_z: f64,
@@ -241,7 +241,7 @@ pub struct Lanes {
 
 /// Pairs per block of the whole-swarm pass: its arrays (about 50 KB) stay in the first-level
 /// and second-level caches whatever the size of the swarm.
-pub(crate) const PAIR_BLOCK: usize = 256;
+const PAIR_BLOCK: usize = 256;
 
 /// One block of unordered pairs (a, b), a < b: their agents' indices; the separation `b - a` and
 /// both agents' course and speed (inputs); the terms and influence of b seen by a (`ab`) and of
