@@ -146,7 +146,7 @@ pub fn decide_all(
 
 /// [`decide_all`] for [`RUNS`] runs at once, one to a lane (`run_lanes.rs`): each run's
 /// decisions and chosen neighbours are what [`decide_all`] gives it alone, bit for bit. The
-/// runs must be [`crate::run_lanes::alike`], with the same agents' ids in the same order.
+/// runs must [`fit`](crate::run_lanes::fits), and in each of them agent a must have id a.
 pub fn decide_all_side_by_side(
     agents: [&[Kinematics]; RUNS],
     intruders: [&[Vector3<f64>]; RUNS],
