@@ -777,10 +777,19 @@ thread_local! {
 
 /// Run `f` with this thread's scratch lanes (rayon's workers keep theirs from run to run).
 pub fn with_scratch<R>(f: impl FnOnce(&mut Lanes) -> R) -> R {
-    SCRATCH.with(|s| match s.try_borrow_mut() {
-        Ok(mut lanes) => f(&mut lanes),
-        // Only if `f` itself decides again (it does not): a fresh scratch keeps it correct.
-        Err(_) => f(&mut Lanes::default()),
+    with_thread_scratch(&SCRATCH, f)
+}
+
+/// Run `f` with the scratch this thread keeps in `key`, which grows once and is then reused.
+pub(crate) fn with_thread_scratch<T: Default, R>(
+    key: &'static std::thread::LocalKey<RefCell<T>>,
+    f: impl FnOnce(&mut T) -> R,
+) -> R {
+    key.with(|s| match s.try_borrow_mut() {
+        Ok(mut scratch) => f(&mut scratch),
+        // Only if `f` itself asks for the same scratch again (no caller does): a fresh one keeps
+        // it correct.
+        Err(_) => f(&mut T::default()),
     })
 }
 

@@ -19,7 +19,7 @@ use crate::geometry::Kinematics;
 use crate::interaction::PairTerms;
 use crate::navigation::altitude_hold_at;
 use crate::neighbors::{Chosen, TopK};
-use crate::pair_lanes::{both_directions, Consts, Simd};
+use crate::pair_lanes::{both_directions, with_thread_scratch, Consts, Simd};
 use crate::params::{Params, Scales};
 
 /// Runs per pass: one to each lane of an AVX2 vector of `f64`.
@@ -265,7 +265,7 @@ pub fn fits(n: usize, p: [&Params; RUNS]) -> bool {
     (2..=MAX_AGENTS).contains(&n) && p[0].k <= MAX_K && alike(p)
 }
 
-/// The scratch of the passes: the agents lane by lane and every pair.
+/// The scratch of the passes: the agents lane by lane, every pair and each agent's own terms.
 #[derive(Clone, Debug, Default)]
 pub struct RunLanes {
     agents: [Vec<[f64; RUNS]>; 6],
@@ -462,10 +462,7 @@ thread_local! {
 
 /// Run `f` with this thread's scratch (rayon's workers keep theirs from batch to batch).
 pub fn with_run_lanes<R>(f: impl FnOnce(&mut RunLanes) -> R) -> R {
-    SCRATCH.with(|s| match s.try_borrow_mut() {
-        Ok(mut lanes) => f(&mut lanes),
-        Err(_) => f(&mut RunLanes::default()),
-    })
+    with_thread_scratch(&SCRATCH, f)
 }
 
 #[cfg(test)]
