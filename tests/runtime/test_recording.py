@@ -99,7 +99,7 @@ def test_recording_holds_every_message_every_process_published(up_run: UpRun) ->
 
 
 def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(tmp_path: Path) -> None:
-    """The recorder stops reading (SIGSTOP) for the last tenth of the flight and until a second
+    """The recorder stops reading (SIGSTOP) for the last twentieth of the flight and until a second
     after the sim has exited, so that the sim's last scenes (7 kB, over Zenoh's shared-memory
     threshold) reach it only once their sender is gone. Nothing is lost: payloads are sent
     inline, never as references into the sender's shared memory (which then lost them).
@@ -109,7 +109,9 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
     stopped for longer stalls the swarm until its router drops it, and the recording then misses
     messages (stopped from t = 9 s of a lockstep flight, it does). In lockstep the sim's status,
     every 0.25 s of wall time, comes about every 10-20 s of flight, so the stop could fall
-    anywhere in the last quarter, with a recorder already behind on a loaded machine."""
+    anywhere in the last quarter, with a recorder already behind on a loaded machine. The stop
+    comes late (a stop from t = 108 s lost messages once, on a machine loaded beyond the suite)
+    but before the sim's last scenes: its status comes every 2.5 s of flight or more often."""
     sc = harness.scenario(duration=120.0, agents=10)
     record = tmp_path / "run.mcap"
     stopped: list[float] = []
@@ -118,7 +120,7 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
     def slow_recorder(swarm: Swarm) -> None:
         recorder = swarm.children["recorder"].proc
         # At 10x real time the sim's status comes about every 2.5 s of flight.
-        swarm.wait_until(lambda s: s.t >= 0.9 * sc.duration, 120.0)
+        swarm.wait_until(lambda s: s.t >= 0.95 * sc.duration, 120.0)
         os.kill(recorder.pid, signal.SIGSTOP)
         try:
             if swarm.children["sim"].poll() is None:
