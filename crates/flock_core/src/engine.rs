@@ -19,7 +19,7 @@ use crate::decision::{
 };
 use crate::geometry::Kinematics;
 use crate::link::{self, StateMsg};
-use crate::metrics;
+use crate::metrics::{self, TickMetrics};
 use crate::neighbors::TopK;
 use crate::params::ParamError;
 use crate::run_lanes::{self, RUNS};
@@ -233,8 +233,28 @@ pub fn simulate_side_by_side(
     {
         return alone();
     }
+    let n = runs[0].n;
+    // The four worlds' vehicles lane by lane, for the metrics.
+    let (mut pos, mut vel) = (Vec::with_capacity(n), Vec::with_capacity(n));
     loop {
-        let going = runs.each_mut().map(RunState::observe);
+        let metrics = (n <= metrics::SIDE_BY_SIDE_MAX && runs.iter().all(RunState::wants_metrics))
+            .then(|| {
+                pos.clear();
+                vel.clear();
+                for i in 0..n {
+                    let v = runs.each_ref().map(|r| &r.world.vehicles[i]);
+                    let g = v.map(|v| v.ground_velocity());
+                    pos.push(std::array::from_fn(|a| {
+                        std::array::from_fn(|r| v[r].pos[a])
+                    }));
+                    vel.push(std::array::from_fn(|a| std::array::from_fn(|r| g[r][a])));
+                }
+                metrics::side_by_side::<RUNS>(&pos, &vel)
+            });
+        let mut given = metrics.map_or([None; RUNS], |m| m.map(Some)).into_iter();
+        let going = runs
+            .each_mut()
+            .map(|r| r.observe_given(given.next().expect("one for each run")));
         if !going[0] {
             assert!(going.iter().all(|g| !g), "the runs have the same length");
             break;
@@ -365,7 +385,22 @@ impl<'a> RunState<'a> {
     /// The start of the tick: schedule, telemetry, metrics and recording; then, unless this was
     /// the last tick (`false`), what the decision needs.
     fn observe(&mut self) -> bool {
+        self.observe_given(None)
+    }
+
+    /// Whether this tick's metrics are needed: the tick enters the summary or is recorded with
+    /// its metrics.
+    fn wants_metrics(&self) -> bool {
+        self.summary.counts(self.world.time())
+            || (self.opts.metrics && self.tick.is_multiple_of(self.scenario.record_every as u64))
+    }
+
+    /// [`RunState::observe`], with this tick's metrics given when they were computed with other
+    /// runs' (`metrics::side_by_side`); computed here otherwise, if [wanted](Self::wants_metrics).
+    fn observe_given(&mut self, given: Option<TickMetrics>) -> bool {
         let (n, k, opts) = (self.n, self.k, self.opts);
+        // Before the schedule, as when the metrics were computed for this tick with others'.
+        let wanted = self.wants_metrics();
         let world = &mut self.world;
         let rec = &mut self.rec;
         let log = opts.messages;
@@ -377,21 +412,24 @@ impl<'a> RunState<'a> {
         let recorded = self.tick.is_multiple_of(self.scenario.record_every as u64);
         self.recorded = recorded;
         // The metrics of a tick that neither enters the summary nor is recorded are not needed.
-        let (pol, disp, dmin, mill) = if self.summary.counts(now) || (recorded && opts.metrics) {
-            let (pos, vel) = (&mut self.pos, &mut self.vel);
-            pos.clear();
-            pos.extend(world.vehicles.iter().map(|v| v.pos));
-            vel.clear();
-            vel.extend(world.vehicles.iter().map(|v| v.ground_velocity()));
-            (
-                metrics::polarization(vel),
-                metrics::dispersion(pos),
-                metrics::min_distance(pos),
-                metrics::milling(pos, vel),
-            )
-        } else {
-            (f64::NAN, f64::NAN, f64::NAN, f64::NAN)
+        let m = match given {
+            Some(m) if wanted => m,
+            _ if wanted => {
+                let (pos, vel) = (&mut self.pos, &mut self.vel);
+                pos.clear();
+                pos.extend(world.vehicles.iter().map(|v| v.pos));
+                vel.clear();
+                vel.extend(world.vehicles.iter().map(|v| v.ground_velocity()));
+                TickMetrics::of(pos, vel)
+            }
+            _ => TickMetrics {
+                polarization: f64::NAN,
+                dispersion: f64::NAN,
+                min_distance: f64::NAN,
+                milling: f64::NAN,
+            },
         };
+        let (pol, disp, dmin, mill) = (m.polarization, m.dispersion, m.min_distance, m.milling);
         self.summary.add(now, pol, disp, dmin, mill);
         if recorded {
             rec.t.push(now);
@@ -818,13 +856,16 @@ mod tests {
             (named("wide", short(40, 5.0, p)), 3)
         };
         side_by_side_is_each_alone(std::array::from_fn(wide), RunOptions::default());
-        // No arena, as the phase diagrams; then an arena of another size in one run, whose own
-        // terms (wall, floor, altitude hold) then go run by run while the pairs stay in lanes.
+        // No arena, as the phase diagrams, and summaries from different times (the metrics go
+        // in lanes only at the ticks where every run needs them); then an arena of another size
+        // in one run, whose own terms (wall, floor, altitude hold) then go run by run while the
+        // pairs stay in lanes.
         let open = |r: usize| {
             let p = Params {
                 arena: false,
                 g_ali: gains[r].0,
                 g_att: gains[r].1,
+                t_skip: 10.0 * r as f64,
                 ..Params::default()
             };
             (named("no arena", short(10, 60.0, p)), 20 + r as u64)

@@ -55,17 +55,19 @@ pub fn milling(pos: &[Vector3<f64>], vel: &[Vector3<f64>]) -> f64 {
     sum.abs() / pos.len() as f64
 }
 
+/// The largest group [`min_distance`] scans pair by pair.
+const MIN_DISTANCE_SCAN_MAX: usize = 64;
+
 /// Minimum 3D distance between two agents, `d_min = min_{i<j} |u_i - u_j|`.
 ///
 /// Small groups are scanned pair by pair. Large ones are sorted into a grid of cells of side
 /// `cell`: any pair closer than `cell` lies in the same or adjacent cells, so the grid answer is
 /// exact whenever it is below `cell`; otherwise the full scan is the fallback.
 pub fn min_distance(pos: &[Vector3<f64>]) -> f64 {
-    const SMALL: usize = 64;
     if pos.len() < 2 {
         return f64::INFINITY;
     }
-    if pos.len() <= SMALL {
+    if pos.len() <= MIN_DISTANCE_SCAN_MAX {
         return min_distance_scan(pos);
     }
     let cell = 4.0;
@@ -113,6 +115,150 @@ fn min_distance_scan(pos: &[Vector3<f64>]) -> f64 {
         }
     }
     best2.sqrt()
+}
+
+/// The largest swarm [`side_by_side`] takes: [`min_distance`] scans pair by pair up to this size.
+pub const SIDE_BY_SIDE_MAX: usize = MIN_DISTANCE_SCAN_MAX;
+
+/// The metrics of one tick that the run summary and the recorded series read.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TickMetrics {
+    pub polarization: f64,
+    pub dispersion: f64,
+    pub min_distance: f64,
+    pub milling: f64,
+}
+
+impl TickMetrics {
+    /// [`polarization`], [`dispersion`], [`min_distance`] and [`milling`] of one swarm.
+    pub fn of(pos: &[Vector3<f64>], vel: &[Vector3<f64>]) -> Self {
+        TickMetrics {
+            polarization: polarization(vel),
+            dispersion: dispersion(pos),
+            min_distance: min_distance(pos),
+            milling: milling(pos, vel),
+        }
+    }
+}
+
+/// [`TickMetrics::of`] for `L` swarms of one size at once, one to a lane (runs side by side):
+/// `pos[i][axis][lane]` and `vel[i][axis][lane]` are agent i's position and velocity in each.
+/// Every lane gets, bit for bit, what its swarm gets alone: the same IEEE operations in the same
+/// order (nalgebra's norms are `(x x + y y) + z z`, its sums start from zero, `f64::sum` from
+/// -0), with selections where the scalar code branches. At most [`SIDE_BY_SIDE_MAX`] agents.
+pub fn side_by_side<const L: usize>(
+    pos: &[[[f64; L]; 3]],
+    vel: &[[[f64; L]; 3]],
+) -> [TickMetrics; L] {
+    assert_eq!(pos.len(), vel.len(), "one velocity per position");
+    assert!(
+        pos.len() <= SIDE_BY_SIDE_MAX,
+        "at most {SIDE_BY_SIDE_MAX} agents side by side"
+    );
+    if pos.is_empty() {
+        return [TickMetrics::of(&[], &[]); L];
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            return unsafe { side_by_side_avx2(pos, vel) };
+        }
+    }
+    lanes(pos, vel)
+}
+
+/// [`lanes`] compiled for AVX2, where the compiler keeps each quantity's four lanes in one
+/// register (no fused multiply-add: Rust never contracts, so the bits are the portable code's).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn side_by_side_avx2<const L: usize>(
+    pos: &[[[f64; L]; 3]],
+    vel: &[[[f64; L]; 3]],
+) -> [TickMetrics; L] {
+    lanes(pos, vel)
+}
+
+/// `(x x + y y) + z z` in every lane: nalgebra's `norm_squared` of a 3-vector.
+#[inline(always)]
+fn norm_squared_lanes<const L: usize>(x: [f64; L], y: [f64; L], z: [f64; L]) -> [f64; L] {
+    std::array::from_fn(|r| x[r] * x[r] + y[r] * y[r] + z[r] * z[r])
+}
+
+/// `a - b` in every lane.
+#[inline(always)]
+fn sub_lanes<const L: usize>(a: [f64; L], b: [f64; L]) -> [f64; L] {
+    std::array::from_fn(|r| a[r] - b[r])
+}
+
+/// [`barycentre`] in every lane (of a non-empty swarm).
+#[inline(always)]
+fn barycentre_lanes<const L: usize>(pos: &[[[f64; L]; 3]]) -> [[f64; L]; 3] {
+    let mut sum = [[0.0; L]; 3];
+    for u in pos {
+        for a in 0..3 {
+            sum[a] = std::array::from_fn(|r| sum[a][r] + u[a][r]);
+        }
+    }
+    let n = pos.len() as f64;
+    sum.map(|s| s.map(|x| x / n))
+}
+
+/// The four metrics lane by lane, in the operations of the scalar functions (a non-empty swarm).
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn lanes<const L: usize>(pos: &[[[f64; L]; 3]], vel: &[[[f64; L]; 3]]) -> [TickMetrics; L] {
+    let n = pos.len() as f64;
+    // Polarization: the sum of unit velocities, an agent at rest left out.
+    let mut sum = [[0.0; L]; 3];
+    for v in vel {
+        let norm = norm_squared_lanes(v[0], v[1], v[2]).map(f64::sqrt);
+        for a in 0..3 {
+            let added: [f64; L] = std::array::from_fn(|r| sum[a][r] + v[a][r] / norm[r]);
+            sum[a] = std::array::from_fn(|r| if norm[r] > 0.0 { added[r] } else { sum[a][r] });
+        }
+    }
+    let pol = norm_squared_lanes(sum[0], sum[1], sum[2]).map(|s| s.sqrt() / n);
+    // Dispersion.
+    let b = barycentre_lanes(pos);
+    let mut spread = [-0.0; L];
+    for u in pos {
+        let d2 = norm_squared_lanes(
+            sub_lanes(u[0], b[0]),
+            sub_lanes(u[1], b[1]),
+            sub_lanes(u[2], b[2]),
+        );
+        spread = std::array::from_fn(|r| spread[r] + d2[r]);
+    }
+    let disp = spread.map(|s| (s / n).sqrt());
+    // Minimum distance, pair by pair; `f64::min` with a squared distance, never NaN-first.
+    let mut best2 = [f64::INFINITY; L];
+    for i in 0..pos.len() {
+        for j in i + 1..pos.len() {
+            let (p, q) = (&pos[i], &pos[j]);
+            let d2 = norm_squared_lanes(
+                sub_lanes(p[0], q[0]),
+                sub_lanes(p[1], q[1]),
+                sub_lanes(p[2], q[2]),
+            );
+            best2 = std::array::from_fn(|r| if d2[r] < best2[r] { d2[r] } else { best2[r] });
+        }
+    }
+    // Milling around the same barycentre.
+    let mut turn = [0.0; L];
+    for (u, v) in pos.iter().zip(vel) {
+        let (rx, ry) = (sub_lanes(u[0], b[0]), sub_lanes(u[1], b[1]));
+        let norm: [f64; L] = std::array::from_fn(|r| norm2(rx[r], ry[r]) * norm2(v[0][r], v[1][r]));
+        let added: [f64; L] =
+            std::array::from_fn(|r| turn[r] + (rx[r] * v[1][r] - ry[r] * v[0][r]) / norm[r]);
+        turn = std::array::from_fn(|r| if norm[r] > 0.0 { added[r] } else { turn[r] });
+    }
+    std::array::from_fn(|r| TickMetrics {
+        polarization: pol[r],
+        dispersion: disp[r],
+        min_distance: best2[r].sqrt(),
+        milling: turn[r].abs() / n,
+    })
 }
 
 /// Susceptibility of the polarization `chi_P = N (<P^2> - <P>^2)` over a series of P.
@@ -183,6 +329,67 @@ mod tests {
             .unzip();
         assert!((milling(&pos, &vel) - 1.0).abs() < 1e-12);
         assert!(polarization(&vel) < 1e-12);
+    }
+
+    use proptest::strategy::Strategy;
+
+    /// A coordinate: often on a coarse grid (so that agents coincide, in one axis or all
+    /// three), sometimes zero, small or large.
+    fn coordinate() -> impl proptest::strategy::Strategy<Value = f64> {
+        use proptest::prelude::*;
+        prop_oneof![
+            (-3i32..3).prop_map(f64::from),
+            Just(0.0),
+            Just(-0.0),
+            -50.0..50.0f64,
+            -1e-9..1e-9f64,
+            -1e12..1e12f64,
+        ]
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(1000))]
+
+        /// Four swarms side by side, each lane its own swarm, get the metrics each gets alone,
+        /// bit for bit, in the AVX2 copy (where the CPU has it) and the portable one: agents at
+        /// rest, coincident, moving only vertically, at large and small distances included.
+        #[test]
+        fn metrics_side_by_side_give_each_swarms_own_bits(
+            swarms in (1usize..=SIDE_BY_SIDE_MAX).prop_flat_map(|n| proptest::collection::vec(
+                proptest::collection::vec(
+                    (proptest::array::uniform3(coordinate()), proptest::array::uniform3(coordinate())),
+                    n,
+                ),
+                4,
+            )),
+        ) {
+            use proptest::prelude::*;
+            let n = swarms[0].len();
+            let mut pos = vec![[[0.0; 4]; 3]; n];
+            let mut vel = vec![[[0.0; 4]; 3]; n];
+            for (r, swarm) in swarms.iter().enumerate() {
+                for (i, (u, v)) in swarm.iter().enumerate() {
+                    for a in 0..3 {
+                        pos[i][a][r] = u[a];
+                        vel[i][a][r] = v[a];
+                    }
+                }
+            }
+            let bits = |m: &TickMetrics| {
+                [m.polarization, m.dispersion, m.min_distance, m.milling].map(f64::to_bits)
+            };
+            let both = [side_by_side(&pos, &vel), lanes(&pos, &vel)];
+            for (r, swarm) in swarms.iter().enumerate() {
+                let (u, v): (Vec<_>, Vec<_>) = swarm
+                    .iter()
+                    .map(|(u, v)| (Vector3::from(*u), Vector3::from(*v)))
+                    .unzip();
+                let alone = TickMetrics::of(&u, &v);
+                for got in &both {
+                    prop_assert_eq!(bits(&got[r]), bits(&alone), "lane {}: {:?} against {:?}", r, got[r], alone);
+                }
+            }
+        }
     }
 
     #[test]
