@@ -130,24 +130,54 @@ pub fn integrate_step_at(s: &mut VehicleState, cmd: &Decision, mid: &MidCourse, 
 /// selections, and by [`wrap`] itself in a lane whose angle is more than a turn away). Without
 /// wind: the gusts' draws are not in lanes. In AVX2 instructions where the CPU has them, else in
 /// portable code; the same bits (no fused operation in either).
+///
+/// With `sums` (one for each substep), each vehicle's position and velocity over ground at the
+/// start of each substep are added to that substep's sums, lane by lane: called for vehicle 0,
+/// 1, ... of the swarms in turn, from zeroed sums, this gives the sums a swarm's barycentre and
+/// mean course are computed from at each substep, with the additions in vehicle order, as
+/// `Iterator::sum` of the vehicles' vectors makes them.
 pub fn substeps_side_by_side(
     v: [&mut VehicleState; RUNS],
     cmd: [&Decision; RUNS],
     mid: [MidCourse; RUNS],
     c: [&StepConstants; RUNS],
     substeps: usize,
+    sums: Option<&mut [SubstepSums]>,
 ) {
-    let mut x = SubstepLanes::gather(&v, cmd, mid, c);
+    let mut x = SubstepLanes::gather(v.each_ref().map(|v| &**v), cmd, mid, c);
+    if let Some(sums) = &sums {
+        assert!(sums.len() >= substeps, "one sum for each substep");
+    }
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2, checked just above.
-            unsafe { x.substeps_avx2(substeps) };
+            unsafe { x.substeps_avx2(substeps, sums) };
             return x.scatter(v);
         }
     }
-    x.substeps(substeps);
+    x.substeps(substeps, sums);
     x.scatter(v);
+}
+
+/// The sums, lane by lane, of the swarms' positions and velocities over ground at the start of
+/// one substep ([`substeps_side_by_side`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SubstepSums {
+    pub pos: [[f64; RUNS]; 3],
+    pub vel: [[f64; RUNS]; 3],
+}
+
+impl SubstepSums {
+    /// Swarm r's sum of positions.
+    pub fn position(&self, r: usize) -> Vector3<f64> {
+        Vector3::new(self.pos[0][r], self.pos[1][r], self.pos[2][r])
+    }
+
+    /// Swarm r's sum of velocities over ground.
+    pub fn velocity(&self, r: usize) -> Vector3<f64> {
+        Vector3::new(self.vel[0][r], self.vel[1][r], self.vel[2][r])
+    }
 }
 
 /// What a tick's substeps read and write, a lane per vehicle.
@@ -171,7 +201,7 @@ struct SubstepLanes {
 
 impl SubstepLanes {
     fn gather(
-        v: &[&mut VehicleState; RUNS],
+        v: [&VehicleState; RUNS],
         cmd: [&Decision; RUNS],
         mid: [MidCourse; RUNS],
         c: [&StepConstants; RUNS],
@@ -206,10 +236,18 @@ impl SubstepLanes {
 
     /// The substeps in portable code. Its loops index several arrays by axis or by lane at once.
     #[allow(clippy::needless_range_loop)]
-    fn substeps(&mut self, substeps: usize) {
+    fn substeps(&mut self, substeps: usize, mut sums: Option<&mut [SubstepSums]>) {
         use std::f64::consts::{PI, TAU};
         let (h, lag, decay) = (self.h, self.lag, self.decay);
-        for _ in 0..substeps {
+        for s in 0..substeps {
+            if let Some(sums) = sums.as_deref_mut() {
+                let sum = &mut sums[s];
+                for a in 0..3 {
+                    let (pos, vel, wind) = (self.pos[a], self.vel[a], self.wind[a]);
+                    sum.pos[a] = std::array::from_fn(|r| sum.pos[a][r] + pos[r]);
+                    sum.vel[a] = std::array::from_fn(|r| sum.vel[a][r] + (vel[r] + wind[r]));
+                }
+            }
             let target = [
                 std::array::from_fn(|r| self.v_cmd[r] * self.cos_m[r]),
                 std::array::from_fn(|r| self.v_cmd[r] * self.sin_m[r]),
@@ -249,7 +287,7 @@ impl SubstepLanes {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[allow(clippy::needless_range_loop)]
-    unsafe fn substeps_avx2(&mut self, substeps: usize) {
+    unsafe fn substeps_avx2(&mut self, substeps: usize, mut sums: Option<&mut [SubstepSums]>) {
         use std::arch::x86_64::*;
         use std::f64::consts::{PI, TAU};
         let load = |x: &[f64; RUNS]| _mm256_loadu_pd(x.as_ptr());
@@ -264,7 +302,17 @@ impl SubstepLanes {
         let (cos_step, sin_step) = (load(&self.cos_step), load(&self.sin_step));
         let (pi, tau, zero) = (_mm256_set1_pd(PI), _mm256_set1_pd(TAU), _mm256_setzero_pd());
         let (minus_tau, two_tau) = (_mm256_set1_pd(-TAU), _mm256_set1_pd(2.0 * TAU));
-        for _ in 0..substeps {
+        for s in 0..substeps {
+            if let Some(sums) = sums.as_deref_mut() {
+                let sum = &mut sums[s];
+                for a in 0..3 {
+                    let added = _mm256_add_pd(load(&sum.pos[a]), pos[a]);
+                    store(&mut sum.pos[a], added);
+                    let ground = _mm256_add_pd(vel[a], wind[a]);
+                    let added = _mm256_add_pd(load(&sum.vel[a]), ground);
+                    store(&mut sum.vel[a], added);
+                }
+            }
             let target = [
                 _mm256_mul_pd(v_cmd, cos_m),
                 _mm256_mul_pd(v_cmd, sin_m),
@@ -465,12 +513,14 @@ mod tests {
         /// Four vehicles' substeps side by side, each lane with its own step, lag and command,
         /// give what each gets alone from `integrate_step_at` and `MidCourse::advance`, bit
         /// for bit, in the AVX2 copy (where the CPU has it) and the portable one: courses near
-        /// the wrap's edges and many turns away included.
+        /// the wrap's edges and many turns away included, in a steady wind. The sums at each
+        /// substep (added to what earlier vehicles left there) are each vehicle's position and
+        /// velocity over ground at the start of that substep, alone.
         #[test]
         fn substeps_side_by_side_give_each_vehicles_own_bits(
             lanes in proptest::collection::vec((
                 proptest::array::uniform3(-1e3..1e3f64),
-                proptest::array::uniform3(-3.0..3.0f64),
+                (proptest::array::uniform3(-3.0..3.0f64), proptest::array::uniform3(-1.0..1.0f64)),
                 proptest::prop_oneof![-4.0..4.0f64, -1e4..1e4f64, -1e15..1e15f64,
                                       proptest::strategy::Just(std::f64::consts::PI),
                                       proptest::strategy::Just(-std::f64::consts::PI)],
@@ -482,7 +532,15 @@ mod tests {
             let mut alone = Vec::new();
             let mut states = Vec::new();
             let (mut cmds, mut mids, mut consts) = (Vec::new(), Vec::new(), Vec::new());
-            for &(pos, vel, phi_r, (omega, v_cmd, vz_cmd), (h, tau)) in &lanes {
+            // What earlier vehicles left in the sums, and what each substep's sums must become.
+            let earlier: Vec<SubstepSums> = (0..substeps)
+                .map(|s| SubstepSums {
+                    pos: std::array::from_fn(|a| std::array::from_fn(|r| lanes[r].0[a] * 0.3 + s as f64)),
+                    vel: std::array::from_fn(|a| std::array::from_fn(|r| lanes[r].1.0[a] - s as f64)),
+                })
+                .collect();
+            let mut expected = earlier.clone();
+            for (r, &(pos, (vel, wind), phi_r, (omega, v_cmd, vz_cmd), (h, tau))) in lanes.iter().enumerate() {
                 let p = Params { h, tau, ..Params::default() };
                 let c = StepConstants::new(&p);
                 let cmd = Decision { omega, v_cmd, vz_cmd, ..Decision::default() };
@@ -490,11 +548,16 @@ mod tests {
                     pos: Vector3::from(pos),
                     vel: Vector3::from(vel),
                     phi_r,
-                    wind: Vector3::zeros(),
+                    wind: Vector3::from(wind),
                 };
                 let mid = MidCourse::new(phi_r, omega, h);
                 let (mut one, mut m) = (s, mid);
-                for _ in 0..substeps {
+                for sum in expected.iter_mut() {
+                    let ground = one.ground_velocity();
+                    for a in 0..3 {
+                        sum.pos[a][r] += one.pos[a];
+                        sum.vel[a][r] += ground[a];
+                    }
                     integrate_step_at(&mut one, &cmd, &m, &c);
                     m.advance();
                 }
@@ -510,14 +573,27 @@ mod tests {
                 let [s0, s1, s2, s3] = &mut portable[..] else { unreachable!() };
                 let v = [s0, s1, s2, s3];
                 let mut x = SubstepLanes::gather(
-                    &v,
+                    v.each_ref().map(|v| &**v),
                     std::array::from_fn(|r| &cmds[r]),
                     std::array::from_fn(|r| mids[r]),
                     std::array::from_fn(|r| &consts[r]),
                 );
-                x.substeps(substeps);
+                x.substeps(substeps, None);
                 x.scatter(v);
             }
+            let mut portable_sums = earlier.clone();
+            {
+                let [s0, s1, s2, s3] = &mut states.clone()[..] else { unreachable!() };
+                let v = [s0, s1, s2, s3];
+                let mut x = SubstepLanes::gather(
+                    v.each_ref().map(|v| &**v),
+                    std::array::from_fn(|r| &cmds[r]),
+                    std::array::from_fn(|r| mids[r]),
+                    std::array::from_fn(|r| &consts[r]),
+                );
+                x.substeps(substeps, Some(&mut portable_sums));
+            }
+            let mut sums = earlier.clone();
             let [s0, s1, s2, s3] = &mut states[..] else { unreachable!() };
             substeps_side_by_side(
                 [s0, s1, s2, s3],
@@ -525,9 +601,12 @@ mod tests {
                 std::array::from_fn(|r| mids[r]),
                 std::array::from_fn(|r| &consts[r]),
                 substeps,
+                Some(&mut sums),
             );
             proptest::prop_assert_eq!(format!("{states:?}"), format!("{alone:?}"));
             proptest::prop_assert_eq!(format!("{portable:?}"), format!("{alone:?}"));
+            proptest::prop_assert_eq!(format!("{sums:?}"), format!("{expected:?}"));
+            proptest::prop_assert_eq!(format!("{portable_sums:?}"), format!("{expected:?}"));
         }
     }
 }

@@ -840,6 +840,25 @@ mod tests {
         for opts in [RunOptions::default(), quick] {
             side_by_side_is_each_alone(std::array::from_fn(paper), opts);
         }
+        // Intruders in three of the runs, starting at different times, one of them mid-tick:
+        // while any flies, the physics of all four goes substep by substep in lanes.
+        let intruders = |r: usize| {
+            let mut sc = short(
+                10,
+                60.0,
+                Params {
+                    t_pause: 5.0,
+                    ..Params::default()
+                },
+            );
+            sc.intruder = (r != 1).then(|| IntruderPlan {
+                start: 10.0 + 3.3 * r as f64,
+                attack_angles: vec![r as f64, 2.0],
+                approaches: 3,
+            });
+            (named("intruders", sc), 40 + r as u64)
+        };
+        side_by_side_is_each_alone(std::array::from_fn(intruders), RunOptions::default());
         // N = 40 (several blocks of pairs), no arena, 20 Hz, wind and GPS noise, k = 3.
         let wide = |r: usize| {
             let p = Params {

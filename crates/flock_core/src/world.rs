@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 use crate::decision::Decision;
 use crate::dynamics::{
     gps_position, gust_step, initial_gust, integrate_step_at, substeps_side_by_side, MidCourse,
-    StepConstants, VehicleState,
+    StepConstants, SubstepSums, VehicleState,
 };
 use crate::intruder::IntruderPath;
 use crate::params::{ParamError, Params};
@@ -99,6 +99,9 @@ pub struct World {
     physics_step: u64,
     /// Scratch: each vehicle's mid-step course during a tick.
     mid: Vec<MidCourse>,
+    /// Scratch of [`World::step_side_by_side`] while an intruder flies (the first world's): the
+    /// swarms' sums at each substep.
+    sums: Vec<SubstepSums>,
 }
 
 impl World {
@@ -120,6 +123,7 @@ impl World {
             next_event: 0,
             physics_step: 0,
             mid: Vec::with_capacity(scenario.agents),
+            sums: Vec::new(),
         })
     }
 
@@ -246,24 +250,16 @@ impl World {
             self.tick += 1;
             return;
         }
-        let n = self.vehicles.len() as f64;
         for s in 0..substeps {
-            // The swarm's barycentre and mean course only when the intruder reads them.
-            if let Some(intruder) = self
-                .intruder
-                .as_mut()
-                .filter(|x| !x.idle_at(t0 + s as f64 * h))
-            {
-                let t = t0 + s as f64 * h;
-                let b = self.vehicles.iter().map(|v| v.pos).sum::<Vector3<f64>>() / n;
-                let course = if intruder.starts_at(t) {
-                    let vel: Vector3<f64> = self.vehicles.iter().map(|v| v.ground_velocity()).sum();
-                    libm::atan2(vel.y, vel.x)
-                } else {
-                    f64::NAN
-                };
-                intruder.step(t, h, &b, course, &self.params);
-            }
+            let vehicles = &self.vehicles;
+            intruder_substep(
+                &mut self.intruder,
+                &self.params,
+                (t0 + s as f64 * h, h),
+                vehicles.len(),
+                || vehicles.iter().map(|v| v.pos).sum(),
+                || vehicles.iter().map(|v| v.ground_velocity()).sum(),
+            );
             for (i, ((v, c), mid)) in self
                 .vehicles
                 .iter_mut()
@@ -282,16 +278,12 @@ impl World {
 
     /// [`World::step`] for [`RUNS`] worlds at once (runs side by side): each gets, bit for bit,
     /// what its own step gives it. Worlds of one size whose tick has the same number of physics
-    /// steps, no intruder in flight and no wind go through [`substeps_side_by_side`], one vehicle
-    /// of each world at a time; the others step alone.
+    /// steps and no wind go through [`substeps_side_by_side`], one vehicle of each world at a
+    /// time, and then, where an intruder flies, the intruders' steps; the others step alone.
     pub fn step_side_by_side(worlds: [&mut World; RUNS], commands: [&[Decision]; RUNS]) {
         let substeps = worlds[0].params.substeps();
         let together = worlds.iter().all(|w| {
-            let last = w.time() + w.params.substeps().saturating_sub(1) as f64 * w.consts.h;
-            w.n() == worlds[0].n()
-                && w.params.substeps() == substeps
-                && w.consts.wind_kick == 0.0
-                && w.intruder.as_ref().is_none_or(|x| x.idle_at(last))
+            w.n() == worlds[0].n() && w.params.substeps() == substeps && w.consts.wind_kick == 0.0
         });
         if !together {
             for (w, c) in worlds.into_iter().zip(commands) {
@@ -299,13 +291,27 @@ impl World {
             }
             return;
         }
+        let flying = worlds.iter().any(|w| {
+            let last = w.time() + substeps.saturating_sub(1) as f64 * w.consts.h;
+            w.intruder.as_ref().is_some_and(|x| !x.idle_at(last))
+        });
         let h = worlds.each_ref().map(|w| w.consts.h);
+        let t0 = worlds.each_ref().map(|w| w.time());
         let course = if substeps == 1 {
             MidCourse::single
         } else {
             MidCourse::new
         };
         let [w0, w1, w2, w3] = worlds;
+        // While an intruder flies, it reads its swarm's barycentre at every substep. The vehicles
+        // do not read the intruder within a tick, so they still go through the whole tick one at
+        // a time, adding their positions (and velocities) at each substep to that substep's sums;
+        // the intruders' steps follow, substep by substep, as `World::step` interleaves them.
+        let mut sums = std::mem::take(&mut w0.sums);
+        sums.clear();
+        if flying {
+            sums.resize(substeps, SubstepSums::default());
+        }
         // `i` indexes the four worlds' vehicles and commands at once.
         #[allow(clippy::needless_range_loop)]
         for i in 0..w0.n() {
@@ -324,12 +330,24 @@ impl World {
                 mid,
                 c,
                 substeps,
+                flying.then_some(&mut sums[..]),
             );
         }
-        for w in [w0, w1, w2, w3] {
+        for (r, w) in [&mut *w0, w1, w2, w3].into_iter().enumerate() {
+            for (s, sum) in sums.iter().enumerate() {
+                intruder_substep(
+                    &mut w.intruder,
+                    &w.params,
+                    (t0[r] + s as f64 * h[r], h[r]),
+                    w.vehicles.len(),
+                    || sum.position(r),
+                    || sum.velocity(r),
+                );
+            }
             w.physics_step += substeps as u64;
             w.tick += 1;
         }
+        w0.sums = sums;
     }
 
     /// True positions of every vehicle.
@@ -341,6 +359,30 @@ impl World {
     pub fn ground_velocities(&self) -> Vec<Vector3<f64>> {
         self.vehicles.iter().map(|v| v.ground_velocity()).collect()
     }
+}
+
+/// The intruder's physics step at time `t` (of length `h`), if it flies then, given the sums of
+/// the `n` vehicles' positions and, for the step that starts an approach (the one that reads the
+/// swarm's mean course), of their velocities over ground; neither is computed otherwise.
+fn intruder_substep(
+    intruder: &mut Option<IntruderPath>,
+    p: &Params,
+    (t, h): (f64, f64),
+    n: usize,
+    position_sum: impl FnOnce() -> Vector3<f64>,
+    velocity_sum: impl FnOnce() -> Vector3<f64>,
+) {
+    let Some(intruder) = intruder.as_mut().filter(|x| !x.idle_at(t)) else {
+        return;
+    };
+    let b = position_sum() / n as f64;
+    let course = if intruder.starts_at(t) {
+        let vel = velocity_sum();
+        libm::atan2(vel.y, vel.x)
+    } else {
+        f64::NAN
+    };
+    intruder.step(t, h, &b, course, p);
 }
 
 #[cfg(test)]
