@@ -2,7 +2,8 @@
 //! `profile_run bench` (N = 10, 20 Hz, no arena), `profile_run paper` (paper-sim, 2 Hz control,
 //! 20 Hz physics, arena), `profile_run intruder` (paper-sim with an intruder approaching every
 //! 100 s from t = 60 s, as in the campaign's intruder job, `t_pause` = 70 s), `profile_run
-//! range` (N = 1000 at R_comm = 5 m); a second argument
+//! phase20` (paper-sim without arena at N = 20, as the campaign's second phase diagram),
+//! `profile_run range` (N = 1000 at R_comm = 5 m); a second argument
 //! repeats the run that many times, for a profile with enough samples; a third, `reference`,
 //! runs the straightforward pair path instead of the fast one, and `side` runs the repeats
 //! after the first four at a time side by side (`run_lanes.rs`). It prints the last run's mean
@@ -23,6 +24,15 @@ fn main() {
             3060.0,
             Params {
                 t_pause: 70.0,
+                ..Params::default()
+            },
+        ),
+        "phase20" => (
+            20,
+            3000.0,
+            Params {
+                arena: false,
+                r_init: 5.0,
                 ..Params::default()
             },
         ),
