@@ -103,20 +103,6 @@ struct Pairs {
     ba: [Vec<f64>; 5],
 }
 
-/// Lanes `q * RUNS ..` of `w`: pair q in every run.
-#[inline(always)]
-fn lanes_mut(w: &mut [f64], q: usize) -> &mut [f64; RUNS] {
-    (&mut w[q * RUNS..(q + 1) * RUNS])
-        .try_into()
-        .expect("RUNS lanes")
-}
-
-/// Pair q of `w` in every run, to read.
-#[inline(always)]
-fn lanes(w: &[f64], q: usize) -> [f64; RUNS] {
-    w[q * RUNS..(q + 1) * RUNS].try_into().expect("RUNS lanes")
-}
-
 /// Pair (a, b), a < b, of n agents: its place in row order.
 #[inline(always)]
 fn pair_index(n: usize, a: usize, b: usize) -> usize {
@@ -138,21 +124,24 @@ impl Pairs {
             v.resize(m, 0.0);
         }
         let [x, y, z, c, s, v] = agents;
-        let [dx, dy, dz, ca, sa, va, cb, sb, vb, ga, gt] = &mut self.inputs;
+        let [dx, dy, dz, ca, sa, va, cb, sb, vb, ga, gt] =
+            self.inputs.each_mut().map(|w| w.as_chunks_mut::<RUNS>().0);
+        let (g_ali, g_att) = (gains.map(|g| g.0), gains.map(|g| g.1));
         let mut q = 0;
         for a in 0..n {
+            let (xa, ya, za) = (x[a], y[a], z[a]);
             for b in a + 1..n {
-                *lanes_mut(dx, q) = std::array::from_fn(|r| x[b][r] - x[a][r]);
-                *lanes_mut(dy, q) = std::array::from_fn(|r| y[b][r] - y[a][r]);
-                *lanes_mut(dz, q) = std::array::from_fn(|r| z[b][r] - z[a][r]);
-                *lanes_mut(ca, q) = c[a];
-                *lanes_mut(sa, q) = s[a];
-                *lanes_mut(va, q) = v[a];
-                *lanes_mut(cb, q) = c[b];
-                *lanes_mut(sb, q) = s[b];
-                *lanes_mut(vb, q) = v[b];
-                *lanes_mut(ga, q) = gains.map(|g| g.0);
-                *lanes_mut(gt, q) = gains.map(|g| g.1);
+                dx[q] = std::array::from_fn(|r| x[b][r] - xa[r]);
+                dy[q] = std::array::from_fn(|r| y[b][r] - ya[r]);
+                dz[q] = std::array::from_fn(|r| z[b][r] - za[r]);
+                ca[q] = c[a];
+                sa[q] = s[a];
+                va[q] = v[a];
+                cb[q] = c[b];
+                sb[q] = s[b];
+                vb[q] = v[b];
+                ga[q] = g_ali;
+                gt[q] = g_att;
                 q += 1;
             }
         }
@@ -197,19 +186,26 @@ impl Pairs {
     /// other ([`offer`]); the places stay in registers throughout.
     #[inline(always)]
     fn select<const K: usize>(&self, n: usize, a: usize) -> [[[f64; RUNS]; FIELDS]; K] {
+        let (ab, ba) = (
+            self.ab[4].as_chunks::<RUNS>().0,
+            self.ba[4].as_chunks::<RUNS>().0,
+        );
         let mut places = [EMPTY; K];
-        for b in (0..n).filter(|&b| b != a) {
-            let (q, isq, slot) = if a < b {
-                let q = pair_index(n, a, b);
-                (q, &self.ab[4], 2 * q)
-            } else {
-                let q = pair_index(n, b, a);
-                (q, &self.ba[4], 2 * q + 1)
-            };
-            let mut candidate = [lanes(isq, q), [b as f64; RUNS], [slot as f64; RUNS]];
+        let mut take = |b: usize, isq: [f64; RUNS], slot: usize| {
+            let mut candidate = [isq, [b as f64; RUNS], [slot as f64; RUNS]];
             for place in places.iter_mut() {
                 offer(place, &mut candidate);
             }
+        };
+        // The candidates in the order of their ids: b < a, seen by the second agent of pair
+        // (b, a), then b > a, by the first of (a, b), whose pairs follow each other in row a.
+        for b in 0..a {
+            let q = pair_index(n, b, a);
+            take(b, ba[q], 2 * q + 1);
+        }
+        for b in a + 1..n {
+            let q = pair_index(n, a, a + 1) + (b - a - 1);
+            take(b, ab[q], 2 * q);
         }
         places
     }
