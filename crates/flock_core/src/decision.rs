@@ -15,7 +15,7 @@ use crate::geometry::relative_geometry;
 use crate::geometry::{Kinematics, Separation};
 #[cfg(test)]
 use crate::interaction::pair_terms;
-use crate::interaction::{terms_with, Profiles};
+use crate::interaction::{terms_with, PairTerms, Profiles};
 use crate::intruder::{intruder_climb, intruder_course};
 use crate::navigation::{altitude_hold, course_target, vertical_smoothing};
 #[cfg(test)]
@@ -160,16 +160,89 @@ pub fn decide_all_side_by_side(
     }
     with_run_lanes(|lanes| {
         lanes.choose_each(agents, p, tops.each_mut().map(|t| &mut **t));
-        for (r, out) in out.into_iter().enumerate() {
-            for (a, d) in out.iter_mut().enumerate() {
-                let (own, top) = (&agents[r][a], &tops[r][a]);
-                *d = match lanes.own_terms(a, r) {
-                    Some(given) => finish_given(own, top, intruders[r], noises[r][a], p[r], given),
-                    None => finish(own, top, intruders[r], noises[r][a], p[r]),
-                };
-            }
+        // Where no run has an intruder in flight or a course target, and the own terms came in
+        // lanes, each agent's four decisions are finished in lanes too.
+        let in_lanes = (0..RUNS).all(|r| intruders[r].is_empty() && p[r].g_nav == 0.0);
+        let [o0, o1, o2, o3] = out;
+        for (a, d) in o0.iter_mut().zip(o1).zip(o2).zip(o3).enumerate() {
+            let (((d0, d1), d2), d3) = d;
+            let own = agents.map(|run| &run[a]);
+            let top = std::array::from_fn(|r| &tops[r][a]);
+            let noise = noises.map(|run| run[a]);
+            let given = std::array::from_fn(|r| lanes.own_terms(a, r));
+            let decided = match given {
+                [Some(g0), Some(g1), Some(g2), Some(g3)] if in_lanes => {
+                    finish_side_by_side(own, top, noise, p, [g0, g1, g2, g3])
+                }
+                _ => std::array::from_fn(|r| match given[r] {
+                    Some(g) => finish_given(own[r], top[r], intruders[r], noise[r], p[r], g),
+                    None => finish(own[r], top[r], intruders[r], noise[r], p[r]),
+                }),
+            };
+            [*d0, *d1, *d2, *d3] = decided;
         }
     });
+}
+
+/// [`finish_given`] of one agent in each of [`RUNS`] runs, one run to a lane, where none has an
+/// intruder in flight or a course target (`g_nav = 0`): the bits `finish_given` gives each, the
+/// same operations lane by lane (the sums over the chosen in rank order, a lane with fewer
+/// chosen adding zeros, which changes no sum: they start at +0 and never become -0; the course
+/// target's +0 added as it is; `clamp` and `max` by comparisons). The vertical smoothing's `sin`
+/// is the library's, lane by lane.
+fn finish_side_by_side(
+    own: [&Kinematics; RUNS],
+    top: [&TopK; RUNS],
+    noise: [[f64; 3]; RUNS],
+    p: [&Params; RUNS],
+    given: [[f64; 3]; RUNS],
+) -> [Decision; RUNS] {
+    let (mut turn, mut dv, mut dvz) = ([0.0; RUNS], [0.0; RUNS], [0.0; RUNS]);
+    let most = top.iter().map(|t| t.chosen().len()).max().unwrap_or(0);
+    for c in 0..most {
+        let t: [PairTerms; RUNS] = std::array::from_fn(|r| {
+            top[r]
+                .chosen()
+                .get(c)
+                .map_or(PairTerms::default(), |x| x.terms)
+        });
+        for r in 0..RUNS {
+            turn[r] += t[r].dphi_ali + t[r].dphi_att;
+            dv[r] += t[r].dv;
+            dvz[r] += t[r].dvz;
+        }
+    }
+    // `vertical_smoothing`: -g_par sin(vz / max(|v|, 0.1)), nalgebra's norm `(x x + y y) + z z`.
+    let smoothing: [f64; RUNS] = std::array::from_fn(|r| {
+        let v = &own[r].vel;
+        let norm = (v.x * v.x + v.y * v.y + v.z * v.z).sqrt();
+        let floor = if norm > 0.1 { norm } else { 0.1 };
+        -p[r].g_par * libm::sin(v.z / floor)
+    });
+    std::array::from_fn(|r| {
+        let [attenuation, wall, vertical] = given[r];
+        let q = p[r];
+        let dphi = attenuation * turn[r] + wall + 0.0 + noise[r][0];
+        let dv = dv[r] + noise[r][1];
+        let dvz = dvz[r] + (vertical + smoothing[r]) + noise[r][2];
+        let clamp = |x: f64, lo: f64, hi: f64| {
+            if x < lo {
+                lo
+            } else if x > hi {
+                hi
+            } else {
+                x
+            }
+        };
+        Decision {
+            omega: clamp(dphi, -q.omega_max, q.omega_max),
+            v_cmd: clamp(q.v0 + dv, q.v_min, q.v_max),
+            vz_cmd: clamp(dvz, -q.vz_max, q.vz_max),
+            dphi,
+            dv,
+            dvz,
+        }
+    })
 }
 
 /// [`decide_all`] through the given pair path.
