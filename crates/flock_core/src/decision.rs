@@ -187,9 +187,8 @@ pub fn decide_all_side_by_side(
 /// [`finish_given`] of one agent in each of [`RUNS`] runs, one run to a lane, where none has an
 /// intruder in flight or a course target (`g_nav = 0`): the bits `finish_given` gives each, the
 /// same operations lane by lane (the sums over the chosen in rank order, a lane with fewer
-/// chosen adding zeros, which changes no sum: they start at +0 and never become -0; the course
-/// target's +0 added as it is; `clamp` and `max` by comparisons). The vertical smoothing's `sin`
-/// is the library's, lane by lane.
+/// chosen adding zeros, which changes no sum: they start at +0 and never become -0), with the
+/// same functions for the rest; one call for the four instead of one for each.
 fn finish_side_by_side(
     own: [&Kinematics; RUNS],
     top: [&TopK; RUNS],
@@ -212,32 +211,17 @@ fn finish_side_by_side(
             dvz[r] += t[r].dvz;
         }
     }
-    // `vertical_smoothing`: -g_par sin(vz / max(|v|, 0.1)), nalgebra's norm `(x x + y y) + z z`.
-    let smoothing: [f64; RUNS] = std::array::from_fn(|r| {
-        let v = &own[r].vel;
-        let norm = (v.x * v.x + v.y * v.y + v.z * v.z).sqrt();
-        let floor = if norm > 0.1 { norm } else { 0.1 };
-        -p[r].g_par * libm::sin(v.z / floor)
-    });
     std::array::from_fn(|r| {
         let [attenuation, wall, vertical] = given[r];
         let q = p[r];
+        // The course target is +0 (`g_nav = 0`), added as `finish_given` adds it.
         let dphi = attenuation * turn[r] + wall + 0.0 + noise[r][0];
         let dv = dv[r] + noise[r][1];
-        let dvz = dvz[r] + (vertical + smoothing[r]) + noise[r][2];
-        let clamp = |x: f64, lo: f64, hi: f64| {
-            if x < lo {
-                lo
-            } else if x > hi {
-                hi
-            } else {
-                x
-            }
-        };
+        let dvz = dvz[r] + (vertical + vertical_smoothing(own[r], q)) + noise[r][2];
         Decision {
-            omega: clamp(dphi, -q.omega_max, q.omega_max),
-            v_cmd: clamp(q.v0 + dv, q.v_min, q.v_max),
-            vz_cmd: clamp(dvz, -q.vz_max, q.vz_max),
+            omega: dphi.clamp(-q.omega_max, q.omega_max),
+            v_cmd: (q.v0 + dv).clamp(q.v_min, q.v_max),
+            vz_cmd: dvz.clamp(-q.vz_max, q.vz_max),
             dphi,
             dv,
             dvz,

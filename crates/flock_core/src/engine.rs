@@ -841,7 +841,8 @@ mod tests {
             side_by_side_is_each_alone(std::array::from_fn(paper), opts);
         }
         // Intruders in three of the runs, starting at different times, one of them mid-tick:
-        // while any flies, the physics of all four goes substep by substep in lanes.
+        // while any flies, the four runs' vehicles still go through the tick in lanes and the
+        // intruders step from the sums they leave.
         let intruders = |r: usize| {
             let mut sc = short(
                 10,
