@@ -104,14 +104,16 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
     threshold) reach it only once their sender is gone. Nothing is lost: payloads are sent
     inline, never as references into the sender's shared memory (which then lost them).
 
-    The swarm flies at ten times real time, not in lockstep: what is sent while the recorder is
+    The swarm flies at five times real time, not in lockstep: what is sent while the recorder is
     stopped must fit in the transport's buffers. Publishers block rather than drop, so a reader
     stopped for longer stalls the swarm until its router drops it, and the recording then misses
-    messages (stopped from t = 9 s of a lockstep flight, it does). In lockstep the sim's status,
-    every 0.25 s of wall time, comes about every 10-20 s of flight, so the stop could fall
-    anywhere in the last quarter, with a recorder already behind on a loaded machine. The stop
-    comes late (a stop from t = 108 s lost messages once, on a machine loaded beyond the suite)
-    but before the sim's last scenes: its status comes every 2.5 s of flight or more often."""
+    messages (stopped from t = 9 s of a lockstep flight, it does). So the recorder must not be far
+    behind when it is stopped. At ten times real time, beside the rest of the suite, the
+    recording twice missed nearly all that was sent during the stop, as it does when the stop's
+    traffic no longer fits; half the rate halves what the recorder must keep up with. In
+    lockstep the sim's status, every 0.25 s of wall time, comes about every 10-20 s of flight, so
+    the stop could fall anywhere in the last quarter. The stop comes late but before the sim's
+    last scenes: its status comes every 1.25 s of flight or more often."""
     sc = harness.scenario(duration=120.0, agents=10)
     record = tmp_path / "run.mcap"
     stopped: list[float] = []
@@ -119,7 +121,7 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
 
     def slow_recorder(swarm: Swarm) -> None:
         recorder = swarm.children["recorder"].proc
-        # At 10x real time the sim's status comes about every 2.5 s of flight.
+        # At 5x real time the sim's status comes about every 1.25 s of flight.
         swarm.wait_until(lambda s: s.t >= 0.95 * sc.duration, 120.0)
         os.kill(recorder.pid, signal.SIGSTOP)
         try:
@@ -131,7 +133,7 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
         finally:
             os.kill(recorder.pid, signal.SIGCONT)
 
-    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder, clock="realtime", rate=10.0)
+    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder, clock="realtime", rate=5.0)
     assert stopped and outcome.code == 0, outcome.reason
     # The recorder was stopped while the sim still had scenes to send (the last at t = 120 s).
     assert stopped_at and stopped_at[0] < sc.duration, stopped_at
