@@ -218,14 +218,7 @@ fn finish_side_by_side(
         let dphi = attenuation * turn[r] + wall + 0.0 + noise[r][0];
         let dv = dv[r] + noise[r][1];
         let dvz = dvz[r] + (vertical + vertical_smoothing(own[r], q)) + noise[r][2];
-        Decision {
-            omega: dphi.clamp(-q.omega_max, q.omega_max),
-            v_cmd: (q.v0 + dv).clamp(q.v_min, q.v_max),
-            vz_cmd: dvz.clamp(-q.vz_max, q.vz_max),
-            dphi,
-            dv,
-            dvz,
-        }
+        commanded(dphi, dv, dvz, q)
     })
 }
 
@@ -336,6 +329,13 @@ fn finish_given(
     dphi += noise[0];
     dv += noise[1];
     dvz += noise[2];
+    commanded(dphi, dv, dvz, p)
+}
+
+/// The command of the unclamped totals: `omega`, `V0 + dv` and the climb rate within their
+/// bounds.
+#[inline]
+fn commanded(dphi: f64, dv: f64, dvz: f64, p: &Params) -> Decision {
     Decision {
         omega: dphi.clamp(-p.omega_max, p.omega_max),
         v_cmd: (p.v0 + dv).clamp(p.v_min, p.v_max),

@@ -567,10 +567,10 @@ mod tests {
                 mids.push(mid);
                 consts.push(c);
             }
-            // The copy this CPU takes, then the portable one.
-            let mut portable = states.clone();
-            {
-                let [s0, s1, s2, s3] = &mut portable[..] else { unreachable!() };
+            // The copy this CPU takes, then the portable one, each without sums and with them.
+            let portable = |sums: Option<&mut [SubstepSums]>| {
+                let mut states = states.clone();
+                let [s0, s1, s2, s3] = &mut states[..] else { unreachable!() };
                 let v = [s0, s1, s2, s3];
                 let mut x = SubstepLanes::gather(
                     v.each_ref().map(|v| &**v),
@@ -578,35 +578,29 @@ mod tests {
                     std::array::from_fn(|r| mids[r]),
                     std::array::from_fn(|r| &consts[r]),
                 );
-                x.substeps(substeps, None);
+                x.substeps(substeps, sums);
                 x.scatter(v);
-            }
-            let mut portable_sums = earlier.clone();
-            {
-                let [s0, s1, s2, s3] = &mut states.clone()[..] else { unreachable!() };
-                let v = [s0, s1, s2, s3];
-                let mut x = SubstepLanes::gather(
-                    v.each_ref().map(|v| &**v),
+                states
+            };
+            let this_cpu = |sums: Option<&mut [SubstepSums]>| {
+                let mut states = states.clone();
+                let [s0, s1, s2, s3] = &mut states[..] else { unreachable!() };
+                substeps_side_by_side(
+                    [s0, s1, s2, s3],
                     std::array::from_fn(|r| &cmds[r]),
                     std::array::from_fn(|r| mids[r]),
                     std::array::from_fn(|r| &consts[r]),
+                    substeps,
+                    sums,
                 );
-                x.substeps(substeps, Some(&mut portable_sums));
+                states
+            };
+            for run in [&portable as &dyn Fn(Option<&mut [SubstepSums]>) -> Vec<VehicleState>, &this_cpu] {
+                proptest::prop_assert_eq!(format!("{:?}", run(None)), format!("{alone:?}"));
+                let mut sums = earlier.clone();
+                proptest::prop_assert_eq!(format!("{:?}", run(Some(&mut sums))), format!("{alone:?}"));
+                proptest::prop_assert_eq!(format!("{sums:?}"), format!("{expected:?}"));
             }
-            let mut sums = earlier.clone();
-            let [s0, s1, s2, s3] = &mut states[..] else { unreachable!() };
-            substeps_side_by_side(
-                [s0, s1, s2, s3],
-                std::array::from_fn(|r| &cmds[r]),
-                std::array::from_fn(|r| mids[r]),
-                std::array::from_fn(|r| &consts[r]),
-                substeps,
-                Some(&mut sums),
-            );
-            proptest::prop_assert_eq!(format!("{states:?}"), format!("{alone:?}"));
-            proptest::prop_assert_eq!(format!("{portable:?}"), format!("{alone:?}"));
-            proptest::prop_assert_eq!(format!("{sums:?}"), format!("{expected:?}"));
-            proptest::prop_assert_eq!(format!("{portable_sums:?}"), format!("{expected:?}"));
         }
     }
 }

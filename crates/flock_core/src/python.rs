@@ -657,14 +657,8 @@ impl Sim {
 
     /// Polarization, dispersion, minimum distance and milling of the true state.
     fn metrics(&self) -> (f64, f64, f64, f64) {
-        let pos = self.world.positions();
-        let vel = self.world.ground_velocities();
-        (
-            metrics::polarization(&vel),
-            metrics::dispersion(&pos),
-            metrics::min_distance(&pos),
-            metrics::milling(&pos, &vel),
-        )
+        let m = metrics::TickMetrics::of(&self.world.positions(), &self.world.ground_velocities());
+        (m.polarization, m.dispersion, m.min_distance, m.milling)
     }
 
     /// Integrate to the next tick with commands (N, 3) = [omega, v_cmd, vz_cmd].
