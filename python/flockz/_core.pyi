@@ -85,7 +85,10 @@ def sweep(
     side_by_side: bool = True,
 ) -> list[dict[str, Any]]:
     """Run many (scenario, seed) jobs in parallel with the GIL released; runs of one swarm size and
-    length go four at a time side by side unless ``side_by_side`` is false (the same results)."""
+    length go four at a time side by side unless ``side_by_side`` is false (the same results).
+
+    ``progress(done)`` is called a few times a second. Ctrl-C, or an exception from ``progress``,
+    stops the sweep: the runs in flight finish, no other starts, and the exception is raised."""
 
 @final
 class Model:

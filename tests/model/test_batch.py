@@ -156,6 +156,22 @@ def test_grid_and_summary_table() -> None:
     assert [r["seed"] for r in rows] == [0, 1] and all(r["g_ali"] == 0.1 for r in rows)
 
 
+def test_a_progress_callback_that_raises_stops_the_sweep_with_its_own_error() -> None:
+    # Long enough that the callback is called while runs are still to start (every 0.1 s).
+    job = json.dumps({"agents": 10, "duration": 3000.0})
+    calls: list[int] = []
+
+    def progress(done: int) -> None:
+        calls.append(done)
+        raise RuntimeError("the caller gave up")
+
+    with pytest.raises(RuntimeError, match="the caller gave up"):
+        _core.sweep([job] * 400, list(range(400)), threads=1, progress=progress)
+    assert len(calls) == 1 and calls[0] < 400, calls
+    # The engine is left as it was: the next sweep runs every job.
+    assert len(_core.sweep([job] * 2, [0, 1], threads=1)) == 2
+
+
 def test_engine_refuses_bad_scenarios_clearly() -> None:
 
     with pytest.raises(ValueError, match="agents"):

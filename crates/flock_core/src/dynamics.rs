@@ -206,22 +206,22 @@ impl SubstepLanes {
         mid: [MidCourse; RUNS],
         c: [&StepConstants; RUNS],
     ) -> Self {
-        let lanes = |f: &dyn Fn(usize) -> f64| -> [f64; RUNS] { std::array::from_fn(f) };
+        use std::array::from_fn as lanes;
         SubstepLanes {
-            h: lanes(&|r| c[r].h),
-            lag: lanes(&|r| c[r].lag),
-            decay: lanes(&|r| c[r].decay),
-            v_cmd: lanes(&|r| cmd[r].v_cmd),
-            vz_cmd: lanes(&|r| cmd[r].vz_cmd),
-            omega: lanes(&|r| cmd[r].omega),
-            wind: [0, 1, 2].map(|a| lanes(&|r| v[r].wind[a])),
-            pos: [0, 1, 2].map(|a| lanes(&|r| v[r].pos[a])),
-            vel: [0, 1, 2].map(|a| lanes(&|r| v[r].vel[a])),
-            phi_r: lanes(&|r| v[r].phi_r),
-            cos_m: lanes(&|r| mid[r].cos),
-            sin_m: lanes(&|r| mid[r].sin),
-            cos_step: lanes(&|r| mid[r].cos_step),
-            sin_step: lanes(&|r| mid[r].sin_step),
+            h: lanes(|r| c[r].h),
+            lag: lanes(|r| c[r].lag),
+            decay: lanes(|r| c[r].decay),
+            v_cmd: lanes(|r| cmd[r].v_cmd),
+            vz_cmd: lanes(|r| cmd[r].vz_cmd),
+            omega: lanes(|r| cmd[r].omega),
+            wind: [0, 1, 2].map(|a| lanes(|r| v[r].wind[a])),
+            pos: [0, 1, 2].map(|a| lanes(|r| v[r].pos[a])),
+            vel: [0, 1, 2].map(|a| lanes(|r| v[r].vel[a])),
+            phi_r: lanes(|r| v[r].phi_r),
+            cos_m: lanes(|r| mid[r].cos),
+            sin_m: lanes(|r| mid[r].sin),
+            cos_step: lanes(|r| mid[r].cos_step),
+            sin_step: lanes(|r| mid[r].sin_step),
         }
     }
 

@@ -10,6 +10,8 @@
 //! ([`simulate_side_by_side`], `run_lanes.rs`): each gets the bits it gets alone
 //! (docs/engine.md, "Runs side by side").
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
@@ -581,17 +583,19 @@ pub fn simulate_many(
     opts: RunOptions,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Vec<Result<Run, ParamError>>, ParamError> {
-    simulate_many_with(jobs, threads, opts, true, progress)
+    simulate_many_with(jobs, threads, opts, true, progress, &AtomicBool::new(false))
 }
 
 /// [`simulate_many`], with the runs side by side or (`side_by_side = false`, for the benchmarks
-/// that time both) every run alone: the same results either way.
+/// that time both) every run alone: the same results either way. Once `stop` is set, no further
+/// run starts; the runs under way finish, and the sweep then gives an error instead of results.
 pub fn simulate_many_with(
     jobs: &[(Scenario, u64)],
     threads: Option<usize>,
     opts: RunOptions,
     side_by_side: bool,
     progress: &(dyn Fn(usize) + Sync),
+    stop: &AtomicBool,
 ) -> Result<Vec<Result<Run, ParamError>>, ParamError> {
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(t) = threads {
@@ -609,6 +613,9 @@ pub fn simulate_many_with(
         groups
             .par_iter()
             .map(|g| {
+                if stop.load(Ordering::Relaxed) {
+                    return Vec::new();
+                }
                 let out: Vec<(usize, Result<Run, ParamError>)> =
                     match <[usize; RUNS]>::try_from(&g[..]) {
                         Ok(four) => {
@@ -626,6 +633,11 @@ pub fn simulate_many_with(
             })
             .collect()
     });
+    if stop.load(Ordering::Relaxed) {
+        return Err(ParamError(
+            "the sweep was stopped before all its runs had run".into(),
+        ));
+    }
     let mut results: Vec<Option<Result<Run, ParamError>>> = (0..jobs.len()).map(|_| None).collect();
     for (i, r) in done.into_iter().flatten() {
         results[i] = Some(r);
@@ -688,6 +700,42 @@ mod tests {
         assert!(a.recording.p.is_empty() && b.recording.p.len() == sc.ticks() as usize + 1);
         assert!(a.summary.samples > 0 && a.summary.samples < b.recording.p.len());
         assert_eq!(format!("{:?}", a.summary), format!("{:?}", b.summary));
+    }
+
+    #[test]
+    fn a_stopped_sweep_starts_no_further_run_and_gives_an_error() {
+        let jobs: Vec<(Scenario, u64)> = (0..12)
+            .map(|s| (short(5, 5.0, Params::default()), s))
+            .collect();
+        // One thread takes the groups in order: the stop set after the first group's progress
+        // leaves the other two groups of four unstarted.
+        let stop = AtomicBool::new(false);
+        let groups = std::sync::Mutex::new(Vec::new());
+        let out = simulate_many_with(
+            &jobs,
+            Some(1),
+            RunOptions::default(),
+            true,
+            &|n| {
+                groups.lock().unwrap().push(n);
+                stop.store(true, Ordering::Relaxed);
+            },
+            &stop,
+        );
+        let err = out.expect_err("a stopped sweep gives no results");
+        assert!(err.0.contains("stopped"), "{}", err.0);
+        assert_eq!(*groups.lock().unwrap(), vec![RUNS]);
+        // Not stopped, the same jobs all run.
+        let all = simulate_many_with(
+            &jobs,
+            Some(1),
+            RunOptions::default(),
+            true,
+            &|_| {},
+            &AtomicBool::new(false),
+        )
+        .unwrap();
+        assert!(all.iter().all(Result::is_ok) && all.len() == jobs.len());
     }
 
     #[test]
@@ -962,7 +1010,15 @@ mod tests {
         );
         let opts = RunOptions::default();
         let all = simulate_many(&jobs, Some(2), opts, &|_| {}).unwrap();
-        let alone = simulate_many_with(&jobs, Some(1), opts, false, &|_| {}).unwrap();
+        let alone = simulate_many_with(
+            &jobs,
+            Some(1),
+            opts,
+            false,
+            &|_| {},
+            &AtomicBool::new(false),
+        )
+        .unwrap();
         for (i, job) in jobs.iter().enumerate() {
             let one = simulate_many(std::slice::from_ref(job), Some(1), opts, &|_| {}).unwrap();
             assert_eq!(format!("{:?}", all[i]), format!("{:?}", one[0]), "job {i}");

@@ -2,7 +2,8 @@
 //! knows about Python. Arrays cross as numpy float64; parameters and scenarios as JSON text,
 //! which Python's `json` writes with exactly round-tripping floats.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::RecvTimeoutError;
 use std::time::Duration;
 
 use nalgebra::Vector3;
@@ -420,8 +421,9 @@ fn simulate<'py>(
 }
 
 /// Run many (scenario, seed) jobs on `threads` threads (all cores when None), the GIL released.
-/// `progress(done)` is called from the calling thread a few times a second; Ctrl-C is honoured
-/// between those calls (the runs in flight finish, the rest is abandoned). Runs of one swarm size
+/// `progress(done)` is called from the calling thread a few times a second. Ctrl-C between those
+/// calls, or an exception from `progress`, stops the sweep: the runs in flight finish, no other
+/// starts, and the exception is raised. Runs of one swarm size
 /// and length go four at a time side by side unless `side_by_side` is false (for the benchmarks
 /// that time both): the results are the same bits either way.
 #[pyfunction]
@@ -458,39 +460,50 @@ fn sweep<'py>(
     };
     let progress: Option<Py<PyAny>> = progress.map(|b| b.unbind());
     let done = AtomicUsize::new(0);
-    let cancelled = std::sync::atomic::AtomicBool::new(false);
-    let results = py.allow_threads(|| {
+    let stop = AtomicBool::new(false);
+    let (results, failed) = py.allow_threads(|| {
         std::thread::scope(|scope| {
-            let worker = scope.spawn(|| {
-                simulate_many_with(&jobs, threads, opts, side_by_side, &|n| {
-                    done.fetch_add(n, Ordering::Relaxed);
-                })
+            // The worker says when it is done (or, panicking, drops the sender): the sweep
+            // returns then, not at the next tick of the progress loop.
+            let (finished, wait) = std::sync::mpsc::sync_channel::<()>(1);
+            let (jobs, done, stop) = (&jobs, &done, &stop);
+            let worker = scope.spawn(move || {
+                let out = simulate_many_with(
+                    jobs,
+                    threads,
+                    opts,
+                    side_by_side,
+                    &|n| {
+                        done.fetch_add(n, Ordering::Relaxed);
+                    },
+                    stop,
+                );
+                let _ = finished.send(());
+                out
             });
-            loop {
-                if worker.is_finished() {
-                    break;
-                }
-                std::thread::sleep(Duration::from_millis(100));
+            let mut failed = None;
+            while let Err(RecvTimeoutError::Timeout) = wait.recv_timeout(Duration::from_millis(100))
+            {
                 let keep_going = Python::with_gil(|py| -> PyResult<()> {
                     if let Some(cb) = &progress {
                         cb.bind(py).call1((done.load(Ordering::Relaxed),))?;
                     }
                     py.check_signals()
                 });
-                if keep_going.is_err() {
-                    cancelled.store(true, Ordering::Relaxed);
+                if let Err(e) = keep_going {
+                    // Ctrl-C, or the progress callback raised: no further run starts.
+                    stop.store(true, Ordering::Relaxed);
+                    failed = Some(e);
                     break;
                 }
             }
-            worker.join().expect("sweep worker panicked")
+            (worker.join().expect("sweep worker panicked"), failed)
         })
     });
-    py.check_signals()?;
-    if cancelled.load(Ordering::Relaxed) {
-        return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(
-            "sweep interrupted",
-        ));
+    if let Some(e) = failed {
+        return Err(e);
     }
+    py.check_signals()?;
     if let Some(cb) = &progress {
         cb.bind(py).call1((done.load(Ordering::Relaxed),))?;
     }
