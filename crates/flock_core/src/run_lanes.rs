@@ -101,6 +101,9 @@ struct Pairs {
     inputs: [Vec<f64>; 11],
     ab: [Vec<f64>; 5],
     ba: [Vec<f64>; 5],
+    /// The bits of the gains that `g_ali, g_att` hold, and for how many lanes: they change only
+    /// when a run's schedule changes them, and are written again only then.
+    gains_held: Option<(usize, [[u64; 2]; RUNS])>,
 }
 
 /// Pair (a, b), a < b, of n agents: its place in row order.
@@ -124,9 +127,14 @@ impl Pairs {
             v.resize(m, 0.0);
         }
         let [x, y, z, c, s, v] = agents;
+        let held = Some((m, gains.map(|(a, t)| [a.to_bits(), t.to_bits()])));
         let [dx, dy, dz, ca, sa, va, cb, sb, vb, ga, gt] =
             self.inputs.each_mut().map(|w| w.as_chunks_mut::<RUNS>().0);
-        let (g_ali, g_att) = (gains.map(|g| g.0), gains.map(|g| g.1));
+        if self.gains_held != held {
+            ga.fill(gains.map(|g| g.0));
+            gt.fill(gains.map(|g| g.1));
+            self.gains_held = held;
+        }
         let mut q = 0;
         for a in 0..n {
             let (xa, ya, za) = (x[a], y[a], z[a]);
@@ -140,8 +148,6 @@ impl Pairs {
                 cb[q] = c[b];
                 sb[q] = s[b];
                 vb[q] = v[b];
-                ga[q] = g_ali;
-                gt[q] = g_att;
                 q += 1;
             }
         }
@@ -554,16 +560,28 @@ mod tests {
                 })
                 .collect();
             for simd in Simd::available() {
+                // One scratch for a smaller swarm first, then for these runs, then for them with
+                // their gains in the other order: what one pass leaves in it never leaks into
+                // the next.
                 let mut lanes = RunLanes { simd: Some(simd), ..RunLanes::default() };
-                let mut tops = vec![vec![TopK::new(k); n]; RUNS];
-                let [t0, t1, t2, t3] = &mut tops[..] else { unreachable!() };
-                lanes.choose_each(
-                    std::array::from_fn(|r| &runs[r][..]),
-                    std::array::from_fn(|r| &params[r]),
-                    [t0, t1, t2, t3],
-                );
-                for (r, tops) in tops.iter().enumerate() {
-                    prop_assert_eq!(&bits(tops), &alone[r], "run {} {:?}", r, simd);
+                let mut choose = |size: usize, order: &dyn Fn(usize) -> usize| {
+                    let mut tops = vec![vec![TopK::new(k); size]; RUNS];
+                    let [t0, t1, t2, t3] = &mut tops[..] else { unreachable!() };
+                    lanes.choose_each(
+                        std::array::from_fn(|r| &runs[r][..size]),
+                        std::array::from_fn(|r| &params[order(r)]),
+                        [t0, t1, t2, t3],
+                    );
+                    tops.iter().map(|t| bits(t)).collect::<Vec<_>>()
+                };
+                choose(2.max(n / 2), &|r| r);
+                for (r, got) in choose(n, &|r| r).iter().enumerate() {
+                    prop_assert_eq!(got, &alone[r], "run {} {:?}", r, simd);
+                }
+                for (r, got) in choose(n, &|r| RUNS - 1 - r).iter().enumerate() {
+                    let mut tops = vec![TopK::new(k); n];
+                    Lanes::default().choose_each(&runs[r], &params[RUNS - 1 - r], &mut tops, |_, _| {});
+                    prop_assert_eq!(got, &bits(&tops), "run {} with run {}'s gains {:?}", r, RUNS - 1 - r, simd);
                 }
             }
         }
