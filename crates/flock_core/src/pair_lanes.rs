@@ -360,13 +360,12 @@ impl PairBlock {
         let m = self.len.div_ceil(LANES) * LANES;
         let [ab0, ab1, ab2, ab3, ab4] = &mut self.ab;
         let [ba0, ba1, ba2, ba3, ba4] = &mut self.ba;
+        let (dx, dy, dz) = (&self.dx[..m], &self.dy[..m], &self.dz[..m]);
         both_directions(
             k,
+            |q| (dx[q], dy[q], dz[q]),
             |_| (k.g_ali, k.g_att),
             [
-                &self.dx[..m],
-                &self.dy[..m],
-                &self.dz[..m],
                 &self.ca[..m],
                 &self.sa[..m],
                 &self.va[..m],
@@ -413,15 +412,16 @@ impl PairBlock {
 }
 
 /// [`shared`] once per pair, then [`terms`] for a looking at b and, with [`Shared::reversed`],
-/// for b looking at a, with the gains `gains(q)` of pair q. Branch-free; every output a
-/// parameter of its own, so that the compiler knows they do not overlap and vectorises the loop
-/// over the pairs without alias checks.
+/// for b looking at a, with the separation `sep(q)` = b - a and the gains `gains(q)` of pair q.
+/// Branch-free; every output a parameter of its own, so that the compiler knows they do not
+/// overlap and vectorises the loop over the pairs without alias checks.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn both_directions(
     k: &Consts,
+    sep: impl Fn(usize) -> (f64, f64, f64),
     gains: impl Fn(usize) -> (f64, f64),
-    [dx, dy, dz, ca, sa, va, cb, sb, vb]: [&[f64]; 9],
+    [ca, sa, va, cb, sb, vb]: [&[f64]; 6],
     ab0: &mut [f64],
     ab1: &mut [f64],
     ab2: &mut [f64],
@@ -433,17 +433,8 @@ pub(crate) fn both_directions(
     ba3: &mut [f64],
     ba4: &mut [f64],
 ) {
-    let m = dx.len();
-    let (dy, dz, ca, sa, va, cb, sb, vb) = (
-        &dy[..m],
-        &dz[..m],
-        &ca[..m],
-        &sa[..m],
-        &va[..m],
-        &cb[..m],
-        &sb[..m],
-        &vb[..m],
-    );
+    let m = ca.len();
+    let (sa, va, cb, sb, vb) = (&sa[..m], &va[..m], &cb[..m], &sb[..m], &vb[..m]);
     let (ab0, ab1, ab2, ab3, ab4) = (
         &mut ab0[..m],
         &mut ab1[..m],
@@ -459,7 +450,8 @@ pub(crate) fn both_directions(
         &mut ba4[..m],
     );
     for q in 0..m {
-        let h = shared(k, dx[q], dy[q], dz[q]);
+        let (dx, dy, dz) = sep(q);
+        let h = shared(k, dx, dy, dz);
         let oa = Own {
             x: 0.0,
             y: 0.0,
@@ -483,7 +475,7 @@ pub(crate) fn both_directions(
             s: sb[q],
             speed: vb[q],
         };
-        let u = terms(&ob, k, g, &h.reversed(dz[q]), ca[q], sa[q]);
+        let u = terms(&ob, k, g, &h.reversed(dz), ca[q], sa[q]);
         ba0[q] = u.0;
         ba1[q] = u.1;
         ba2[q] = u.2;

@@ -91,101 +91,89 @@ pub const MAX_AGENTS: usize = 32;
 /// The largest k whose places are held in registers.
 pub const MAX_K: usize = 4;
 
-/// Every unordered pair (a, b), a < b, of the swarm, in row order, [`RUNS`] lanes each (lane
-/// `q * RUNS + r` is pair q of run r): the separation `b - a`, both agents' course and speed and
-/// the run's gains (inputs); the terms and influence of b seen by a (`ab`) and of a seen by b
-/// (`ba`), each `[dphi_ali, dphi_att, dv, dvz, I^2]` (outputs).
+/// Every unordered pair (a, b), a < b, of the swarm, [`RUNS`] lanes each (lane `q * RUNS + r` is
+/// pair q of run r), diagonal by diagonal: the pairs (a, a + d) of the d-th diagonal, for a from
+/// 0 to n - d - 1, are pairs `offsets[d]` to `offsets[d] + n - d - 1`. Along a diagonal both
+/// agents of the pairs follow each other, so the lane loop reads their inputs straight from the
+/// agents' lanes, with nothing copied. Outputs: the terms and influence of b seen by a (`ab`)
+/// and of a seen by b (`ba`), each `[dphi_ali, dphi_att, dv, dvz, I^2]`.
 #[derive(Clone, Debug, Default)]
 struct Pairs {
-    /// `dx, dy, dz, ca, sa, va, cb, sb, vb, g_ali, g_att`.
-    inputs: [Vec<f64>; 11],
-    ab: [Vec<f64>; 5],
-    ba: [Vec<f64>; 5],
-    /// The bits of the gains that `g_ali, g_att` hold, and for how many lanes: they change only
+    /// Where each diagonal starts (`offsets[0]` is not used).
+    offsets: Vec<usize>,
+    /// Each run's `g_ali` and `g_att` in its lane, repeated along the longest diagonal.
+    gains: [Vec<f64>; 2],
+    /// The bits of the gains that `gains` holds, and for how many agents: they change only
     /// when a run's schedule changes them, and are written again only then.
     gains_held: Option<(usize, [[u64; 2]; RUNS])>,
-}
-
-/// Pair (a, b), a < b, of n agents: its place in row order.
-#[inline(always)]
-fn pair_index(n: usize, a: usize, b: usize) -> usize {
-    a * (2 * n - a - 1) / 2 + (b - a - 1)
+    ab: [Vec<f64>; 5],
+    ba: [Vec<f64>; 5],
 }
 
 impl Pairs {
-    /// Lay out every pair of the agents, given lane by lane (`agents[f][a]` is quantity f of
-    /// agent a in every run: x, y, z, cos phi, sin phi, V), with each run's gains.
-    fn fill(&mut self, agents: &[Vec<[f64; RUNS]>; 6], gains: [(f64, f64); RUNS]) {
-        let n = agents[0].len();
+    /// Ready for `n` agents with these gains: the diagonals' offsets, the gains' lanes and room
+    /// for the outputs.
+    fn prepare(&mut self, n: usize, gains: [(f64, f64); RUNS]) {
+        if self.offsets.len() != n {
+            self.offsets.clear();
+            self.offsets.push(0);
+            let mut at = 0;
+            for d in 1..n {
+                self.offsets.push(at);
+                at += n - d;
+            }
+        }
         let m = n * (n - 1) / 2 * RUNS;
-        for v in self
-            .inputs
-            .iter_mut()
-            .chain(self.ab.iter_mut())
-            .chain(self.ba.iter_mut())
-        {
+        for v in self.ab.iter_mut().chain(self.ba.iter_mut()) {
             v.resize(m, 0.0);
         }
-        let [x, y, z, c, s, v] = agents;
-        let held = Some((m, gains.map(|(a, t)| [a.to_bits(), t.to_bits()])));
-        let [dx, dy, dz, ca, sa, va, cb, sb, vb, ga, gt] =
-            self.inputs.each_mut().map(|w| w.as_chunks_mut::<RUNS>().0);
+        let held = Some((n, gains.map(|(a, t)| [a.to_bits(), t.to_bits()])));
         if self.gains_held != held {
-            ga.fill(gains.map(|g| g.0));
-            gt.fill(gains.map(|g| g.1));
-            self.gains_held = held;
-        }
-        let mut q = 0;
-        for a in 0..n {
-            let (xa, ya, za) = (x[a], y[a], z[a]);
-            for b in a + 1..n {
-                dx[q] = std::array::from_fn(|r| x[b][r] - xa[r]);
-                dy[q] = std::array::from_fn(|r| y[b][r] - ya[r]);
-                dz[q] = std::array::from_fn(|r| z[b][r] - za[r]);
-                ca[q] = c[a];
-                sa[q] = s[a];
-                va[q] = v[a];
-                cb[q] = c[b];
-                sb[q] = s[b];
-                vb[q] = v[b];
-                q += 1;
+            for (f, v) in self.gains.iter_mut().enumerate() {
+                v.clear();
+                v.extend(
+                    std::iter::repeat_n(gains.map(|g| if f == 0 { g.0 } else { g.1 }), n - 1)
+                        .flatten(),
+                );
             }
+            self.gains_held = held;
         }
     }
 
-    /// Both directions of every pair, in every lane.
+    /// Both directions of every pair, in every lane, diagonal by diagonal, from the agents'
+    /// lanes (`agents[f][a]` is quantity f of agent a in every run: x, y, z, cos phi, sin phi,
+    /// V).
     #[inline(always)]
-    fn lane_loop(&mut self, k: &Consts) {
-        let [dx, dy, dz, ca, sa, va, cb, sb, vb, ga, gt] = &self.inputs;
-        let m = dx.len();
-        let (ga, gt) = (&ga[..m], &gt[..m]);
+    fn lane_loop(&mut self, k: &Consts, agents: &[Vec<[f64; RUNS]>; 6]) {
+        let n = agents[0].len();
+        let fields = agents.each_ref().map(|f| f.as_flattened());
+        let [ga, gt] = &self.gains;
         let [ab0, ab1, ab2, ab3, ab4] = &mut self.ab;
         let [ba0, ba1, ba2, ba3, ba4] = &mut self.ba;
-        both_directions(
-            k,
-            |q| (ga[q], gt[q]),
-            [
-                &dx[..m],
-                &dy[..m],
-                &dz[..m],
-                &ca[..m],
-                &sa[..m],
-                &va[..m],
-                &cb[..m],
-                &sb[..m],
-                &vb[..m],
-            ],
-            &mut ab0[..m],
-            &mut ab1[..m],
-            &mut ab2[..m],
-            &mut ab3[..m],
-            &mut ab4[..m],
-            &mut ba0[..m],
-            &mut ba1[..m],
-            &mut ba2[..m],
-            &mut ba3[..m],
-            &mut ba4[..m],
-        );
+        for d in 1..n {
+            let len = (n - d) * RUNS;
+            let (from, to) = (self.offsets[d] * RUNS, self.offsets[d] * RUNS + len);
+            let [xa, ya, za, ca, sa, va] = fields.map(|f| &f[..len]);
+            let [xb, yb, zb, cb, sb, vb] = fields.map(|f| &f[d * RUNS..n * RUNS]);
+            let (xb, yb, zb) = (&xb[..len], &yb[..len], &zb[..len]);
+            let (ga, gt) = (&ga[..len], &gt[..len]);
+            both_directions(
+                k,
+                |q| (xb[q] - xa[q], yb[q] - ya[q], zb[q] - za[q]),
+                |q| (ga[q], gt[q]),
+                [ca, sa, va, cb, sb, vb],
+                &mut ab0[from..to],
+                &mut ab1[from..to],
+                &mut ab2[from..to],
+                &mut ab3[from..to],
+                &mut ab4[from..to],
+                &mut ba0[from..to],
+                &mut ba1[from..to],
+                &mut ba2[from..to],
+                &mut ba3[from..to],
+                &mut ba4[from..to],
+            );
+        }
     }
 
     /// Observer a's K places in every lane, its candidates carried down them one after the
@@ -204,13 +192,14 @@ impl Pairs {
             }
         };
         // The candidates in the order of their ids: b < a, seen by the second agent of pair
-        // (b, a), then b > a, by the first of (a, b), whose pairs follow each other in row a.
+        // (b, a), then b > a, by the first of (a, b).
+        let offsets = &self.offsets[..n];
         for b in 0..a {
-            let q = pair_index(n, b, a);
+            let q = offsets[a - b] + b;
             take(b, ba[q], 2 * q + 1);
         }
         for b in a + 1..n {
-            let q = pair_index(n, a, a + 1) + (b - a - 1);
+            let q = offsets[b - a] + a;
             take(b, ab[q], 2 * q);
         }
         places
@@ -315,7 +304,7 @@ impl RunLanes {
                 })
             }));
         }
-        self.pairs.fill(&self.agents, p.map(|q| (q.g_ali, q.g_att)));
+        self.pairs.prepare(n, p.map(|q| (q.g_ali, q.g_att)));
         let own = own_alike(p).then_some(p[0]);
         for v in self.own.iter_mut() {
             v.clear();
@@ -380,9 +369,11 @@ impl RunLanes {
         own: Option<&Params>,
         tops: [&mut [TopK]; RUNS],
     ) {
+        // The lane loop runs once per diagonal: the longest has n - 1 pairs.
+        let longest = self.agents[0].len().saturating_sub(1) * RUNS;
         let simd = self
             .simd
-            .unwrap_or_else(|| Simd::detect().for_length(self.pairs.inputs[0].len()));
+            .unwrap_or_else(|| Simd::detect().for_length(longest));
         match simd {
             // SAFETY: `simd` is `Simd::detect()`'s (or AVX2, which it implies) or one of
             // `Simd::available()`.
@@ -401,7 +392,7 @@ impl RunLanes {
         own: Option<&Params>,
         tops: [&mut [TopK]; RUNS],
     ) {
-        self.pairs.lane_loop(k);
+        self.pairs.lane_loop(k, &self.agents);
         if let Some(p) = own {
             self.own_lane_loop(p);
         }
