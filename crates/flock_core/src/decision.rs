@@ -23,7 +23,7 @@ use crate::neighbors::influence;
 use crate::neighbors::{influence_squared, Chosen, TopK};
 use crate::pair_lanes::with_scratch;
 use crate::params::{Params, Scales};
-use crate::rng::{Draws, Purpose};
+use crate::rng::{Purpose, Stream};
 use crate::run_lanes::{with_run_lanes, RUNS};
 
 /// The command vector of one control tick (the paper's `(v_i, v_i^z, omega_i)`), and the
@@ -43,10 +43,22 @@ pub struct Decision {
 
 /// The three decision noises `(n_phi, n_v, n_z)` of agent `id` at control tick `tick`.
 pub fn decision_noise(seed: u64, id: u32, tick: u64, p: &Params) -> [f64; 3] {
+    decision_noise_in(noise_stream(seed, id), tick, p)
+}
+
+/// The stream of agent `id`'s decision noises, for [`decision_noise_in`].
+pub fn noise_stream(seed: u64, id: u32) -> Stream {
+    Stream::of(seed, Purpose::Noise, id, 0)
+}
+
+/// [`decision_noise`] from the agent's [`noise_stream`], which a caller drawing at every tick
+/// keeps.
+#[inline]
+pub fn decision_noise_in(stream: Stream, tick: u64, p: &Params) -> [f64; 3] {
     if p.n_phi == 0.0 && p.n_v == 0.0 && p.n_z == 0.0 {
         return [0.0; 3];
     }
-    let [a, b, c] = Draws::at(seed, Purpose::Noise, id, 0, tick).normal3();
+    let [a, b, c] = stream.at(tick).normal3();
     [p.n_phi * a, p.n_v * b, p.n_z * c]
 }
 

@@ -17,13 +17,14 @@ use rayon::prelude::*;
 
 use crate::agent::AgentBrain;
 use crate::decision::{
-    decide_all_side_by_side, decide_all_with, decision_noise, Decision, PairPath,
+    decide_all_side_by_side, decide_all_with, decision_noise_in, noise_stream, Decision, PairPath,
 };
 use crate::geometry::Kinematics;
 use crate::link::{self, StateMsg};
 use crate::metrics::{self, TickMetrics};
 use crate::neighbors::TopK;
 use crate::params::ParamError;
+use crate::rng::Stream;
 use crate::run_lanes::{self, RUNS};
 use crate::scenario::Scenario;
 pub use crate::summary::{Summary, SummaryAccumulator};
@@ -326,6 +327,8 @@ struct RunState<'a> {
     msgs: Vec<StateMsg>,
     known: Vec<Kinematics>,
     noises: Vec<[f64; 3]>,
+    /// Each agent's stream of decision noises, agent i at index i.
+    noise_streams: Vec<Stream>,
     pos: Vec<Vector3<f64>>,
     intruders: Vec<Vector3<f64>>,
     vel: Vec<Vector3<f64>>,
@@ -374,6 +377,7 @@ impl<'a> RunState<'a> {
             msgs: Vec::with_capacity(n),
             known: Vec::with_capacity(n),
             noises: Vec::with_capacity(n),
+            noise_streams: (0..n as u32).map(|i| noise_stream(seed, i)).collect(),
             pos: Vec::with_capacity(n),
             intruders: Vec::with_capacity(1),
             vel: Vec::with_capacity(n),
@@ -489,11 +493,11 @@ impl<'a> RunState<'a> {
                     .map(|t| Kinematics::new(t.id, t.pos, t.vel, t.phi_r)),
             );
             self.noises.clear();
-            let seed = self.seed;
+            let streams = &self.noise_streams;
             self.noises.extend(
                 self.tel
                     .iter()
-                    .map(|t| decision_noise(seed, t.id, t.tick, &world.params)),
+                    .map(|t| decision_noise_in(streams[t.id as usize], t.tick, &world.params)),
             );
         }
         true

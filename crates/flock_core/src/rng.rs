@@ -48,16 +48,33 @@ pub struct Draws {
     rng: SplitMix64,
 }
 
+/// One stream of draws, `(seed, purpose, a, b)`, whose counter picks the draws: what
+/// [`Draws::at`] computes first, kept by a caller that draws from the same stream at every tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Stream(u64);
+
+impl Stream {
+    #[inline]
+    pub fn of(seed: u64, purpose: Purpose, a: u32, b: u32) -> Self {
+        Stream(fold(
+            fold(seed, purpose as u64),
+            ((a as u64) << 32) | b as u64,
+        ))
+    }
+
+    /// The draws at `counter`: [`Draws::at`] of this stream's coordinates.
+    #[inline]
+    pub fn at(self, counter: u64) -> Draws {
+        Draws {
+            rng: SplitMix64::seed_from_u64(fold(self.0, counter)),
+        }
+    }
+}
+
 impl Draws {
     #[inline]
     pub fn at(seed: u64, purpose: Purpose, a: u32, b: u32, counter: u64) -> Self {
-        let key = fold(
-            fold(fold(seed, purpose as u64), ((a as u64) << 32) | b as u64),
-            counter,
-        );
-        Draws {
-            rng: SplitMix64::seed_from_u64(key),
-        }
+        Stream::of(seed, purpose, a, b).at(counter)
     }
 
     /// Uniform in [0, 1) with 53 random bits.
