@@ -144,7 +144,6 @@ pub fn substeps_side_by_side(
     substeps: usize,
     sums: Option<&mut [SubstepSums]>,
 ) {
-    let mut x = SubstepLanes::gather(v.each_ref().map(|v| &**v), cmd, mid, c);
     if let Some(sums) = &sums {
         assert!(sums.len() >= substeps, "one sum for each substep");
     }
@@ -152,11 +151,29 @@ pub fn substeps_side_by_side(
     {
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2, checked just above.
-            unsafe { x.substeps_avx2(substeps, sums) };
-            return x.scatter(v);
+            return unsafe { substeps_side_by_side_avx2(v, cmd, mid, c, substeps, sums) };
         }
     }
+    let mut x = SubstepLanes::gather(v.each_ref().map(|v| &**v), cmd, mid, c);
     x.substeps(substeps, sums);
+    x.scatter(v);
+}
+
+/// [`substeps_side_by_side`] where the CPU has AVX2: the lanes gathered, stepped and scattered
+/// in one function of AVX2 code, so that the compiler builds the vectors from the vehicles'
+/// fields in registers rather than storing them one by one and loading them four at a time.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn substeps_side_by_side_avx2(
+    v: [&mut VehicleState; RUNS],
+    cmd: [&Decision; RUNS],
+    mid: [MidCourse; RUNS],
+    c: [&StepConstants; RUNS],
+    substeps: usize,
+    sums: Option<&mut [SubstepSums]>,
+) {
+    let mut x = SubstepLanes::gather(v.each_ref().map(|v| &**v), cmd, mid, c);
+    x.substeps_avx2(substeps, sums);
     x.scatter(v);
 }
 
@@ -200,6 +217,7 @@ struct SubstepLanes {
 }
 
 impl SubstepLanes {
+    #[inline(always)]
     fn gather(
         v: [&VehicleState; RUNS],
         cmd: [&Decision; RUNS],
@@ -225,6 +243,7 @@ impl SubstepLanes {
         }
     }
 
+    #[inline(always)]
     fn scatter(&self, v: [&mut VehicleState; RUNS]) {
         let (pos, vel) = (&self.pos, &self.vel);
         for (r, v) in v.into_iter().enumerate() {
@@ -286,6 +305,7 @@ impl SubstepLanes {
     /// every lane, so the bits are the same.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
+    #[inline]
     #[allow(clippy::needless_range_loop)]
     unsafe fn substeps_avx2(&mut self, substeps: usize, mut sums: Option<&mut [SubstepSums]>) {
         use std::arch::x86_64::*;
