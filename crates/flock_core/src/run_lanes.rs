@@ -26,7 +26,8 @@ use crate::params::{Params, Scales};
 pub const RUNS: usize = 4;
 
 /// What a place holds, lane by lane: `I^2`, the id, and where the terms are (`2 q` for pair q
-/// seen by its first agent, `2 q + 1` by its second).
+/// seen by its first agent, `2 q + 1` by its second, as the bits of the `f64`: it is only ever
+/// selected, never compared, and reading it back is then a move, not a conversion).
 const FIELDS: usize = 3;
 
 /// Whether the runs' decisions can go through the lanes together: the same k, and the same
@@ -186,7 +187,8 @@ impl Pairs {
         );
         let mut places = [EMPTY; K];
         let mut take = |b: usize, isq: [f64; RUNS], slot: usize| {
-            let mut candidate = [isq, [b as f64; RUNS], [slot as f64; RUNS]];
+            let slot = f64::from_bits(slot as u64);
+            let mut candidate = [isq, [b as f64; RUNS], [slot; RUNS]];
             for place in places.iter_mut() {
                 offer(place, &mut candidate);
             }
@@ -404,7 +406,7 @@ impl RunLanes {
             for (r, top) in [t0, t1, t2, t3].into_iter().enumerate() {
                 top.reset(K);
                 for place in places.iter().filter(|place| place[1][r].is_finite()) {
-                    let slot = place[2][r] as usize;
+                    let slot = place[2][r].to_bits() as usize;
                     let out = if slot.is_multiple_of(2) {
                         &self.pairs.ab
                     } else {
