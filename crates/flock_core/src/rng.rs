@@ -6,7 +6,9 @@
 //! coordinate are the SplitMix64 sequence from that key: SplitMix64 is itself counter-based (its
 //! n-th output is a fixed hash of `key + n * gamma`) and passes BigCrush. Nothing is carried from
 //! one coordinate to the next, so a result cannot depend on thread count, process layout or
-//! message arrival order. (ChaCha8 was measured too: at one key per agent and tick, its four-block
+//! message arrival order. A caller that draws from one stream at every tick may keep its key
+//! ([`Stream`], the fold of `(seed, purpose, a, b)`) and fold in only the counter: the same keys,
+//! so the same draws. (ChaCha8 was measured too: at one key per agent and tick, its four-block
 //! refill cost a fifth of the whole agent-step.)
 //!
 //! Normals come from the ziggurat of `ziggurat.rs`; it may take a variable number of draws, all
