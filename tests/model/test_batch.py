@@ -157,7 +157,8 @@ def test_grid_and_summary_table() -> None:
 
 
 def test_a_progress_callback_that_raises_stops_the_sweep_with_its_own_error() -> None:
-    # Long enough that the callback is called while runs are still to start (every 0.1 s).
+    # Long enough that the callback is called (every 0.1 s) while runs are still to start; that no
+    # further run then starts is tested in the engine (a_stopped_sweep_starts_no_further_run).
     job = json.dumps({"agents": 10, "duration": 3000.0})
     calls: list[int] = []
 
@@ -167,7 +168,7 @@ def test_a_progress_callback_that_raises_stops_the_sweep_with_its_own_error() ->
 
     with pytest.raises(RuntimeError, match="the caller gave up"):
         _core.sweep([job] * 400, list(range(400)), threads=1, progress=progress)
-    assert len(calls) == 1 and calls[0] < 400, calls
+    assert len(calls) == 1, calls
     # The engine is left as it was: the next sweep runs every job.
     assert len(_core.sweep([job] * 2, [0, 1], threads=1)) == 2
 
