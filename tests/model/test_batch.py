@@ -158,7 +158,8 @@ def test_grid_and_summary_table() -> None:
 
 def test_a_progress_callback_that_raises_stops_the_sweep_with_its_own_error() -> None:
     # Long enough that the callback is called (every 0.1 s) while runs are still to start; that no
-    # further run then starts is tested in the engine (a_stopped_sweep_starts_no_further_run).
+    # further run then starts is tested in the engine
+    # (a_stopped_sweep_starts_no_further_run_and_gives_an_error).
     job = json.dumps({"agents": 10, "duration": 3000.0})
     calls: list[int] = []
 
