@@ -104,9 +104,9 @@ struct Pairs {
     offsets: Vec<usize>,
     /// Each run's `g_ali` and `g_att` in its lane, repeated along the longest diagonal.
     gains: [Vec<f64>; 2],
-    /// The bits of the gains that `gains` holds, and for how many agents: they change only
-    /// when a run's schedule changes them, and are written again only then.
-    gains_held: Option<(usize, [[u64; 2]; RUNS])>,
+    /// The bits of the gains that `gains` holds: they change only when a run's schedule changes
+    /// them, and are written again only then (or for another size of swarm).
+    gains_held: Option<[[u64; 2]; RUNS]>,
     ab: [Vec<f64>; 5],
     ba: [Vec<f64>; 5],
 }
@@ -128,14 +128,12 @@ impl Pairs {
         for v in self.ab.iter_mut().chain(self.ba.iter_mut()) {
             v.resize(m, 0.0);
         }
-        let held = Some((n, gains.map(|(a, t)| [a.to_bits(), t.to_bits()])));
-        if self.gains_held != held {
-            for (f, v) in self.gains.iter_mut().enumerate() {
+        let held = Some(gains.map(|(a, t)| [a.to_bits(), t.to_bits()]));
+        if self.gains_held != held || self.gains[0].len() != (n - 1) * RUNS {
+            let lanes = [gains.map(|g| g.0), gains.map(|g| g.1)];
+            for (v, lane) in self.gains.iter_mut().zip(lanes) {
                 v.clear();
-                v.extend(
-                    std::iter::repeat_n(gains.map(|g| if f == 0 { g.0 } else { g.1 }), n - 1)
-                        .flatten(),
-                );
+                v.extend(std::iter::repeat_n(lane, n - 1).flatten());
             }
             self.gains_held = held;
         }
@@ -156,6 +154,8 @@ impl Pairs {
             let (from, to) = (self.offsets[d] * RUNS, self.offsets[d] * RUNS + len);
             let [xa, ya, za, ca, sa, va] = fields.map(|f| &f[..len]);
             let [xb, yb, zb, cb, sb, vb] = fields.map(|f| &f[d * RUNS..n * RUNS]);
+            // The closures' slices cut to `len` itself, so that the compiler knows every index
+            // below `len` is in bounds and leaves no check in the vectorised loop.
             let (xb, yb, zb) = (&xb[..len], &yb[..len], &zb[..len]);
             let (ga, gt) = (&ga[..len], &gt[..len]);
             both_directions(
@@ -543,14 +543,18 @@ mod tests {
                 .iter()
                 .map(|&(g_ali, g_att)| Params { g_ali, g_att, k, ..Params::default() })
                 .collect();
-            let alone: Vec<_> = runs
+            // Each run alone with its own gains, and with the gains of the run in the other
+            // order's lane.
+            let alone_with = |run: &[Kinematics], p: &Params| {
+                let mut tops = vec![TopK::new(k); n];
+                Lanes::default().choose_each(run, p, &mut tops, |_, _| {});
+                bits(&tops)
+            };
+            let alone: Vec<_> = runs.iter().zip(&params).map(|(run, p)| alone_with(run, p)).collect();
+            let swapped: Vec<_> = runs
                 .iter()
-                .zip(&params)
-                .map(|(run, p)| {
-                    let mut tops = vec![TopK::new(k); n];
-                    Lanes::default().choose_each(run, p, &mut tops, |_, _| {});
-                    bits(&tops)
-                })
+                .enumerate()
+                .map(|(r, run)| alone_with(run, &params[RUNS - 1 - r]))
                 .collect();
             for simd in Simd::available() {
                 // One scratch for a smaller swarm first, then for these runs, then for them with
@@ -572,9 +576,7 @@ mod tests {
                     prop_assert_eq!(got, &alone[r], "run {} {:?}", r, simd);
                 }
                 for (r, got) in choose(n, &|r| RUNS - 1 - r).iter().enumerate() {
-                    let mut tops = vec![TopK::new(k); n];
-                    Lanes::default().choose_each(&runs[r], &params[RUNS - 1 - r], &mut tops, |_, _| {});
-                    prop_assert_eq!(got, &bits(&tops), "run {} with run {}'s gains {:?}", r, RUNS - 1 - r, simd);
+                    prop_assert_eq!(got, &swapped[r], "run {} with run {}'s gains {:?}", r, RUNS - 1 - r, simd);
                 }
             }
         }
