@@ -17,7 +17,9 @@ use crate::geometry::{Kinematics, Separation};
 use crate::interaction::pair_terms;
 use crate::interaction::{terms_with, PairTerms, Profiles};
 use crate::intruder::{intruder_climb, intruder_course};
-use crate::navigation::{altitude_hold, course_target, vertical_smoothing};
+use crate::navigation::{
+    altitude_hold, course_target, vertical_smoothing, vertical_smoothing_lanes,
+};
 #[cfg(test)]
 use crate::neighbors::influence;
 use crate::neighbors::{influence_squared, Chosen, TopK};
@@ -176,22 +178,29 @@ pub fn decide_all_side_by_side(
         // lanes, each agent's four decisions are finished in lanes too.
         let in_lanes = (0..RUNS).all(|r| intruders[r].is_empty() && p[r].g_nav == 0.0);
         let [o0, o1, o2, o3] = out;
+        // Each decision is written where it goes: an array of the four, built first, was
+        // copied by a call to `memcpy` for every agent.
         for (a, d) in o0.iter_mut().zip(o1).zip(o2).zip(o3).enumerate() {
             let (((d0, d1), d2), d3) = d;
             let own = agents.map(|run| &run[a]);
             let top = std::array::from_fn(|r| &tops[r][a]);
             let noise = noises.map(|run| run[a]);
             let given = std::array::from_fn(|r| lanes.own_terms(a, r));
-            let decided = match given {
+            match given {
                 [Some(g0), Some(g1), Some(g2), Some(g3)] if in_lanes => {
-                    finish_side_by_side(own, top, noise, p, [g0, g1, g2, g3])
+                    finish_side_by_side(own, top, noise, p, [g0, g1, g2, g3], [d0, d1, d2, d3]);
                 }
-                _ => std::array::from_fn(|r| match given[r] {
-                    Some(g) => finish_given(own[r], top[r], intruders[r], noise[r], p[r], g),
-                    None => finish(own[r], top[r], intruders[r], noise[r], p[r]),
-                }),
-            };
-            [*d0, *d1, *d2, *d3] = decided;
+                _ => {
+                    for (r, d) in [d0, d1, d2, d3].into_iter().enumerate() {
+                        *d = match given[r] {
+                            Some(g) => {
+                                finish_given(own[r], top[r], intruders[r], noise[r], p[r], g)
+                            }
+                            None => finish(own[r], top[r], intruders[r], noise[r], p[r]),
+                        };
+                    }
+                }
+            }
         }
     });
 }
@@ -207,7 +216,8 @@ fn finish_side_by_side(
     noise: [[f64; 3]; RUNS],
     p: [&Params; RUNS],
     given: [[f64; 3]; RUNS],
-) -> [Decision; RUNS] {
+    out: [&mut Decision; RUNS],
+) {
     let (mut turn, mut dv, mut dvz) = ([0.0; RUNS], [0.0; RUNS], [0.0; RUNS]);
     let most = top.iter().map(|t| t.chosen().len()).max().unwrap_or(0);
     for c in 0..most {
@@ -223,15 +233,16 @@ fn finish_side_by_side(
             dvz[r] += t[r].dvz;
         }
     }
-    std::array::from_fn(|r| {
+    let smoothing = vertical_smoothing_lanes(own, p);
+    for (r, out) in out.into_iter().enumerate() {
         let [attenuation, wall, vertical] = given[r];
         let q = p[r];
         // The course target is +0 (`g_nav = 0`), added as `finish_given` adds it.
         let dphi = attenuation * turn[r] + wall + 0.0 + noise[r][0];
         let dv = dv[r] + noise[r][1];
-        let dvz = dvz[r] + (vertical + vertical_smoothing(own[r], q)) + noise[r][2];
-        commanded(dphi, dv, dvz, q)
-    })
+        let dvz = dvz[r] + (vertical + smoothing[r]) + noise[r][2];
+        *out = commanded(dphi, dv, dvz, q);
+    }
 }
 
 /// [`decide_all`] through the given pair path.

@@ -9,6 +9,7 @@ use crate::geometry::wrap;
 use crate::params::Params;
 use crate::rng::{Draws, Purpose};
 use crate::run_lanes::RUNS;
+use crate::trig::sincos_lanes;
 
 /// The true state of one vehicle, owned by the simulator.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -93,6 +94,21 @@ impl MidCourse {
             cos_step: 1.0,
             sin_step: 0.0,
         }
+    }
+
+    /// [`MidCourse::new`] of one vehicle in each of several runs, one run to a lane: the same
+    /// bits, the rotations' sines and cosines taken together ([`sincos_lanes`]).
+    pub fn lanes<const L: usize>(phi_r: [f64; L], omega: [f64; L], h: [f64; L]) -> [Self; L] {
+        let (sin_step, cos_step) = sincos_lanes::<L>(std::array::from_fn(|r| omega[r] * h[r]));
+        std::array::from_fn(|r| {
+            let (sin, cos) = libm::sincos(phi_r[r] + 0.5 * omega[r] * h[r]);
+            MidCourse {
+                cos,
+                sin,
+                cos_step: cos_step[r],
+                sin_step: sin_step[r],
+            }
+        })
     }
 
     /// Move on to the next step.

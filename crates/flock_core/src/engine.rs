@@ -239,6 +239,8 @@ pub fn simulate_side_by_side(
     let n = runs[0].n;
     // The four worlds' vehicles lane by lane, for the metrics.
     let (mut pos, mut vel) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    // The runs' counts of schedule changes, and whether their parameters fit side by side then.
+    let mut fitting: Option<([u64; RUNS], bool)> = None;
     loop {
         let metrics = (n <= metrics::SIDE_BY_SIDE_MAX && runs.iter().all(RunState::wants_metrics))
             .then(|| {
@@ -263,16 +265,19 @@ pub fn simulate_side_by_side(
             break;
         }
         let [a, b, c, d] = &mut runs;
-        let together = [&*a, &*b, &*c, &*d].iter().all(|r| r.perfect)
-            && run_lanes::fits(
-                a.n,
-                [
-                    &a.world.params,
-                    &b.world.params,
-                    &c.world.params,
-                    &d.world.params,
-                ],
-            );
+        // Whether the parameters fit is asked again only once a schedule has changed them.
+        let changes = [a.changes, b.changes, c.changes, d.changes];
+        if fitting.is_none_or(|(held, _)| held != changes) {
+            let p = [
+                &a.world.params,
+                &b.world.params,
+                &c.world.params,
+                &d.world.params,
+            ];
+            fitting = Some((changes, run_lanes::fits(a.n, p)));
+        }
+        let fit = fitting.is_some_and(|(_, fit)| fit);
+        let together = [&*a, &*b, &*c, &*d].iter().all(|r| r.perfect) && fit;
         if together {
             decide_all_side_by_side(
                 [&a.known, &b.known, &c.known, &d.known],
@@ -318,6 +323,9 @@ struct RunState<'a> {
     tick: u64,
     /// Whether this tick's decision is over perfect links ([`decide_all_with`]).
     perfect: bool,
+    /// How many ticks so far the schedule changed a parameter at: the parameters are the same
+    /// as long as this count is.
+    changes: u64,
     /// Whether this tick is recorded.
     recorded: bool,
     brains: Vec<AgentBrain>,
@@ -366,6 +374,7 @@ impl<'a> RunState<'a> {
             ticks,
             tick: 0,
             perfect: false,
+            changes: 0,
             recorded: false,
             brains: (0..n as u32).map(|i| AgentBrain::new(i, seed)).collect(),
             rec,
@@ -410,7 +419,9 @@ impl<'a> RunState<'a> {
         let world = &mut self.world;
         let rec = &mut self.rec;
         let log = opts.messages;
-        world.apply_schedule();
+        if !world.apply_schedule().is_empty() {
+            self.changes += 1;
+        }
         let now = world.time();
         self.tel.clear();
         self.tel.extend((0..n).map(|i| world.telemetry(i)));
@@ -975,6 +986,20 @@ mod tests {
             (named("unlike", sc), 11)
         };
         side_by_side_is_each_alone(std::array::from_fn(unlike), RunOptions::default());
+        // A schedule that changes a constant beyond the gains in one run: the runs go through
+        // the lanes together before it and no longer after it.
+        let drifting = |r: usize| {
+            let mut sc = short(10, 40.0, Params::default());
+            if r == 1 {
+                sc.schedule = vec![Event {
+                    t: 15.0,
+                    param: "l_ali".into(),
+                    value: 4.0,
+                }];
+            }
+            (named("drifting", sc), 30 + r as u64)
+        };
+        side_by_side_is_each_alone(std::array::from_fn(drifting), RunOptions::default());
         // Different sizes and lengths, and an invalid job.
         let mixed = |r: usize| {
             let sc = match r {

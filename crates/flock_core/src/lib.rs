@@ -31,6 +31,7 @@ pub mod rng;
 pub mod run_lanes;
 pub mod scenario;
 pub mod summary;
+pub mod trig;
 pub mod wire;
 pub mod world;
 pub mod ziggurat;

@@ -2,6 +2,7 @@
 
 use crate::geometry::{tanh_with, wrap, Kinematics};
 use crate::params::Params;
+use crate::trig::sin_lanes;
 
 /// Altitude hold (paper eq. 19) with the \[fix\] restoring sign: `-g_perp tanh((z - z_alt) / a_z)`.
 #[inline]
@@ -19,6 +20,14 @@ pub(crate) fn altitude_hold_at(z: f64, p: &Params, exp: impl Fn(f64) -> f64) -> 
 #[inline]
 pub fn vertical_smoothing(i: &Kinematics, p: &Params) -> f64 {
     -p.g_par * libm::sin(i.vel.z / i.vel.norm().max(0.1))
+}
+
+/// [`vertical_smoothing`] of one agent in each of several runs, one run to a lane: the same
+/// bits, the sines taken together ([`sin_lanes`]).
+#[inline]
+pub fn vertical_smoothing_lanes<const L: usize>(i: [&Kinematics; L], p: [&Params; L]) -> [f64; L] {
+    let s = sin_lanes(i.map(|i| i.vel.z / i.vel.norm().max(0.1)));
+    std::array::from_fn(|r| -p[r].g_par * s[r])
 }
 
 /// Course target (paper eq. 20, off by default): `g_nav sin(wrap(phi_target - phi_i))`.

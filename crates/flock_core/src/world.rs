@@ -297,11 +297,6 @@ impl World {
         });
         let h = worlds.each_ref().map(|w| w.consts.h);
         let t0 = worlds.each_ref().map(|w| w.time());
-        let course = if substeps == 1 {
-            MidCourse::single
-        } else {
-            MidCourse::new
-        };
         let [w0, w1, w2, w3] = worlds;
         // While an intruder flies, it reads its swarm's barycentre at every substep. The vehicles
         // do not read the intruder within a tick, so they still go through the whole tick one at
@@ -317,7 +312,12 @@ impl World {
         for i in 0..w0.n() {
             let cmd = std::array::from_fn(|r| &commands[r][i]);
             let phi_r = [&*w0, &*w1, &*w2, &*w3].map(|w| w.vehicles[i].phi_r);
-            let mid = std::array::from_fn(|r| course(phi_r[r], cmd[r].omega, h[r]));
+            let omega = cmd.map(|c| c.omega);
+            let mid = if substeps == 1 {
+                std::array::from_fn(|r| MidCourse::single(phi_r[r], omega[r], h[r]))
+            } else {
+                MidCourse::lanes(phi_r, omega, h)
+            };
             let c = [&w0.consts, &w1.consts, &w2.consts, &w3.consts];
             substeps_side_by_side(
                 [
