@@ -160,8 +160,10 @@ pub fn decide_all(
 
 /// [`decide_all`] for [`RUNS`] runs at once, one to a lane (`run_lanes.rs`): each run's
 /// decisions and chosen neighbours are what [`decide_all`] gives it alone, bit for bit. The
-/// runs must [`fit`](crate::run_lanes::fits), and in each of them agent a must have id a.
-pub fn decide_all_side_by_side(
+/// runs must [`fit`](crate::run_lanes::fits), which the caller checks (the batch engine asks
+/// once, and again only when a schedule changes a parameter), and in each of them agent a must
+/// have id a.
+pub(crate) fn decide_all_side_by_side(
     agents: [&[Kinematics]; RUNS],
     intruders: [&[Vector3<f64>]; RUNS],
     noises: [&[[f64; 3]]; RUNS],
@@ -173,7 +175,7 @@ pub fn decide_all_side_by_side(
         assert!(noises[r].len() == agents[r].len() && out[r].len() == agents[r].len());
     }
     with_run_lanes(|lanes| {
-        lanes.choose_each(agents, p, tops.each_mut().map(|t| &mut **t));
+        lanes.choose_each_fitting(agents, p, tops.each_mut().map(|t| &mut **t));
         // Where no run has an intruder in flight or a course target, and the own terms came in
         // lanes, each agent's four decisions are finished in lanes too.
         let in_lanes = (0..RUNS).all(|r| intruders[r].is_empty() && p[r].g_nav == 0.0);
@@ -357,7 +359,7 @@ fn finish_given(
 
 /// The command of the unclamped totals: `omega`, `V0 + dv` and the climb rate within their
 /// bounds.
-#[inline]
+#[inline(always)]
 fn commanded(dphi: f64, dv: f64, dvz: f64, p: &Params) -> Decision {
     Decision {
         omega: dphi.clamp(-p.omega_max, p.omega_max),

@@ -212,7 +212,7 @@ pub fn simulate_with(
 /// [`RUNS`] runs at once: each gives, bit for bit, what [`simulate`] gives it alone. Runs of
 /// swarms of one size and one number of ticks go in lockstep. At every tick where all of them
 /// decide over perfect links with parameters that [`run_lanes::fits`] takes, their decisions go
-/// through the lanes together ([`decide_all_side_by_side`]); their physics does too where
+/// through the lanes together (`decision::decide_all_side_by_side`); their physics does too where
 /// [`World::step_side_by_side`] takes them. Otherwise, and for runs that differ in size or
 /// length, each run goes alone.
 pub fn simulate_side_by_side(

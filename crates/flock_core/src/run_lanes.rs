@@ -281,8 +281,22 @@ impl RunLanes {
         p: [&Params; RUNS],
         tops: [&mut [TopK]; RUNS],
     ) {
+        assert!(
+            fits(agents[0].len(), p),
+            "these runs cannot go side by side"
+        );
+        self.choose_each_fitting(agents, p, tops);
+    }
+
+    /// [`RunLanes::choose_each`] of runs that the caller has found to [`fit`](fits)
+    /// (`decision::decide_all_side_by_side`).
+    pub(crate) fn choose_each_fitting(
+        &mut self,
+        agents: [&[Kinematics]; RUNS],
+        p: [&Params; RUNS],
+        tops: [&mut [TopK]; RUNS],
+    ) {
         let n = agents[0].len();
-        assert!(fits(n, p), "these runs cannot go side by side");
         assert!(
             agents.iter().all(
                 |run| run.len() == n && run.iter().enumerate().all(|(a, j)| j.id as usize == a)
