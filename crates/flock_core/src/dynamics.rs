@@ -9,7 +9,8 @@ use crate::geometry::wrap;
 use crate::params::Params;
 use crate::rng::{Draws, Purpose};
 use crate::run_lanes::RUNS;
-use crate::trig::sincos_lanes;
+#[cfg(target_arch = "x86_64")]
+use crate::trig::sincos_avx2;
 
 /// The true state of one vehicle, owned by the simulator.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -63,7 +64,7 @@ impl StepConstants {
 /// tick. Within a tick `phi_r` turns at the constant commanded rate, so each step's mid-course is
 /// the previous one rotated by `omega h`: one complex multiplication instead of a `sin_cos` per
 /// step (rounding differences stay near 1e-16 over a tick).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct MidCourse {
     cos: f64,
     sin: f64,
@@ -96,19 +97,14 @@ impl MidCourse {
         }
     }
 
-    /// [`MidCourse::new`] of one vehicle in each of several runs, one run to a lane: the same
-    /// bits, the rotations' sines and cosines taken together ([`sincos_lanes`]).
-    pub fn lanes<const L: usize>(phi_r: [f64; L], omega: [f64; L], h: [f64; L]) -> [Self; L] {
-        let (sin_step, cos_step) = sincos_lanes::<L>(std::array::from_fn(|r| omega[r] * h[r]));
-        std::array::from_fn(|r| {
-            let (sin, cos) = libm::sincos(phi_r[r] + 0.5 * omega[r] * h[r]);
-            MidCourse {
-                cos,
-                sin,
-                cos_step: cos_step[r],
-                sin_step: sin_step[r],
-            }
-        })
+    /// The mid-course of a tick of `substeps` physics steps: [`MidCourse::new`], or
+    /// [`MidCourse::single`] for one step.
+    pub fn of_tick(phi_r: f64, omega: f64, h: f64, substeps: usize) -> Self {
+        if substeps == 1 {
+            MidCourse::single(phi_r, omega, h)
+        } else {
+            MidCourse::new(phi_r, omega, h)
+        }
     }
 
     /// Move on to the next step.
@@ -155,7 +151,6 @@ pub fn integrate_step_at(s: &mut VehicleState, cmd: &Decision, mid: &MidCourse, 
 pub fn substeps_side_by_side(
     v: [&mut VehicleState; RUNS],
     cmd: [&Decision; RUNS],
-    mid: [MidCourse; RUNS],
     c: [&StepConstants; RUNS],
     substeps: usize,
     sums: Option<&mut [SubstepSums]>,
@@ -167,9 +162,11 @@ pub fn substeps_side_by_side(
     {
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2, checked just above.
-            return unsafe { substeps_side_by_side_avx2(v, cmd, mid, c, substeps, sums) };
+            return unsafe { substeps_side_by_side_avx2(v, cmd, c, substeps, sums) };
         }
     }
+    let mid =
+        std::array::from_fn(|r| MidCourse::of_tick(v[r].phi_r, cmd[r].omega, c[r].h, substeps));
     let mut x = SubstepLanes::gather(v.each_ref().map(|v| &**v), cmd, mid, c);
     x.substeps(substeps, sums);
     x.scatter(v);
@@ -183,12 +180,17 @@ pub fn substeps_side_by_side(
 unsafe fn substeps_side_by_side_avx2(
     v: [&mut VehicleState; RUNS],
     cmd: [&Decision; RUNS],
-    mid: [MidCourse; RUNS],
     c: [&StepConstants; RUNS],
     substeps: usize,
     sums: Option<&mut [SubstepSums]>,
 ) {
-    let mut x = SubstepLanes::gather(v.each_ref().map(|v| &**v), cmd, mid, c);
+    let mut x = SubstepLanes::gather(
+        v.each_ref().map(|v| &**v),
+        cmd,
+        [MidCourse::default(); RUNS],
+        c,
+    );
+    x.mid_course_avx2(substeps);
     x.substeps_avx2(substeps, sums);
     x.scatter(v);
 }
@@ -314,6 +316,32 @@ impl SubstepLanes {
             self.cos_m = std::array::from_fn(|r| cos_m[r] * cs[r] - sin_m[r] * ss[r]);
             self.sin_m = std::array::from_fn(|r| sin_m[r] * cs[r] + cos_m[r] * ss[r]);
         }
+    }
+
+    /// Every lane's [`MidCourse::of_tick`] in AVX2 instructions, the sines and cosines by
+    /// [`sincos_avx2`]: the same operations, the same bits.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn mid_course_avx2(&mut self, substeps: usize) {
+        use std::arch::x86_64::*;
+        let load = |x: &[f64; RUNS]| _mm256_loadu_pd(x.as_ptr());
+        let (phi_r, omega, h) = (load(&self.phi_r), load(&self.omega), load(&self.h));
+        let mid = _mm256_add_pd(
+            phi_r,
+            _mm256_mul_pd(_mm256_mul_pd(_mm256_set1_pd(0.5), omega), h),
+        );
+        let (sin, cos) = sincos_avx2(mid);
+        let (sin_step, cos_step) = if substeps == 1 {
+            (_mm256_setzero_pd(), _mm256_set1_pd(1.0))
+        } else {
+            sincos_avx2(_mm256_mul_pd(omega, h))
+        };
+        let store = |x: &mut [f64; RUNS], y: __m256d| _mm256_storeu_pd(x.as_mut_ptr(), y);
+        store(&mut self.sin_m, sin);
+        store(&mut self.cos_m, cos);
+        store(&mut self.sin_step, sin_step);
+        store(&mut self.cos_step, cos_step);
     }
 
     /// [`SubstepLanes::substeps`] in AVX2 instructions (the compiler left the portable code half
@@ -624,7 +652,6 @@ mod tests {
                 substeps_side_by_side(
                     [s0, s1, s2, s3],
                     std::array::from_fn(|r| &cmds[r]),
-                    std::array::from_fn(|r| mids[r]),
                     std::array::from_fn(|r| &consts[r]),
                     substeps,
                     sums,

@@ -220,16 +220,11 @@ impl World {
         let t0 = self.time();
         let h = self.consts.h;
         self.mid.clear();
-        let course = if substeps == 1 {
-            MidCourse::single
-        } else {
-            MidCourse::new
-        };
         self.mid.extend(
             self.vehicles
                 .iter()
                 .zip(commands)
-                .map(|(v, c)| course(v.phi_r, c.omega, h)),
+                .map(|(v, c)| MidCourse::of_tick(v.phi_r, c.omega, h, substeps)),
         );
         if vehicle_by_vehicle {
             for (i, ((v, c), mid)) in self
@@ -311,13 +306,6 @@ impl World {
         #[allow(clippy::needless_range_loop)]
         for i in 0..w0.n() {
             let cmd = std::array::from_fn(|r| &commands[r][i]);
-            let phi_r = [&*w0, &*w1, &*w2, &*w3].map(|w| w.vehicles[i].phi_r);
-            let omega = cmd.map(|c| c.omega);
-            let mid = if substeps == 1 {
-                std::array::from_fn(|r| MidCourse::single(phi_r[r], omega[r], h[r]))
-            } else {
-                MidCourse::lanes(phi_r, omega, h)
-            };
             let c = [&w0.consts, &w1.consts, &w2.consts, &w3.consts];
             substeps_side_by_side(
                 [
@@ -327,7 +315,6 @@ impl World {
                     &mut w3.vehicles[i],
                 ],
                 cmd,
-                mid,
                 c,
                 substeps,
                 flying.then_some(&mut sums[..]),
