@@ -16,7 +16,7 @@ use crate::geometry::{Kinematics, Separation};
 #[cfg(test)]
 use crate::interaction::pair_terms;
 use crate::interaction::{terms_with, PairTerms, Profiles};
-use crate::intruder::{intruder_climb, intruder_course};
+use crate::intruder::{avoidance_side_by_side, intruder_climb, intruder_course};
 use crate::navigation::{
     altitude_hold, course_target, vertical_smoothing, vertical_smoothing_lanes,
 };
@@ -176,9 +176,9 @@ pub(crate) fn decide_all_side_by_side(
     }
     with_run_lanes(|lanes| {
         lanes.choose_each_fitting(agents, p, tops.each_mut().map(|t| &mut **t));
-        // Where no run has an intruder in flight or a course target, and the own terms came in
-        // lanes, each agent's four decisions are finished in lanes too.
-        let in_lanes = (0..RUNS).all(|r| intruders[r].is_empty() && p[r].g_nav == 0.0);
+        // Where no run has more than one intruder in flight or a course target, and the own
+        // terms came in lanes, each agent's four decisions are finished in lanes too.
+        let in_lanes = (0..RUNS).all(|r| intruders[r].len() <= 1 && p[r].g_nav == 0.0);
         let [o0, o1, o2, o3] = out;
         // Each decision is written where it goes: an array of the four, built first, was
         // copied by a call to `memcpy` for every agent.
@@ -190,7 +190,15 @@ pub(crate) fn decide_all_side_by_side(
             let given = std::array::from_fn(|r| lanes.own_terms(a, r));
             match given {
                 [Some(g0), Some(g1), Some(g2), Some(g3)] if in_lanes => {
-                    finish_side_by_side(own, top, noise, p, [g0, g1, g2, g3], [d0, d1, d2, d3]);
+                    finish_side_by_side(
+                        own,
+                        top,
+                        intruders,
+                        noise,
+                        p,
+                        [g0, g1, g2, g3],
+                        [d0, d1, d2, d3],
+                    );
                 }
                 _ => {
                     for (r, d) in [d0, d1, d2, d3].into_iter().enumerate() {
@@ -207,14 +215,17 @@ pub(crate) fn decide_all_side_by_side(
     });
 }
 
-/// [`finish_given`] of one agent in each of [`RUNS`] runs, one run to a lane, where none has an
-/// intruder in flight or a course target (`g_nav = 0`): the bits `finish_given` gives each, the
-/// same operations lane by lane (the sums over the chosen in rank order, a lane with fewer
-/// chosen adding zeros, which changes no sum: they start at +0 and never become -0), with the
-/// same functions for the rest; one call for the four instead of one for each.
+/// [`finish_given`] of one agent in each of [`RUNS`] runs, one run to a lane, where none has
+/// more than one intruder in flight or a course target (`g_nav = 0`): the bits `finish_given`
+/// gives each, the same operations lane by lane (the sums over the chosen in rank order, a lane
+/// with fewer chosen adding zeros, which changes no sum: they start at +0 and never become -0;
+/// the intruder's terms added only in the lanes that have one), with the same functions for the
+/// rest; one call for the four instead of one for each.
+#[allow(clippy::too_many_arguments)]
 fn finish_side_by_side(
     own: [&Kinematics; RUNS],
     top: [&TopK; RUNS],
+    intruders: [&[Vector3<f64>]; RUNS],
     noise: [[f64; 3]; RUNS],
     p: [&Params; RUNS],
     given: [[f64; 3]; RUNS],
@@ -236,13 +247,25 @@ fn finish_side_by_side(
         }
     }
     let smoothing = vertical_smoothing_lanes(own, p);
+    let intruder = intruders.map(|k| k.first());
+    // A lane without an intruder is given its own position for one, whose terms are not used.
+    let avoid = intruder.iter().any(Option::is_some).then(|| {
+        let k = std::array::from_fn(|r| intruder[r].unwrap_or(&own[r].pos));
+        avoidance_side_by_side(own, k, p)
+    });
     for (r, out) in out.into_iter().enumerate() {
         let [attenuation, wall, vertical] = given[r];
         let q = p[r];
         // The course target is +0 (`g_nav = 0`), added as `finish_given` adds it.
-        let dphi = attenuation * turn[r] + wall + 0.0 + noise[r][0];
+        let mut dphi = attenuation * turn[r] + wall + 0.0;
+        let mut dvz = dvz[r] + (vertical + smoothing[r]);
+        if let (Some(_), Some((course, climb))) = (intruder[r], &avoid) {
+            dphi += course[r];
+            dvz += climb[r];
+        }
+        let dphi = dphi + noise[r][0];
         let dv = dv[r] + noise[r][1];
-        let dvz = dvz[r] + (vertical + smoothing[r]) + noise[r][2];
+        let dvz = dvz + noise[r][2];
         *out = commanded(dphi, dv, dvz, q);
     }
 }

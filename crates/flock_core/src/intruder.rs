@@ -5,24 +5,88 @@
 
 use nalgebra::Vector3;
 
-use crate::exp::exp1;
-use crate::geometry::{tanh, viewing_angle, weighted_distance, Kinematics};
+use crate::exp::{exp, exp1};
+use crate::geometry::{tanh_with, viewing_angle, weighted_distance, Kinematics};
 use crate::params::Params;
+use crate::run_lanes::RUNS;
 
 /// Course term away from intruder k, with the \[fix\] sign that turns i away from it:
 /// `-g_rep sin(psi) (1 + cos(psi)) exp(-(d / l_rep)^2)`.
 #[inline]
 pub fn intruder_course(i: &Kinematics, intruder: &Vector3<f64>, p: &Params) -> f64 {
+    intruder_course_with(i, intruder, p, exp1)
+}
+
+/// [`intruder_course`] with the given `exp`.
+#[inline(always)]
+fn intruder_course_with(
+    i: &Kinematics,
+    intruder: &Vector3<f64>,
+    p: &Params,
+    exp: impl Fn(f64) -> f64,
+) -> f64 {
     let (cos_psi, sin_psi) = viewing_angle(i, intruder);
     let r = weighted_distance(&i.pos, intruder, p.sigma_z) / p.l_rep;
-    -p.g_rep * sin_psi * (1.0 + cos_psi) * exp1(-r * r)
+    -p.g_rep * sin_psi * (1.0 + cos_psi) * exp(-r * r)
 }
 
 /// Climb term: `g_zi tanh(dz_ik / a_z) exp(-(d / l_z)^2)`, `dz_ik = z_i - z_k`: climbs when above.
 #[inline]
 pub fn intruder_climb(i: &Kinematics, intruder: &Vector3<f64>, p: &Params) -> f64 {
+    intruder_climb_with(i, intruder, p, exp1)
+}
+
+/// [`intruder_climb`] with the given `exp`.
+#[inline(always)]
+fn intruder_climb_with(
+    i: &Kinematics,
+    intruder: &Vector3<f64>,
+    p: &Params,
+    exp: impl Fn(f64) -> f64 + Copy,
+) -> f64 {
     let r = weighted_distance(&i.pos, intruder, p.sigma_z) / p.l_z;
-    p.g_zi * tanh((i.pos.z - intruder.z) / p.a_z) * exp1(-r * r)
+    p.g_zi * tanh_with((i.pos.z - intruder.z) / p.a_z, exp) * exp(-r * r)
+}
+
+/// [`intruder_course`] and [`intruder_climb`] of one agent and its intruder in each of [`RUNS`]
+/// runs, one run to a lane: the same bits. Where the CPU has AVX2 and FMA, the lanes go through
+/// the lane loops' `exp` in one function compiled for them, rather than one call of
+/// [`exp1`] for each of the three exponentials of each lane.
+#[inline]
+pub fn avoidance_side_by_side(
+    i: [&Kinematics; RUNS],
+    intruder: [&Vector3<f64>; RUNS],
+    p: [&Params; RUNS],
+) -> ([f64; RUNS], [f64; RUNS]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA, checked just above.
+            return unsafe { avoidance_avx2(i, intruder, p) };
+        }
+    }
+    (
+        std::array::from_fn(|r| intruder_course(i[r], intruder[r], p[r])),
+        std::array::from_fn(|r| intruder_climb(i[r], intruder[r], p[r])),
+    )
+}
+
+/// [`avoidance_side_by_side`] compiled for AVX2 and FMA: [`exp`] there is the function that
+/// [`exp1`] calls on such a CPU, so the bits are the same.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn avoidance_avx2(
+    i: [&Kinematics; RUNS],
+    intruder: [&Vector3<f64>; RUNS],
+    p: [&Params; RUNS],
+) -> ([f64; RUNS], [f64; RUNS]) {
+    let (mut course, mut climb) = ([0.0; RUNS], [0.0; RUNS]);
+    for r in 0..RUNS {
+        course[r] = intruder_course_with(i[r], intruder[r], p[r], exp);
+        climb[r] = intruder_climb_with(i[r], intruder[r], p[r], exp);
+    }
+    (course, climb)
 }
 
 /// Where an intruder is in its cycle of approaches.
@@ -184,6 +248,42 @@ mod tests {
             Vector3::new(1.0, 0.0, 0.0),
             0.0,
         )
+    }
+
+    proptest::proptest! {
+        /// The four lanes' avoidance terms are each lane's own, bit for bit: intruders near and
+        /// far, above and below, on the agent itself, with each run's own constants.
+        #[test]
+        fn avoidance_side_by_side_gives_each_lanes_bits(
+            lanes in proptest::collection::vec((
+                proptest::array::uniform3(-50.0..50.0f64),
+                proptest::array::uniform3(-2.0..2.0f64),
+                proptest::prop_oneof![
+                    proptest::array::uniform3(-60.0..60.0f64),
+                    proptest::strategy::Just([0.0; 3]),
+                ],
+                (0.5..8.0f64, 0.5..4.0f64, 0.5..3.0f64),
+            ), RUNS),
+        ) {
+            let mut agents = Vec::new();
+            let (mut intruders, mut params) = (Vec::new(), Vec::new());
+            for &(pos, vel, offset, (l_rep, sigma_z, a_z)) in &lanes {
+                let pos = Vector3::from(pos);
+                agents.push(Kinematics::new(0, pos, Vector3::from(vel), 0.3));
+                intruders.push(pos + Vector3::from(offset));
+                params.push(Params { l_rep, sigma_z, a_z, ..Params::default() });
+            }
+            let (course, climb) = avoidance_side_by_side(
+                std::array::from_fn(|r| &agents[r]),
+                std::array::from_fn(|r| &intruders[r]),
+                std::array::from_fn(|r| &params[r]),
+            );
+            for r in 0..RUNS {
+                let (i, k, p) = (&agents[r], &intruders[r], &params[r]);
+                proptest::prop_assert_eq!(course[r].to_bits(), intruder_course(i, k, p).to_bits());
+                proptest::prop_assert_eq!(climb[r].to_bits(), intruder_climb(i, k, p).to_bits());
+            }
+        }
     }
 
     /// `fly` and `velocity` take the heading's cosine and sine from one `sincos`: the same bits
