@@ -1000,6 +1000,20 @@ mod tests {
             (named("drifting", sc), 30 + r as u64)
         };
         side_by_side_is_each_alone(std::array::from_fn(drifting), RunOptions::default());
+        // One that changes the height held in one run: the pairs stay in lanes, the terms from
+        // an agent's own state then go run by run.
+        let held = |r: usize| {
+            let mut sc = short(10, 40.0, Params::default());
+            if r == 2 {
+                sc.schedule = vec![Event {
+                    t: 15.0,
+                    param: "z_alt".into(),
+                    value: 11.0,
+                }];
+            }
+            (named("held", sc), 50 + r as u64)
+        };
+        side_by_side_is_each_alone(std::array::from_fn(held), RunOptions::default());
         // Different sizes and lengths, and an invalid job.
         let mixed = |r: usize| {
             let sc = match r {
