@@ -180,8 +180,8 @@ pub(crate) fn decide_all_side_by_side(
         // terms came in lanes, each agent's four decisions are finished in lanes too.
         let in_lanes = (0..RUNS).all(|r| intruders[r].len() <= 1 && p[r].g_nav == 0.0);
         let [o0, o1, o2, o3] = out;
-        // Each decision is written where it goes: an array of the four, built first, was
-        // copied by a call to `memcpy` for every agent.
+        // Each decision is written where it goes (an array of the four, built first, would be
+        // copied by a call to `memcpy` for every agent).
         for (a, d) in o0.iter_mut().zip(o1).zip(o2).zip(o3).enumerate() {
             let (((d0, d1), d2), d3) = d;
             let own = agents.map(|run| &run[a]);

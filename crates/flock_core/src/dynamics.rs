@@ -138,10 +138,11 @@ pub fn integrate_step_at(s: &mut VehicleState, cmd: &Decision, mid: &MidCourse, 
 
 /// A tick's `substeps` physics steps of [`RUNS`] vehicles at once, one run to a lane (runs side
 /// by side, `run_lanes.rs`): what [`integrate_step_at`] then [`MidCourse::advance`] give each
-/// vehicle alone, step after step, bit for bit (the same operations, lane by lane; `wrap` by
-/// selections, and by [`wrap`] itself in a lane whose angle is more than a turn away). Without
-/// wind: the gusts' draws are not in lanes. In AVX2 instructions where the CPU has them, else in
-/// portable code; the same bits (no fused operation in either).
+/// vehicle alone, step after step, from its [`MidCourse::of_tick`], bit for bit (the same
+/// operations, lane by lane; `wrap` by selections, and by [`wrap`] itself in a lane whose angle
+/// is more than a turn away; the mid-step course's sines and cosines by
+/// `trig::sincos_avx2`). Without wind: the gusts' draws are not in lanes. In AVX2 instructions
+/// where the CPU has them, else in portable code; the same bits (no fused operation in either).
 ///
 /// With `sums` (one for each substep), each vehicle's position and velocity over ground at the
 /// start of each substep are added to that substep's sums, lane by lane: called for vehicle 0,
