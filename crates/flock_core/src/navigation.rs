@@ -19,14 +19,20 @@ pub(crate) fn altitude_hold_at(z: f64, p: &Params, exp: impl Fn(f64) -> f64) -> 
 /// Vertical smoothing with the \[fix\] damping sign: `-g_par sin(vz / max(|v|, 0.1))`.
 #[inline]
 pub fn vertical_smoothing(i: &Kinematics, p: &Params) -> f64 {
-    -p.g_par * libm::sin(i.vel.z / i.vel.norm().max(0.1))
+    -p.g_par * libm::sin(climb_angle(i))
+}
+
+/// The argument of the vertical smoothing's sine: `vz / max(|v|, 0.1)`.
+#[inline(always)]
+fn climb_angle(i: &Kinematics) -> f64 {
+    i.vel.z / i.vel.norm().max(0.1)
 }
 
 /// [`vertical_smoothing`] of one agent in each of several runs, one run to a lane: the same
 /// bits, the sines taken together ([`sin_lanes`]).
 #[inline]
 pub fn vertical_smoothing_lanes<const L: usize>(i: [&Kinematics; L], p: [&Params; L]) -> [f64; L] {
-    let s = sin_lanes(i.map(|i| i.vel.z / i.vel.norm().max(0.1)));
+    let s = sin_lanes(i.map(climb_angle));
     std::array::from_fn(|r| -p[r].g_par * s[r])
 }
 

@@ -11,9 +11,9 @@
 //! order (no fused operation, as in `libm`): the sine in portable code, inlined where it is
 //! used (the compiler evaluates it lane by lane, without a call), `sincos` in AVX2 instructions
 //! where the CPU has them, called from the AVX2 code of the physics so that its lanes stay in
-//! registers. Each lane then takes the kernels', `x`'s,
-//! or, for an argument beyond them (or at one of the few points where `libm` reduces more
-//! finely, or infinite, or NaN), `libm`'s own call.
+//! registers. Each lane then takes the kernels', `x`'s, or, for an argument beyond them (or at
+//! one of the few points where `libm` reduces more finely, or infinite, or NaN), `libm`'s own
+//! call.
 
 /// `k_sin`'s coefficients (fdlibm's `S1` to `S6`), by their bits.
 const S: [f64; 6] = [
@@ -68,6 +68,9 @@ pub fn sin_lanes<const L: usize>(x: [f64; L]) -> [f64; L] {
     }
     out
 }
+
+/// Below this `|x|` (high word `0x3e46a09e`, about 2^-27 sqrt(2)) `libm::sincos` returns `x` and 1.
+const SINCOS_TINY: f64 = f64::from_bits(0x3e46_a09e << 32);
 
 /// The least double above every double whose high word is `w`: for `|x|` not NaN, the high word
 /// of `|x|` is at most `w` exactly where `|x| < above(w)`. The thresholds of `libm` on the high
@@ -189,7 +192,7 @@ pub(crate) unsafe fn sincos_avx2(
         )
     };
     let apart = [
-        _mm256_cmp_pd::<_CMP_LT_OQ>(a, k(f64::from_bits(0x3e46_a09e << 32))),
+        _mm256_cmp_pd::<_CMP_LT_OQ>(a, k(SINCOS_TINY)),
         _mm256_cmp_pd::<_CMP_NLT_UQ>(a, k(above(0x401c_463b))),
         word_is(0x3ff9_21fb),
         word_is(0x4009_21fb),
@@ -210,7 +213,7 @@ pub(crate) unsafe fn sincos_avx2(
     _mm256_storeu_pd(ss.as_mut_ptr(), sin);
     _mm256_storeu_pd(cs.as_mut_ptr(), cos);
     for r in (0..4).filter(|&r| rare & (1 << r) != 0) {
-        (ss[r], cs[r]) = if xs[r].abs() < f64::from_bits(0x3e46_a09e << 32) {
+        (ss[r], cs[r]) = if xs[r].abs() < SINCOS_TINY {
             (xs[r], 1.0)
         } else {
             libm::sincos(xs[r])
