@@ -1,5 +1,6 @@
 //! The engine's exponential: [`exp`], branch-free and table-free so that the lane loops of the
-//! fast pair path (`pair_lanes.rs`) vectorise it, and [`exp1`], the same function for one
+//! fast pair path (`pair_lanes.rs`) vectorise it, [`exp_nonpositive`], the same bits for the
+//! pair terms' arguments, which are never positive, and [`exp1`], the same function for one
 //! argument elsewhere in the step. Within 1 ulp of the C library's on normal results, and the
 //! same bits on every CPU (docs/engine.md, "Numerics and error bounds").
 
@@ -14,13 +15,34 @@
 /// `e^x`): at most 1 ulp apart on normal results (test `fast_exp_is_within_one_ulp_of_libm`).
 #[inline(always)]
 pub fn exp(x: f64) -> f64 {
+    const X_MAX: f64 = 709.782_712_893_384;
+    // Comparisons written so that NaN passes through unchanged.
+    let xc = if x < -746.0 { -746.0 } else { x };
+    let xc = if xc > 710.0 { 710.0 } else { xc };
+    let y = exp_clamped(xc);
+    if x > X_MAX {
+        f64::INFINITY
+    } else {
+        y
+    }
+}
+
+/// [`exp`] of a non-positive argument (or NaN), the same bits without the test for overflow:
+/// the pair terms' Gaussians and one-`exp` `tanh` take `exp(-u)`, `u >= 0`.
+#[inline(always)]
+pub fn exp_nonpositive(x: f64) -> f64 {
+    exp_clamped(if x < -746.0 { -746.0 } else { x })
+}
+
+/// `e^x` for `x` in [-746, 710]: the steps of [`exp`] after its clamps.
+#[inline(always)]
+fn exp_clamped(xc: f64) -> f64 {
     const LOG2E: f64 = std::f64::consts::LOG2_E;
     // fdlibm's split of ln 2: the high part has 32 significant bits.
     const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
     const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
     // 1.5 * 2^52: adding it rounds to an integer, which then sits in the low mantissa bits.
     const SHIFT: f64 = 6_755_399_441_055_744.0;
-    const X_MAX: f64 = 709.782_712_893_384;
     const C: [f64; 14] = [
         1.0,
         1.0,
@@ -37,9 +59,6 @@ pub fn exp(x: f64) -> f64 {
         1.0 / 479_001_600.0,
         1.0 / 6_227_020_800.0,
     ];
-    // Comparisons written so that NaN passes through unchanged.
-    let xc = if x < -746.0 { -746.0 } else { x };
-    let xc = if xc > 710.0 { 710.0 } else { xc };
     let t = xc * LOG2E + SHIFT;
     let kf = t - SHIFT;
     let r = fma(-kf, LN2_LO, fma(-kf, LN2_HI, xc));
@@ -63,12 +82,7 @@ pub fn exp(x: f64) -> f64 {
     let h = kb >> 1;
     let s1 = f64::from_bits((h - 1) << 52);
     let s2 = f64::from_bits((kb - h - 1) << 52);
-    let y = p * s1 * s2;
-    if x > X_MAX {
-        f64::INFINITY
-    } else {
-        y
-    }
+    p * s1 * s2
 }
 
 /// [`exp`] of one argument, outside the lane loops (the one-exp `tanh`, the arena's walls, the
@@ -148,6 +162,18 @@ mod tests {
         assert_eq!(exp(709.8), f64::INFINITY);
         assert_eq!(exp(f64::INFINITY), f64::INFINITY);
         assert!(exp(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn nonpositive_arguments_give_exps_bits() {
+        let mut x = -760.0;
+        while x <= 0.0 {
+            assert_eq!(exp_nonpositive(x).to_bits(), exp(x).to_bits(), "{x}");
+            x += 0.011_3;
+        }
+        for v in [f64::NAN, f64::NEG_INFINITY, -0.0, 0.0, -1e-300, -f64::MAX] {
+            assert_eq!(exp_nonpositive(v).to_bits(), exp(v).to_bits(), "{v}");
+        }
     }
 
     #[test]

@@ -92,7 +92,7 @@ impl Draws {
     }
 
     /// Three standard normals (a 3-vector of noise).
-    #[inline]
+    #[inline(always)]
     pub fn normal3(&mut self) -> [f64; 3] {
         let t = &*ziggurat::TABLES;
         let mut next = || ziggurat::standard_normal_from(t, &mut self.rng);

@@ -73,22 +73,43 @@ pub fn standard_normal<G: RngCore>(rng: &mut G) -> f64 {
 
 /// [`standard_normal`] with the tables at hand, for callers that draw several at once (each
 /// access to [`TABLES`] checks that they are computed).
-#[inline]
+#[inline(always)]
 pub fn standard_normal_from<G: RngCore>(t: &Tables, rng: &mut G) -> f64 {
+    let bits = rng.next_u64();
+    let i = (bits & 0xff) as usize;
+    // Uniform in [-1, 1) from the 53 high bits; the index took the 8 low ones.
+    let u = ((bits >> 11) as f64 * (1.0 / (1u64 << 52) as f64)) - 1.0;
+    let x = u * t.x[i];
+    if x.abs() < t.x[i + 1] {
+        return x;
+    }
+    beyond_the_layer(t, rng, i, u, x)
+}
+
+/// The rest of [`standard_normal_from`] when the first draw falls outside its layer's box
+/// (about 1 draw in 100): the base layer's tail, the wedge's test, else a new draw.
+#[cold]
+#[inline(never)]
+fn beyond_the_layer<G: RngCore>(
+    t: &Tables,
+    rng: &mut G,
+    mut i: usize,
+    mut u: f64,
+    mut x: f64,
+) -> f64 {
     loop {
-        let bits = rng.next_u64();
-        let i = (bits & 0xff) as usize;
-        // Uniform in [-1, 1) from the 53 high bits; the index took the 8 low ones.
-        let u = ((bits >> 11) as f64 * (1.0 / (1u64 << 52) as f64)) - 1.0;
-        let x = u * t.x[i];
-        if x.abs() < t.x[i + 1] {
-            return x;
-        }
         if i == 0 {
             return tail(rng, u < 0.0);
         }
         let y = open_uniform(rng.next_u64());
         if t.f[i] + y * (t.f[i + 1] - t.f[i]) < density(x) {
+            return x;
+        }
+        let bits = rng.next_u64();
+        i = (bits & 0xff) as usize;
+        u = ((bits >> 11) as f64 * (1.0 / (1u64 << 52) as f64)) - 1.0;
+        x = u * t.x[i];
+        if x.abs() < t.x[i + 1] {
             return x;
         }
     }
@@ -224,5 +245,58 @@ mod tests {
                 standard_normal(&mut b).to_bits()
             );
         }
+    }
+
+    /// The draw as one loop, Marsaglia and Tsang's: each round one box test, then the tail or
+    /// the wedge's test. [`standard_normal_from`] takes the first box test inline and the rest
+    /// out of line; the draws must be the same, wedges and tails included.
+    fn as_one_loop<G: RngCore>(t: &Tables, rng: &mut G) -> f64 {
+        loop {
+            let bits = rng.next_u64();
+            let i = (bits & 0xff) as usize;
+            let u = ((bits >> 11) as f64 * (1.0 / (1u64 << 52) as f64)) - 1.0;
+            let x = u * t.x[i];
+            if x.abs() < t.x[i + 1] {
+                return x;
+            }
+            if i == 0 {
+                return tail(rng, u < 0.0);
+            }
+            let y = open_uniform(rng.next_u64());
+            if t.f[i] + y * (t.f[i + 1] - t.f[i]) < density(x) {
+                return x;
+            }
+        }
+    }
+
+    #[test]
+    fn the_box_test_taken_inline_changes_no_draw() {
+        let t = &*TABLES;
+        let mut a = SplitMix64::seed_from_u64(11);
+        let mut b = SplitMix64::seed_from_u64(11);
+        let (mut beyond, mut base) = (0, 0);
+        for _ in 0..400_000 {
+            let bits = a.clone().next_u64();
+            let i = (bits & 0xff) as usize;
+            let x = (((bits >> 11) as f64 * (1.0 / (1u64 << 52) as f64)) - 1.0) * t.x[i];
+            if x.abs() >= t.x[i + 1] {
+                beyond += 1;
+                base += usize::from(i == 0);
+            }
+            assert_eq!(
+                standard_normal_from(t, &mut a).to_bits(),
+                as_one_loop(t, &mut b).to_bits()
+            );
+        }
+        assert_eq!(
+            a.next_u64(),
+            b.next_u64(),
+            "the two consumed different draws"
+        );
+        // The comparison met draws beyond the boxes, in the wedges and in the base layer.
+        assert!(
+            beyond > 1000 && base > 50,
+            "{beyond} beyond the boxes, {base} in the base layer"
+        );
     }
 }
