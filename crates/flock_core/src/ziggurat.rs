@@ -87,7 +87,7 @@ pub fn standard_normal_from<G: RngCore>(t: &Tables, rng: &mut G) -> f64 {
 }
 
 /// The rest of [`standard_normal_from`] when the first draw falls outside its layer's box
-/// (about 1 draw in 100): the base layer's tail, the wedge's test, else a new draw.
+/// (1.5 % of the draws): the base layer's tail, the wedge's test, else a new draw.
 #[cold]
 #[inline(never)]
 fn beyond_the_layer<G: RngCore>(
