@@ -75,15 +75,20 @@ pub fn standard_normal<G: RngCore>(rng: &mut G) -> f64 {
 /// access to [`TABLES`] checks that they are computed).
 #[inline(always)]
 pub fn standard_normal_from<G: RngCore>(t: &Tables, rng: &mut G) -> f64 {
-    let bits = rng.next_u64();
-    let i = (bits & 0xff) as usize;
-    // Uniform in [-1, 1) from the 53 high bits; the index took the 8 low ones.
-    let u = ((bits >> 11) as f64 * (1.0 / (1u64 << 52) as f64)) - 1.0;
-    let x = u * t.x[i];
+    let (i, u, x) = point_in_layer(t, rng.next_u64());
     if x.abs() < t.x[i + 1] {
         return x;
     }
     beyond_the_layer(t, rng, i, u, x)
+}
+
+/// From one 64-bit draw: the layer `i` (the 8 low bits), `u` uniform in [-1, 1) (the 53 high
+/// bits) and the point `x = u x_i` across the layer.
+#[inline(always)]
+fn point_in_layer(t: &Tables, bits: u64) -> (usize, f64, f64) {
+    let i = (bits & 0xff) as usize;
+    let u = ((bits >> 11) as f64 * (1.0 / (1u64 << 52) as f64)) - 1.0;
+    (i, u, u * t.x[i])
 }
 
 /// The rest of [`standard_normal_from`] when the first draw falls outside its layer's box
@@ -105,10 +110,7 @@ fn beyond_the_layer<G: RngCore>(
         if t.f[i] + y * (t.f[i + 1] - t.f[i]) < density(x) {
             return x;
         }
-        let bits = rng.next_u64();
-        i = (bits & 0xff) as usize;
-        u = ((bits >> 11) as f64 * (1.0 / (1u64 << 52) as f64)) - 1.0;
-        x = u * t.x[i];
+        (i, u, x) = point_in_layer(t, rng.next_u64());
         if x.abs() < t.x[i + 1] {
             return x;
         }
@@ -276,9 +278,7 @@ mod tests {
         let mut b = SplitMix64::seed_from_u64(11);
         let (mut beyond, mut base) = (0, 0);
         for _ in 0..400_000 {
-            let bits = a.clone().next_u64();
-            let i = (bits & 0xff) as usize;
-            let x = (((bits >> 11) as f64 * (1.0 / (1u64 << 52) as f64)) - 1.0) * t.x[i];
+            let (i, _, x) = point_in_layer(t, a.clone().next_u64());
             if x.abs() >= t.x[i + 1] {
                 beyond += 1;
                 base += usize::from(i == 0);
