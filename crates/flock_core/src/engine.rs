@@ -986,34 +986,34 @@ mod tests {
             (named("unlike", sc), 11)
         };
         side_by_side_is_each_alone(std::array::from_fn(unlike), RunOptions::default());
+        // Four runs of which run `changed` alone has `param` set to `value` at t = 15 s.
+        let one_changes = |name: &'static str, changed: usize, param: &'static str, value: f64| {
+            move |r: usize| {
+                let mut sc = short(10, 40.0, Params::default());
+                if r == changed {
+                    sc.schedule = vec![Event {
+                        t: 15.0,
+                        param: param.into(),
+                        value,
+                    }];
+                }
+                named(name, sc)
+            }
+        };
         // A schedule that changes a constant beyond the gains in one run: the runs go through
         // the lanes together before it and no longer after it.
-        let drifting = |r: usize| {
-            let mut sc = short(10, 40.0, Params::default());
-            if r == 1 {
-                sc.schedule = vec![Event {
-                    t: 15.0,
-                    param: "l_ali".into(),
-                    value: 4.0,
-                }];
-            }
-            (named("drifting", sc), 30 + r as u64)
-        };
-        side_by_side_is_each_alone(std::array::from_fn(drifting), RunOptions::default());
+        let drifting = one_changes("drifting", 1, "l_ali", 4.0);
+        side_by_side_is_each_alone(
+            std::array::from_fn(|r| (drifting(r), 30 + r as u64)),
+            RunOptions::default(),
+        );
         // One that changes the height held in one run: the pairs stay in lanes, the terms from
         // an agent's own state then go run by run.
-        let held = |r: usize| {
-            let mut sc = short(10, 40.0, Params::default());
-            if r == 2 {
-                sc.schedule = vec![Event {
-                    t: 15.0,
-                    param: "z_alt".into(),
-                    value: 11.0,
-                }];
-            }
-            (named("held", sc), 50 + r as u64)
-        };
-        side_by_side_is_each_alone(std::array::from_fn(held), RunOptions::default());
+        let held = one_changes("held", 2, "z_alt", 11.0);
+        side_by_side_is_each_alone(
+            std::array::from_fn(|r| (held(r), 50 + r as u64)),
+            RunOptions::default(),
+        );
         // Different sizes and lengths, and an invalid job.
         let mixed = |r: usize| {
             let sc = match r {
