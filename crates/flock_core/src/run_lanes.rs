@@ -252,6 +252,17 @@ pub fn own_alike(p: [&Params; RUNS]) -> bool {
     p.iter().all(|q| read(q) == read(p[0]))
 }
 
+/// Quantity `q` of every agent of the runs, agent a's in `lanes[a]`, one run to a lane.
+#[inline(always)]
+fn lay_out(
+    lanes: &mut Vec<[f64; RUNS]>,
+    agents: [&[Kinematics]; RUNS],
+    q: impl Fn(&Kinematics) -> f64,
+) {
+    lanes.clear();
+    lanes.extend((0..agents[0].len()).map(|a| std::array::from_fn(|r| q(&agents[r][a]))));
+}
+
 /// Whether runs of `n` agents with these parameters can go side by side: at most
 /// [`MAX_AGENTS`] agents, k at most [`MAX_K`], and [`alike`] parameters.
 pub fn fits(n: usize, p: [&Params; RUNS]) -> bool {
@@ -304,22 +315,15 @@ impl RunLanes {
             "in every run, agent a must have id a"
         );
         assert!(tops.iter().all(|t| t.len() == n));
-        for (f, lanes) in self.agents.iter_mut().enumerate() {
-            lanes.clear();
-            lanes.extend((0..n).map(|a| {
-                std::array::from_fn(|r| {
-                    let j = &agents[r][a];
-                    match f {
-                        0 => j.pos.x,
-                        1 => j.pos.y,
-                        2 => j.pos.z,
-                        3 => j.cos_phi,
-                        4 => j.sin_phi,
-                        _ => j.speed,
-                    }
-                })
-            }));
-        }
+        // One quantity at a time, each by its own closure: a `match` on the quantity inside the
+        // loop was compiled as a jump for every number.
+        let [x, y, z, c, s, v] = &mut self.agents;
+        lay_out(x, agents, |j| j.pos.x);
+        lay_out(y, agents, |j| j.pos.y);
+        lay_out(z, agents, |j| j.pos.z);
+        lay_out(c, agents, |j| j.cos_phi);
+        lay_out(s, agents, |j| j.sin_phi);
+        lay_out(v, agents, |j| j.speed);
         self.pairs.prepare(n, p.map(|q| (q.g_ali, q.g_att)));
         let own = own_alike(p).then_some(p[0]);
         for v in self.own.iter_mut() {
