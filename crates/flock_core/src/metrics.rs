@@ -209,14 +209,25 @@ fn barycentre_lanes<const L: usize>(pos: &[[[f64; L]; 3]]) -> [[f64; L]; 3] {
 #[allow(clippy::needless_range_loop)]
 fn lanes<const L: usize>(pos: &[[[f64; L]; 3]], vel: &[[[f64; L]; 3]]) -> [TickMetrics; L] {
     let n = pos.len() as f64;
-    // Polarization: the sum of unit velocities, an agent at rest left out.
+    // Polarization: the sum of unit velocities, an agent at rest left out (as adding +0 leaves
+    // a sum that starts at +0 unchanged: it is never -0).
     let mut sum = [[0.0; L]; 3];
     for v in vel {
-        let norm = norm_squared_lanes(v[0], v[1], v[2]).map(f64::sqrt);
-        for a in 0..3 {
-            let added: [f64; L] = std::array::from_fn(|r| sum[a][r] + v[a][r] / norm[r]);
-            sum[a] = std::array::from_fn(|r| if norm[r] > 0.0 { added[r] } else { sum[a][r] });
-        }
+        let squared = norm_squared_lanes(v[0], v[1], v[2]);
+        let norm: [f64; L] = std::array::from_fn(|r| squared[r].sqrt());
+        let unit = |a: usize| -> [f64; L] {
+            std::array::from_fn(|r| {
+                if norm[r] > 0.0 {
+                    v[a][r] / norm[r]
+                } else {
+                    0.0
+                }
+            })
+        };
+        let (ux, uy, uz) = (unit(0), unit(1), unit(2));
+        sum[0] = std::array::from_fn(|r| sum[0][r] + ux[r]);
+        sum[1] = std::array::from_fn(|r| sum[1][r] + uy[r]);
+        sum[2] = std::array::from_fn(|r| sum[2][r] + uz[r]);
     }
     let pol = norm_squared_lanes(sum[0], sum[1], sum[2]).map(|s| s.sqrt() / n);
     // Dispersion.
