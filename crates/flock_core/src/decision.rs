@@ -160,14 +160,16 @@ pub fn decide_all(
 
 /// [`decide_all`] for [`RUNS`] runs at once, one to a lane (`run_lanes.rs`): each run's
 /// decisions and chosen neighbours are what [`decide_all`] gives it alone, bit for bit. The
-/// runs must [`fit`](crate::run_lanes::fits), which the caller checks (the batch engine asks
-/// once, and again only when a schedule changes a parameter), and in each of them agent a must
+/// runs must [`fit`](crate::run_lanes::fits), which the caller checks, and `own_alike` says
+/// whether they are [`own_alike`](crate::run_lanes::own_alike) (the batch engine asks both
+/// once, and again only when a schedule changes a parameter); in each of them agent a must
 /// have id a.
 pub(crate) fn decide_all_side_by_side(
     agents: [&[Kinematics]; RUNS],
     intruders: [&[Vector3<f64>]; RUNS],
     noises: [&[[f64; 3]]; RUNS],
     p: [&Params; RUNS],
+    own_alike: bool,
     mut tops: [&mut [TopK]; RUNS],
     out: [&mut [Decision]; RUNS],
 ) {
@@ -175,7 +177,7 @@ pub(crate) fn decide_all_side_by_side(
         assert!(noises[r].len() == agents[r].len() && out[r].len() == agents[r].len());
     }
     with_run_lanes(|lanes| {
-        lanes.choose_each_fitting(agents, p, tops.each_mut().map(|t| &mut **t));
+        lanes.choose_each_fitting(agents, p, own_alike, tops.each_mut().map(|t| &mut **t));
         // Where no run has more than one intruder in flight or a course target, and the own
         // terms came in lanes, each agent's four decisions are finished in lanes too.
         let in_lanes = (0..RUNS).all(|r| intruders[r].len() <= 1 && p[r].g_nav == 0.0);

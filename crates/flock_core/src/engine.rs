@@ -239,8 +239,9 @@ pub fn simulate_side_by_side(
     let n = runs[0].n;
     // The four worlds' vehicles lane by lane, for the metrics.
     let (mut pos, mut vel) = (Vec::with_capacity(n), Vec::with_capacity(n));
-    // The runs' counts of schedule changes, and whether their parameters fit side by side then.
-    let mut fitting: Option<([u64; RUNS], bool)> = None;
+    // The runs' counts of schedule changes, and whether their parameters fit side by side then
+    // and whether they share the parameters of the own terms.
+    let mut fitting: Option<([u64; RUNS], bool, bool)> = None;
     loop {
         let metrics = (n <= metrics::SIDE_BY_SIDE_MAX && runs.iter().all(RunState::wants_metrics))
             .then(|| {
@@ -267,16 +268,16 @@ pub fn simulate_side_by_side(
         let [a, b, c, d] = &mut runs;
         // Whether the parameters fit is asked again only once a schedule has changed them.
         let changes = [a.changes, b.changes, c.changes, d.changes];
-        if fitting.is_none_or(|(held, _)| held != changes) {
+        if fitting.is_none_or(|(held, _, _)| held != changes) {
             let p = [
                 &a.world.params,
                 &b.world.params,
                 &c.world.params,
                 &d.world.params,
             ];
-            fitting = Some((changes, run_lanes::fits(a.n, p)));
+            fitting = Some((changes, run_lanes::fits(a.n, p), run_lanes::own_alike(p)));
         }
-        let fit = fitting.is_some_and(|(_, fit)| fit);
+        let (fit, own_alike) = fitting.map_or((false, false), |(_, fit, own)| (fit, own));
         let together = [&*a, &*b, &*c, &*d].iter().all(|r| r.perfect) && fit;
         if together {
             decide_all_side_by_side(
@@ -289,6 +290,7 @@ pub fn simulate_side_by_side(
                     &c.world.params,
                     &d.world.params,
                 ],
+                own_alike,
                 [&mut a.tops, &mut b.tops, &mut c.tops, &mut d.tops],
                 [&mut a.cmds, &mut b.cmds, &mut c.cmds, &mut d.cmds],
             );

@@ -296,15 +296,17 @@ impl RunLanes {
             fits(agents[0].len(), p),
             "these runs cannot go side by side"
         );
-        self.choose_each_fitting(agents, p, tops);
+        self.choose_each_fitting(agents, p, own_alike(p), tops);
     }
 
-    /// [`RunLanes::choose_each`] of runs that the caller has found to [`fit`](fits)
-    /// (`decision::decide_all_side_by_side`).
+    /// [`RunLanes::choose_each`] of runs that the caller has found to [`fit`](fits), `alike`
+    /// whether they are [`own_alike`] (`decision::decide_all_side_by_side`, whose caller asks
+    /// both only when a schedule has changed a parameter).
     pub(crate) fn choose_each_fitting(
         &mut self,
         agents: [&[Kinematics]; RUNS],
         p: [&Params; RUNS],
+        alike: bool,
         tops: [&mut [TopK]; RUNS],
     ) {
         let n = agents[0].len();
@@ -325,7 +327,7 @@ impl RunLanes {
         lay_out(s, agents, |j| j.sin_phi);
         lay_out(v, agents, |j| j.speed);
         self.pairs.prepare(n, p.map(|q| (q.g_ali, q.g_att)));
-        let own = own_alike(p).then_some(p[0]);
+        let own = alike.then_some(p[0]);
         for v in self.own.iter_mut() {
             v.clear();
             if own.is_some() {
