@@ -43,6 +43,9 @@ pub struct StepConstants {
     /// OU gust decay `exp(-h / tau_wind)` and innovation std `sigma_wind sqrt(1 - decay^2)`.
     pub wind_decay: f64,
     pub wind_kick: f64,
+    /// Physics steps per control tick, [`Params::substeps`] (neither `dt_c` nor `h` can be
+    /// scheduled).
+    pub substeps: usize,
 }
 
 impl StepConstants {
@@ -56,6 +59,7 @@ impl StepConstants {
             lag: p.tau * (1.0 - decay),
             wind_decay,
             wind_kick: p.sigma_wind * (1.0 - wind_decay * wind_decay).sqrt(),
+            substeps: p.substeps(),
         }
     }
 }

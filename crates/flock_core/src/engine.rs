@@ -20,7 +20,7 @@ use crate::decision::{
     decide_all_side_by_side, decide_all_with, decision_noise_in, noise_stream, Decision, PairPath,
 };
 use crate::geometry::Kinematics;
-use crate::link::{self, StateMsg};
+use crate::link::StateMsg;
 use crate::metrics::{self, TickMetrics};
 use crate::neighbors::TopK;
 use crate::params::ParamError;
@@ -325,6 +325,9 @@ struct RunState<'a> {
     tick: u64,
     /// Whether this tick's decision is over perfect links ([`decide_all_with`]).
     perfect: bool,
+    /// Whether the links are perfect at every tick of the run
+    /// ([`World::links_perfect_throughout`]).
+    links_perfect: bool,
     /// How many ticks so far the schedule changed a parameter at: the parameters are the same
     /// as long as this count is.
     changes: u64,
@@ -376,6 +379,7 @@ impl<'a> RunState<'a> {
             ticks,
             tick: 0,
             perfect: false,
+            links_perfect: world.links_perfect_throughout(),
             changes: 0,
             recorded: false,
             brains: (0..n as u32).map(|i| AgentBrain::new(i, seed)).collect(),
@@ -497,7 +501,7 @@ impl<'a> RunState<'a> {
         }
 
         world.intruder_positions_into(&mut self.intruders);
-        self.perfect = !opts.full_links && !log && link::is_perfect(&world.params);
+        self.perfect = !opts.full_links && !log && self.links_perfect;
         if self.perfect {
             self.known.clear();
             self.known.extend(
@@ -852,6 +856,32 @@ mod tests {
         )
         .unwrap();
         assert_eq!(format!("{fast:?}"), format!("{full:?}"));
+        // Links that a schedule makes late halfway, or perfect halfway: the link model's
+        // receivers hold what a run that went through them from the start holds.
+        for (start, then) in [(0.0, 0.6), (0.6, 0.0)] {
+            let mut late = sc.clone();
+            late.params.l0 = start;
+            late.schedule = vec![crate::scenario::Event {
+                t: 20.0,
+                param: "l0".into(),
+                value: then,
+            }];
+            let fast = simulate(&late, 5, RunOptions::default()).unwrap();
+            let full = simulate(
+                &late,
+                5,
+                RunOptions {
+                    full_links: true,
+                    ..RunOptions::default()
+                },
+            )
+            .unwrap();
+            assert_eq!(
+                format!("{fast:?}"),
+                format!("{full:?}"),
+                "l0 {start} then {then}"
+            );
+        }
     }
 
     /// Four jobs through [`simulate_side_by_side`] and through [`simulate`], one by one: the

@@ -155,6 +155,19 @@ impl World {
         changed
     }
 
+    /// Whether the links are perfect ([`crate::link::is_perfect`]) from now to the end: with the
+    /// current parameters and after each of the schedule's events still to come, in the order
+    /// they will be applied. The batch engine's perfect-link shortcut holds only then: the
+    /// receivers of the link model are not fed while it is taken, so a run whose links stop
+    /// being perfect (or start being) goes through the link model all the way.
+    pub fn links_perfect_throughout(&self) -> bool {
+        let mut p = self.params.clone();
+        crate::link::is_perfect(&p)
+            && self.schedule[self.next_event..]
+                .iter()
+                .all(|e| p.set(&e.param, e.value).is_ok() && crate::link::is_perfect(&p))
+    }
+
     /// Telemetry of vehicle `i` at the current tick.
     pub fn telemetry(&self, i: usize) -> Telemetry {
         let s = &self.vehicles[i];
@@ -203,7 +216,7 @@ impl World {
         // is taken through all its substeps at once, with the same operations in the same order,
         // so the same bits (test `vehicle_by_vehicle_substeps_give_the_step_by_step_bits`). The
         // idle test is monotone in time, so the tick's last substep decides.
-        let last = self.time() + self.params.substeps().saturating_sub(1) as f64 * self.consts.h;
+        let last = self.time() + self.consts.substeps.saturating_sub(1) as f64 * self.consts.h;
         let vehicle_by_vehicle = self.intruder.as_ref().is_none_or(|x| x.idle_at(last));
         self.step_with(commands, vehicle_by_vehicle);
     }
@@ -216,7 +229,7 @@ impl World {
             self.vehicles.len(),
             "one command per vehicle"
         );
-        let substeps = self.params.substeps();
+        let substeps = self.consts.substeps;
         let t0 = self.time();
         let h = self.consts.h;
         self.mid.clear();
@@ -276,9 +289,9 @@ impl World {
     /// steps and no wind go through [`substeps_side_by_side`], one vehicle of each world at a
     /// time, and then, where an intruder flies, the intruders' steps; the others step alone.
     pub fn step_side_by_side(worlds: [&mut World; RUNS], commands: [&[Decision]; RUNS]) {
-        let substeps = worlds[0].params.substeps();
+        let substeps = worlds[0].consts.substeps;
         let together = worlds.iter().all(|w| {
-            w.n() == worlds[0].n() && w.params.substeps() == substeps && w.consts.wind_kick == 0.0
+            w.n() == worlds[0].n() && w.consts.substeps == substeps && w.consts.wind_kick == 0.0
         });
         if !together {
             for (w, c) in worlds.into_iter().zip(commands) {
