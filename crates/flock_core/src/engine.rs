@@ -429,8 +429,13 @@ impl<'a> RunState<'a> {
             self.changes += 1;
         }
         let now = world.time();
+        // Over perfect links the agents' telemetry is only what they know of each other
+        // (`known`, below): it is not built.
+        self.perfect = !opts.full_links && !log && self.links_perfect;
         self.tel.clear();
-        self.tel.extend((0..n).map(|i| world.telemetry(i)));
+        if !self.perfect {
+            self.tel.extend((0..n).map(|i| world.telemetry(i)));
+        }
 
         let recorded = self.tick.is_multiple_of(self.scenario.record_every as u64);
         self.recorded = recorded;
@@ -501,20 +506,15 @@ impl<'a> RunState<'a> {
         }
 
         world.intruder_positions_into(&mut self.intruders);
-        self.perfect = !opts.full_links && !log && self.links_perfect;
         if self.perfect {
             self.known.clear();
-            self.known.extend(
-                self.tel
-                    .iter()
-                    .map(|t| Kinematics::new(t.id, t.pos, t.vel, t.phi_r)),
-            );
+            self.known.extend((0..n).map(|i| world.kinematics(i)));
             self.noises.clear();
-            let streams = &self.noise_streams;
+            let tick = world.tick;
             self.noises.extend(
-                self.tel
+                self.noise_streams
                     .iter()
-                    .map(|t| decision_noise_in(streams[t.id as usize], t.tick, &world.params)),
+                    .map(|&stream| decision_noise_in(stream, tick, &world.params)),
             );
         }
         true
@@ -856,10 +856,12 @@ mod tests {
         )
         .unwrap();
         assert_eq!(format!("{fast:?}"), format!("{full:?}"));
-        // Links that a schedule makes late halfway, or perfect halfway: the link model's
+        // With GPS noise (the shortcut reads each agent's position as its telemetry gives it),
+        // and links that a schedule makes late halfway, or perfect halfway: the link model's
         // receivers hold what a run that went through them from the start holds.
-        for (start, then) in [(0.0, 0.6), (0.6, 0.0)] {
+        for (start, then) in [(0.0, 0.0), (0.0, 0.6), (0.6, 0.0)] {
             let mut late = sc.clone();
+            late.params.sigma_gps = 0.5;
             late.params.l0 = start;
             late.schedule = vec![crate::scenario::Event {
                 t: 20.0,

@@ -9,6 +9,7 @@ use crate::dynamics::{
     gps_position, gust_step, initial_gust, integrate_step_at, substeps_side_by_side, MidCourse,
     StepConstants, SubstepSums, VehicleState,
 };
+use crate::geometry::Kinematics;
 use crate::intruder::IntruderPath;
 use crate::params::{ParamError, Params};
 use crate::rng::{Draws, Purpose};
@@ -179,6 +180,14 @@ impl World {
             vel: s.ground_velocity(),
             phi_r: s.phi_r,
         }
+    }
+
+    /// What vehicle `i`'s telemetry at the current tick tells of it: [`World::telemetry`]'s
+    /// position, velocity and course reference as [`Kinematics`], without the telemetry.
+    pub fn kinematics(&self, i: usize) -> Kinematics {
+        let s = &self.vehicles[i];
+        let pos = gps_position(&s.pos, self.seed, i as u32, self.tick, &self.params);
+        Kinematics::new(i as u32, pos, s.ground_velocity(), s.phi_r)
     }
 
     /// The track of every planned intruder, in flight or not, as the sim publishes it.
