@@ -838,6 +838,20 @@ mod tests {
 
     #[test]
     fn perfect_link_shortcut_is_exact() {
+        // The shortcut's run and the one with every message through the link model: the same.
+        let same_as_full_links = |sc: &Scenario, what: &str| {
+            let fast = simulate(sc, 5, RunOptions::default()).unwrap();
+            let full = simulate(
+                sc,
+                5,
+                RunOptions {
+                    full_links: true,
+                    ..RunOptions::default()
+                },
+            )
+            .unwrap();
+            assert_eq!(format!("{fast:?}"), format!("{full:?}"), "{what}");
+        };
         let sc = Scenario {
             params: Params {
                 t_skip: 0.0,
@@ -845,17 +859,7 @@ mod tests {
             },
             ..short(9, 40.0, Params::default())
         };
-        let fast = simulate(&sc, 5, RunOptions::default()).unwrap();
-        let full = simulate(
-            &sc,
-            5,
-            RunOptions {
-                full_links: true,
-                ..RunOptions::default()
-            },
-        )
-        .unwrap();
-        assert_eq!(format!("{fast:?}"), format!("{full:?}"));
+        same_as_full_links(&sc, "perfect links");
         // With GPS noise (the shortcut reads each agent's position as its telemetry gives it),
         // and links that a schedule makes late halfway, or perfect halfway: the link model's
         // receivers hold what a run that went through them from the start holds.
@@ -868,21 +872,7 @@ mod tests {
                 param: "l0".into(),
                 value: then,
             }];
-            let fast = simulate(&late, 5, RunOptions::default()).unwrap();
-            let full = simulate(
-                &late,
-                5,
-                RunOptions {
-                    full_links: true,
-                    ..RunOptions::default()
-                },
-            )
-            .unwrap();
-            assert_eq!(
-                format!("{fast:?}"),
-                format!("{full:?}"),
-                "l0 {start} then {then}"
-            );
+            same_as_full_links(&late, &format!("l0 {start} then {then}"));
         }
     }
 
