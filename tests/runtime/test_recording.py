@@ -99,21 +99,23 @@ def test_recording_holds_every_message_every_process_published(up_run: UpRun) ->
 
 
 def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(tmp_path: Path) -> None:
-    """The recorder stops reading (SIGSTOP) for the last twentieth of the flight and until a second
+    """The recorder stops reading (SIGSTOP) for the last fortieth of the flight and until a second
     after the sim has exited, so that the sim's last scenes (7 kB, over Zenoh's shared-memory
     threshold) reach it only once their sender is gone. Nothing is lost: payloads are sent
     inline, never as references into the sender's shared memory (which then lost them).
 
-    The swarm flies at five times real time, not in lockstep: what is sent while the recorder is
-    stopped must fit in the transport's buffers. Publishers block rather than drop, so a reader
-    stopped for longer stalls the swarm until its router drops it, and the recording then misses
-    messages (stopped from t = 9 s of a lockstep flight, it does). So the recorder must not be far
-    behind when it is stopped. At ten times real time, beside the rest of the suite, the
-    recording twice missed nearly all that was sent during the stop, as it does when the stop's
-    traffic no longer fits; half the rate halves what the recorder must keep up with. In
-    lockstep the sim's status, every 0.25 s of wall time, comes about every 10-20 s of flight, so
-    the stop could fall anywhere in the last quarter. The stop comes late but before the sim's
-    last scenes: its status comes every 1.25 s of flight or more often."""
+    The swarm flies at two and a half times real time, not in lockstep: what is sent while the
+    recorder is stopped must fit in the transport's buffers. Publishers block rather than drop, so
+    a reader stopped for longer stalls the swarm until its router drops it, and the recording then
+    misses messages (stopped from t = 9 s of a lockstep flight, it does). So the recorder must not
+    be far behind when it is stopped, and the stop must be short. At ten times real time, beside
+    the rest of the suite, the recording twice missed nearly all that was sent during the stop, as
+    it does when the stop's traffic no longer fits; at five times, stopped for the last twentieth,
+    it did so three times in a day (twice in a row). Each halving of the rate halves what the
+    recorder must keep up with, and of the stop what it must hold. In lockstep the sim's status,
+    every 0.25 s of wall time, comes about every 10-20 s of flight, so the stop could fall
+    anywhere in the last quarter. The stop comes late but before the sim's last scenes: its
+    status comes every 0.625 s of flight or more often."""
     sc = harness.scenario(duration=120.0, agents=10)
     record = tmp_path / "run.mcap"
     stopped: list[float] = []
@@ -121,8 +123,8 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
 
     def slow_recorder(swarm: Swarm) -> None:
         recorder = swarm.children["recorder"].proc
-        # At 5x real time the sim's status comes about every 1.25 s of flight.
-        swarm.wait_until(lambda s: s.t >= 0.95 * sc.duration, 120.0)
+        # At 2.5x real time the sim's status comes about every 0.625 s of flight.
+        swarm.wait_until(lambda s: s.t >= 0.975 * sc.duration, 120.0)
         os.kill(recorder.pid, signal.SIGSTOP)
         try:
             if swarm.children["sim"].poll() is None:
@@ -133,7 +135,7 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
         finally:
             os.kill(recorder.pid, signal.SIGCONT)
 
-    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder, clock="realtime", rate=5.0)
+    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder, clock="realtime", rate=2.5)
     assert stopped and outcome.code == 0, outcome.reason
     # The recorder was stopped while the sim still had scenes to send (the last at t = 120 s).
     assert stopped_at and stopped_at[0] < sc.duration, stopped_at
