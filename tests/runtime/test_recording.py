@@ -111,7 +111,7 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
     be far behind when it is stopped, and the stop must be short. At ten times real time, beside
     the rest of the suite, the recording twice missed nearly all that was sent during the stop, as
     it does when the stop's traffic no longer fits; at five times, stopped for the last twentieth,
-    it did so three times in a day (twice in a row). Each halving of the rate halves what the
+    it did so once in a week and then twice in a row. Each halving of the rate halves what the
     recorder must keep up with, and of the stop what it must hold. In lockstep the sim's status,
     every 0.25 s of wall time, comes about every 10-20 s of flight, so the stop could fall
     anywhere in the last quarter. The stop comes late but before the sim's last scenes: its
