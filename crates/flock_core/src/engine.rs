@@ -105,6 +105,40 @@ pub struct Recording {
     pub links: Vec<i64>,
 }
 
+impl Recording {
+    /// An empty recording of `rows` rows with room for every series `opts` keeps, so that no
+    /// series is moved while the run grows it (a run of 20 000 s kept its metrics in series
+    /// reallocated a dozen times each).
+    fn with_room(rows: usize, n: usize, k: usize, intruders: usize, opts: RunOptions) -> Self {
+        let room = |per_row: usize, kept: bool| if kept { rows * per_row } else { 0 };
+        let (m, s, l) = (opts.metrics, opts.states, opts.messages);
+        Recording {
+            agents: n,
+            k,
+            intruders,
+            t: Vec::with_capacity(rows),
+            pos: Vec::with_capacity(room(n * 3, s)),
+            vel: Vec::with_capacity(room(n * 3, s)),
+            phi_r: Vec::with_capacity(room(n, s)),
+            neighbours: Vec::with_capacity(room(n * k, s)),
+            p: Vec::with_capacity(room(1, m)),
+            d: Vec::with_capacity(room(1, m)),
+            dmin: Vec::with_capacity(room(1, m)),
+            milling: Vec::with_capacity(room(1, m)),
+            intruder_pos: Vec::with_capacity(room(3, m)),
+            intruder_approach: Vec::with_capacity(room(1, m)),
+            g_ali: Vec::with_capacity(room(1, m)),
+            g_att: Vec::with_capacity(room(1, m)),
+            telemetry: Vec::with_capacity(room(n * 7, l)),
+            intruder_tracks: Vec::with_capacity(room(intruders * 7, l)),
+            commands: Vec::with_capacity(room(n * 3, l)),
+            broadcast_seq: Vec::with_capacity(room(1, l)),
+            influences: Vec::with_capacity(room(n * k, l)),
+            links: Vec::with_capacity(room(n * n * 3, l)),
+        }
+    }
+}
+
 /// A finished run.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Run {
@@ -363,12 +397,9 @@ impl<'a> RunState<'a> {
         let ticks = scenario.ticks();
         let mut summary = SummaryAccumulator::new(n, world.params.t_skip, world.params.d_col);
         summary.reserve(ticks as usize + 1);
-        let rec = Recording {
-            agents: n,
-            k,
-            intruders: world.intruder_tracks().len(),
-            ..Recording::default()
-        };
+        // Rows are the ticks 0, record_every, ... up to the last.
+        let rows = (ticks / scenario.record_every as u64 + 1) as usize;
+        let rec = Recording::with_room(rows, n, k, world.intruder_tracks().len(), opts);
         Ok(RunState {
             scenario,
             seed,
@@ -802,6 +833,61 @@ mod tests {
         assert!(r.neighbours[..(rows - 1) * 10]
             .iter()
             .all(|&x| (0..5).contains(&x)));
+    }
+
+    #[test]
+    fn every_series_gets_its_room_before_the_run() {
+        // Every series kept, an intruder, and a last tick that is not a recorded one (22 ticks,
+        // rows at 0, 3, ..., 21): each series had exactly the room it filled, so none was moved.
+        let mut sc = Scenario {
+            record_every: 3,
+            ..short(5, 11.0, Params::default())
+        };
+        sc.intruder = Some(IntruderPlan {
+            start: 2.0,
+            attack_angles: vec![0.5],
+            approaches: 1,
+        });
+        let opts = RunOptions {
+            states: true,
+            metrics: true,
+            full_links: false,
+            messages: true,
+        };
+        let r = simulate(&sc, 3, opts).unwrap().recording;
+        assert_eq!((r.t.len(), r.intruders), (8, 1));
+        let (ints, floats) = (
+            [
+                &r.neighbours,
+                &r.intruder_approach,
+                &r.broadcast_seq,
+                &r.links,
+            ],
+            [
+                &r.t,
+                &r.pos,
+                &r.vel,
+                &r.phi_r,
+                &r.p,
+                &r.d,
+                &r.dmin,
+                &r.milling,
+                &r.intruder_pos,
+                &r.g_ali,
+                &r.g_att,
+                &r.telemetry,
+                &r.intruder_tracks,
+                &r.commands,
+                &r.influences,
+            ],
+        );
+        for (i, v) in ints.iter().enumerate() {
+            assert_eq!(v.capacity(), v.len(), "integer series {i}");
+        }
+        for (i, v) in floats.iter().enumerate() {
+            assert!(!v.is_empty(), "series {i}");
+            assert_eq!(v.capacity(), v.len(), "series {i}");
+        }
     }
 
     #[test]
