@@ -187,14 +187,13 @@ impl Pairs {
         );
         let mut places = [EMPTY; K];
         let mut take = |b: usize, isq: [f64; RUNS], slot: usize| {
-            let slot = f64::from_bits(slot as u64);
-            let mut candidate = [isq, [b as f64; RUNS], [slot; RUNS]];
-            for place in places.iter_mut() {
-                offer(place, &mut candidate);
-            }
+            offer_last(
+                &mut places,
+                [isq, [b as f64; RUNS], [f64::from_bits(slot as u64); RUNS]],
+            );
         };
-        // The candidates in the order of their ids: b < a, seen by the second agent of pair
-        // (b, a), then b > a, by the first of (a, b).
+        // The candidates in the order of their ids (which [`offer_last`] needs): b < a, seen by
+        // the second agent of pair (b, a), then b > a, by the first of (a, b).
         let offsets = &self.offsets[..n];
         for b in 0..a {
             let q = offsets[a - b] + b;
@@ -215,22 +214,41 @@ const EMPTY: [[f64; RUNS]; FIELDS] = [
     [0.0; RUNS],
 ];
 
-/// Where a candidate ranks before the one kept in `place`, in every lane at once
-/// ([`TopK::offer`]'s rule: larger `I^2` first, ties to the lower id, a non-finite influence
-/// never), the two change places. Carried down an observer's ranked places, this keeps them
-/// ranked, and what falls off the last one is dropped. No branch: the comparisons are combined
-/// with `&` and `|`, and the values chosen by selections.
+/// A candidate into an observer's K ranked places, in every lane at once, by [`TopK::offer`]'s
+/// rule (larger `I^2` first, ties to the lower id, a non-finite influence never), for a
+/// candidate whose id is above every id the places hold: it then ranks before a place exactly
+/// where its `I^2` is larger (a tie goes to the place; an empty place, `-inf`, it always beats),
+/// and the places it ranks before are the last ones. Each place takes the one above it where the
+/// candidate ranks before that one, the candidate where it ranks before this one only, and keeps
+/// its own elsewhere; what falls off the last place is dropped. No branch: the comparisons are
+/// combined with `&`, and the values chosen by selections.
 #[inline(always)]
-fn offer(place: &mut [[f64; RUNS]; FIELDS], candidate: &mut [[f64; RUNS]; FIELDS]) {
-    let mut before = [false; RUNS];
-    for (r, b) in before.iter_mut().enumerate() {
-        let (isq, id, t, t_id) = (candidate[0][r], candidate[1][r], place[0][r], place[1][r]);
-        *b = (isq <= f64::MAX) & ((isq > t) | ((isq == t) & (id < t_id)));
+fn offer_last<const K: usize>(
+    places: &mut [[[f64; RUNS]; FIELDS]; K],
+    candidate: [[f64; RUNS]; FIELDS],
+) {
+    let isq = candidate[0];
+    let mut before = [[false; RUNS]; K];
+    for (place, before) in places.iter().zip(before.iter_mut()) {
+        for (r, b) in before.iter_mut().enumerate() {
+            *b = (isq[r] <= f64::MAX) & (isq[r] > place[0][r]);
+        }
     }
-    for f in 0..FIELDS {
-        let (kept, new) = (place[f], candidate[f]);
-        place[f] = std::array::from_fn(|r| if before[r] { new[r] } else { kept[r] });
-        candidate[f] = std::array::from_fn(|r| if before[r] { kept[r] } else { new[r] });
+    // From the last place up, so that each reads the one above it before that one changes.
+    for p in (1..K).rev() {
+        for f in 0..FIELDS {
+            let (kept, new, above) = (places[p][f], candidate[f], places[p - 1][f]);
+            let here: [f64; RUNS] =
+                std::array::from_fn(|r| if before[p][r] { new[r] } else { kept[r] });
+            places[p][f] =
+                std::array::from_fn(|r| if before[p - 1][r] { above[r] } else { here[r] });
+        }
+    }
+    if let Some(first) = places.first_mut() {
+        for f in 0..FIELDS {
+            let (kept, new) = (first[f], candidate[f]);
+            first[f] = std::array::from_fn(|r| if before[0][r] { new[r] } else { kept[r] });
+        }
     }
 }
 
