@@ -25,10 +25,24 @@ use crate::params::{Params, Scales};
 /// Runs per pass: one to each lane of an AVX2 vector of `f64`.
 pub const RUNS: usize = 4;
 
-/// What a place holds, lane by lane: `I^2`, the id, and where the terms are (`2 q` for pair q
-/// seen by its first agent, `2 q + 1` by its second, as the bits of the `f64`: it is only ever
-/// selected, never compared, and reading it back is then a move, not a conversion).
-const FIELDS: usize = 3;
+/// What a place holds, lane by lane: `I^2`, and the candidate's key, [`key`]: its id and where
+/// its terms are, as the bits of an `f64` (only ever selected, never compared: reading it back is
+/// then a move, not a conversion).
+const FIELDS: usize = 2;
+
+/// A candidate's key: where its terms are (`2 q` for pair q seen by its first agent, `2 q + 1`
+/// by its second) above the 6 bits of its id (below [`MAX_AGENTS`]).
+#[inline(always)]
+fn key(slot: usize, id: usize) -> f64 {
+    f64::from_bits(((slot << 6) | id) as u64)
+}
+
+/// The slot and the id of a [`key`].
+#[inline(always)]
+fn unkey(key: f64) -> (usize, u32) {
+    let bits = key.to_bits();
+    ((bits >> 6) as usize, (bits & 63) as u32)
+}
 
 /// Whether the runs' decisions can go through the lanes together: the same k, and the same
 /// constants of the pair terms bit for bit, except the gains `g_ali` and `g_att`, which each lane
@@ -88,6 +102,8 @@ fn same_but_gains(x: &Consts, y: &Consts) -> bool {
 /// The largest swarm whose runs go side by side: its pairs' lanes (about 330 KB at 32 agents)
 /// stay in the second-level cache.
 pub const MAX_AGENTS: usize = 32;
+// A candidate's id takes the 6 low bits of its [`key`].
+const _: () = assert!(MAX_AGENTS <= 64);
 
 /// The largest k whose places are held in registers.
 pub const MAX_K: usize = 4;
@@ -177,8 +193,8 @@ impl Pairs {
         }
     }
 
-    /// Observer a's K places in every lane, its candidates carried down them one after the
-    /// other ([`offer`]); the places stay in registers throughout.
+    /// Observer a's K places in every lane, its candidates offered to them one after the
+    /// other ([`offer_last`]); the places stay in registers throughout.
     #[inline(always)]
     fn select<const K: usize>(&self, n: usize, a: usize) -> [[[f64; RUNS]; FIELDS]; K] {
         let (ab, ba) = (
@@ -187,10 +203,7 @@ impl Pairs {
         );
         let mut places = [EMPTY; K];
         let mut take = |b: usize, isq: [f64; RUNS], slot: usize| {
-            offer_last(
-                &mut places,
-                [isq, [b as f64; RUNS], [f64::from_bits(slot as u64); RUNS]],
-            );
+            offer_last(&mut places, [isq, [key(slot, b); RUNS]]);
         };
         // The candidates in the order of their ids (which [`offer_last`] needs): b < a, seen by
         // the second agent of pair (b, a), then b > a, by the first of (a, b).
@@ -207,12 +220,8 @@ impl Pairs {
     }
 }
 
-/// An empty place: `(-inf, +inf)`, which every finite influence beats.
-const EMPTY: [[f64; RUNS]; FIELDS] = [
-    [f64::NEG_INFINITY; RUNS],
-    [f64::INFINITY; RUNS],
-    [0.0; RUNS],
-];
+/// An empty place: `I^2 = -inf`, which every finite influence beats.
+const EMPTY: [[f64; RUNS]; FIELDS] = [[f64::NEG_INFINITY; RUNS], [0.0; RUNS]];
 
 /// A candidate into an observer's K ranked places, in every lane at once, by [`TopK::offer`]'s
 /// rule (larger `I^2` first, ties to the lower id, a non-finite influence never), for a
@@ -443,8 +452,9 @@ impl RunLanes {
             let places = self.pairs.select::<K>(n, a);
             for (r, top) in [t0, t1, t2, t3].into_iter().enumerate() {
                 top.reset(K);
-                for place in places.iter().filter(|place| place[1][r].is_finite()) {
-                    let slot = place[2][r].to_bits() as usize;
+                // A place still empty holds -inf; every kept one a finite I^2.
+                for place in places.iter().filter(|place| place[0][r].is_finite()) {
+                    let (slot, id) = unkey(place[1][r]);
                     let out = if slot.is_multiple_of(2) {
                         &self.pairs.ab
                     } else {
@@ -452,7 +462,7 @@ impl RunLanes {
                     };
                     let at = slot / 2 * RUNS + r;
                     top.push_ranked(Chosen {
-                        id: place[1][r] as u32,
+                        id,
                         influence_sq: place[0][r],
                         terms: PairTerms {
                             dphi_ali: out[0][at],
