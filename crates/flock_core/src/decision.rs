@@ -15,7 +15,7 @@ use crate::geometry::relative_geometry;
 use crate::geometry::{Kinematics, Separation};
 #[cfg(test)]
 use crate::interaction::pair_terms;
-use crate::interaction::{terms_with, PairTerms, Profiles};
+use crate::interaction::{terms_with, Profiles};
 use crate::intruder::{avoidance_side_by_side, intruder_climb, intruder_course};
 use crate::navigation::{
     altitude_hold, course_target, vertical_smoothing, vertical_smoothing_lanes,
@@ -163,7 +163,9 @@ pub fn decide_all(
 /// runs must [`fit`](crate::run_lanes::fits), which the caller checks, and `own_alike` says
 /// whether they are [`own_alike`](crate::run_lanes::own_alike) (the batch engine asks both
 /// once, and again only when a schedule changes a parameter); in each of them agent a must
-/// have id a.
+/// have id a. Without `tops_wanted`, `tops` may be left as they were where the decisions are
+/// finished in lanes (which read the lanes' sums over the chosen instead).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn decide_all_side_by_side(
     agents: [&[Kinematics]; RUNS],
     intruders: [&[Vector3<f64>]; RUNS],
@@ -171,30 +173,33 @@ pub(crate) fn decide_all_side_by_side(
     p: [&Params; RUNS],
     own_alike: bool,
     mut tops: [&mut [TopK]; RUNS],
+    tops_wanted: bool,
     out: [&mut [Decision]; RUNS],
 ) {
     for r in 0..RUNS {
         assert!(noises[r].len() == agents[r].len() && out[r].len() == agents[r].len());
     }
     with_run_lanes(|lanes| {
-        lanes.choose_each_fitting(agents, p, own_alike, tops.each_mut().map(|t| &mut **t));
         // Where no run has more than one intruder in flight or a course target, and the own
-        // terms came in lanes, each agent's four decisions are finished in lanes too.
+        // terms come in lanes, each agent's four decisions are finished in lanes too.
         let in_lanes = (0..RUNS).all(|r| intruders[r].len() <= 1 && p[r].g_nav == 0.0);
+        let fill =
+            (tops_wanted || !in_lanes || !own_alike).then(|| tops.each_mut().map(|t| &mut **t));
+        lanes.choose_each_fitting(agents, p, own_alike, fill);
         let [o0, o1, o2, o3] = out;
         // Each decision is written where it goes (an array of the four, built first, would be
         // copied by a call to `memcpy` for every agent).
         for (a, d) in o0.iter_mut().zip(o1).zip(o2).zip(o3).enumerate() {
             let (((d0, d1), d2), d3) = d;
             let own = agents.map(|run| &run[a]);
-            let top = std::array::from_fn(|r| &tops[r][a]);
+            let top: [&TopK; RUNS] = std::array::from_fn(|r| &tops[r][a]);
             let noise = noises.map(|run| run[a]);
             let given = std::array::from_fn(|r| lanes.own_terms(a, r));
             match given {
                 [Some(g0), Some(g1), Some(g2), Some(g3)] if in_lanes => {
                     finish_side_by_side(
                         own,
-                        top,
+                        lanes.chosen_sums(a),
                         intruders,
                         noise,
                         p,
@@ -219,35 +224,20 @@ pub(crate) fn decide_all_side_by_side(
 
 /// [`finish_given`] of one agent in each of [`RUNS`] runs, one run to a lane, where none has
 /// more than one intruder in flight or a course target (`g_nav = 0`): the bits `finish_given`
-/// gives each, the same operations lane by lane (the sums over the chosen in rank order, a lane
-/// with fewer chosen adding zeros, which changes no sum: they start at +0 and never become -0;
-/// the intruder's terms added only in the lanes that have one), with the same functions for the
-/// rest; one call for the four instead of one for each.
+/// gives each, the same operations lane by lane (the sums over the chosen in rank order,
+/// `RunLanes::chosen_sums`, a lane with fewer chosen adding zeros, which changes no sum: they
+/// start at +0 and never become -0; the intruder's terms added only in the lanes that have one),
+/// with the same functions for the rest; one call for the four instead of one for each.
 #[allow(clippy::too_many_arguments)]
 fn finish_side_by_side(
     own: [&Kinematics; RUNS],
-    top: [&TopK; RUNS],
+    [turn, dv, dvz]: [[f64; RUNS]; 3],
     intruders: [&[Vector3<f64>]; RUNS],
     noise: [[f64; 3]; RUNS],
     p: [&Params; RUNS],
     given: [[f64; 3]; RUNS],
     out: [&mut Decision; RUNS],
 ) {
-    let (mut turn, mut dv, mut dvz) = ([0.0; RUNS], [0.0; RUNS], [0.0; RUNS]);
-    let most = top.iter().map(|t| t.chosen().len()).max().unwrap_or(0);
-    for c in 0..most {
-        let t: [PairTerms; RUNS] = std::array::from_fn(|r| {
-            top[r]
-                .chosen()
-                .get(c)
-                .map_or(PairTerms::default(), |x| x.terms)
-        });
-        for r in 0..RUNS {
-            turn[r] += t[r].dphi_ali + t[r].dphi_att;
-            dv[r] += t[r].dv;
-            dvz[r] += t[r].dvz;
-        }
-    }
     let smoothing = vertical_smoothing_lanes(own, p);
     let intruder = intruders.map(|k| k.first());
     // A lane without an intruder is given its own position for one, whose terms are not used.

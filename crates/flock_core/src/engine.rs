@@ -326,6 +326,8 @@ pub fn simulate_side_by_side(
                 ],
                 own_alike,
                 [&mut a.tops, &mut b.tops, &mut c.tops, &mut d.tops],
+                // Only the recorded neighbours read the chosen after the decisions.
+                opts.states,
                 [&mut a.cmds, &mut b.cmds, &mut c.cmds, &mut d.cmds],
             );
         } else {

@@ -305,6 +305,9 @@ pub struct RunLanes {
     /// attenuation and course term, `floor_ceiling + altitude_hold`; empty unless the runs share
     /// the parameters they read ([`own_alike`]).
     own: [Vec<[f64; RUNS]>; 3],
+    /// Each agent's sums over its chosen, lane by lane, in the order of their ranks from +0:
+    /// `dphi_ali + dphi_att`, `dv` and `dvz` ([`RunLanes::chosen_sums`]).
+    sums: Vec<[[f64; RUNS]; 3]>,
     /// The copy of the lane loops to run; `None`: by the CPU and the loop's length.
     simd: Option<Simd>,
 }
@@ -323,18 +326,19 @@ impl RunLanes {
             fits(agents[0].len(), p),
             "these runs cannot go side by side"
         );
-        self.choose_each_fitting(agents, p, own_alike(p), tops);
+        self.choose_each_fitting(agents, p, own_alike(p), Some(tops));
     }
 
     /// [`RunLanes::choose_each`] of runs that the caller has found to [`fit`](fits), `alike`
     /// whether they are [`own_alike`] (`decision::decide_all_side_by_side`, whose caller asks
-    /// both only when a schedule has changed a parameter).
+    /// both only when a schedule has changed a parameter). Without `tops`, the choices are kept
+    /// only as [`RunLanes::chosen_sums`].
     pub(crate) fn choose_each_fitting(
         &mut self,
         agents: [&[Kinematics]; RUNS],
         p: [&Params; RUNS],
         alike: bool,
-        tops: [&mut [TopK]; RUNS],
+        tops: Option<[&mut [TopK]; RUNS]>,
     ) {
         let n = agents[0].len();
         assert!(
@@ -343,7 +347,7 @@ impl RunLanes {
             ),
             "in every run, agent a must have id a"
         );
-        assert!(tops.iter().all(|t| t.len() == n));
+        assert!(tops.iter().flatten().all(|t| t.len() == n));
         // One quantity at a time, each by its own closure: a `match` on the quantity inside the
         // loop was compiled as a jump for every number.
         let [x, y, z, c, s, v] = &mut self.agents;
@@ -369,6 +373,13 @@ impl RunLanes {
             3 => self.pass::<3>(&k, own, tops),
             _ => self.pass::<4>(&k, own, tops),
         }
+    }
+
+    /// Agent a's sums over its chosen in every lane, in the order of their ranks from +0 (a lane
+    /// with fewer chosen adds +0, which changes no such sum): `dphi_ali + dphi_att`, `dv` and
+    /// `dvz` of each, as `decision::finish_given` adds them.
+    pub fn chosen_sums(&self, a: usize) -> [[f64; RUNS]; 3] {
+        self.sums[a]
     }
 
     /// Agent a's terms of `finish` from its own state alone in run r, if the last
@@ -411,12 +422,12 @@ impl RunLanes {
     }
 
     /// Every pair through the lanes, every observer's selection, by the widest copy this CPU
-    /// runs, and the choices into `tops`.
+    /// runs, and the choices into `tops` (if given) and the sums.
     fn pass<const K: usize>(
         &mut self,
         k: &Consts,
         own: Option<&Params>,
-        tops: [&mut [TopK]; RUNS],
+        tops: Option<[&mut [TopK]; RUNS]>,
     ) {
         // The lane loop runs once per diagonal: the longest has n - 1 pairs.
         let longest = self.agents[0].len().saturating_sub(1) * RUNS;
@@ -439,36 +450,56 @@ impl RunLanes {
         &mut self,
         k: &Consts,
         own: Option<&Params>,
-        tops: [&mut [TopK]; RUNS],
+        tops: Option<[&mut [TopK]; RUNS]>,
     ) {
         self.pairs.lane_loop(k, &self.agents);
         if let Some(p) = own {
             self.own_lane_loop(p);
         }
         let n = self.agents[0].len();
-        let [t0, t1, t2, t3] = tops;
-        for (a, tops) in t0.iter_mut().zip(t1).zip(t2).zip(t3).enumerate() {
-            let (((t0, t1), t2), t3) = tops;
+        self.sums.clear();
+        let mut tops = tops;
+        for a in 0..n {
             let places = self.pairs.select::<K>(n, a);
-            for (r, top) in [t0, t1, t2, t3].into_iter().enumerate() {
-                top.reset(K);
-                // A place still empty holds -inf; every kept one a finite I^2.
-                for place in places.iter().filter(|place| place[0][r].is_finite()) {
-                    let (slot, id) = unkey(place[1][r]);
-                    let out = if slot.is_multiple_of(2) {
-                        &self.pairs.ab
+            let (ab, ba) = (&self.pairs.ab, &self.pairs.ba);
+            // The terms of the candidate a place holds in lane r.
+            let terms = |place: &[[f64; RUNS]; FIELDS], r: usize| {
+                let (slot, id) = unkey(place[1][r]);
+                let out = if slot.is_multiple_of(2) { ab } else { ba };
+                let at = slot / 2 * RUNS + r;
+                (id, [out[0][at], out[1][at], out[2][at], out[3][at]])
+            };
+            let mut sums = [[0.0; RUNS]; 3];
+            // A place still empty holds -inf; every kept one a finite I^2.
+            for place in places.iter() {
+                for r in 0..RUNS {
+                    let t = if place[0][r].is_finite() {
+                        terms(place, r).1
                     } else {
-                        &self.pairs.ba
+                        [0.0; 4]
                     };
-                    let at = slot / 2 * RUNS + r;
+                    sums[0][r] += t[0] + t[1];
+                    sums[1][r] += t[2];
+                    sums[2][r] += t[3];
+                }
+            }
+            self.sums.push(sums);
+            let Some(tops) = tops.as_mut() else {
+                continue;
+            };
+            for (r, run) in tops.iter_mut().enumerate() {
+                let top = &mut run[a];
+                top.reset(K);
+                for place in places.iter().filter(|place| place[0][r].is_finite()) {
+                    let (id, t) = terms(place, r);
                     top.push_ranked(Chosen {
                         id,
                         influence_sq: place[0][r],
                         terms: PairTerms {
-                            dphi_ali: out[0][at],
-                            dphi_att: out[1][at],
-                            dv: out[2][at],
-                            dvz: out[3][at],
+                            dphi_ali: t[0],
+                            dphi_att: t[1],
+                            dv: t[2],
+                            dvz: t[3],
                         },
                     });
                 }
@@ -482,7 +513,7 @@ impl RunLanes {
         &mut self,
         k: &Consts,
         own: Option<&Params>,
-        tops: [&mut [TopK]; RUNS],
+        tops: Option<[&mut [TopK]; RUNS]>,
     ) {
         self.pass_here::<K>(k, own, tops);
     }
@@ -493,7 +524,7 @@ impl RunLanes {
         &mut self,
         k: &Consts,
         own: Option<&Params>,
-        tops: [&mut [TopK]; RUNS],
+        tops: Option<[&mut [TopK]; RUNS]>,
     ) {
         self.pass_here::<K>(k, own, tops);
     }
