@@ -360,10 +360,8 @@ impl RunLanes {
         self.pairs.prepare(n, p.map(|q| (q.g_ali, q.g_att)));
         let own = alike.then_some(p[0]);
         for v in self.own.iter_mut() {
-            v.clear();
-            if own.is_some() {
-                v.resize(n, [0.0; RUNS]);
-            }
+            // Every element is written by `own_lane_loop`: what the last pass left is not read.
+            v.resize(if own.is_some() { n } else { 0 }, [0.0; RUNS]);
         }
         let k = Consts::of(p[0]);
         match p[0].k {
