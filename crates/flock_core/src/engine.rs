@@ -107,8 +107,7 @@ pub struct Recording {
 
 impl Recording {
     /// An empty recording of `rows` rows with room for every series `opts` keeps, so that no
-    /// series is moved while the run grows it (a run of 20 000 s kept its metrics in series
-    /// reallocated a dozen times each).
+    /// series is moved while the run grows it.
     fn with_room(rows: usize, n: usize, k: usize, intruders: usize, opts: RunOptions) -> Self {
         let room = |per_row: usize, kept: bool| if kept { rows * per_row } else { 0 };
         let (m, s, l) = (opts.metrics, opts.states, opts.messages);
