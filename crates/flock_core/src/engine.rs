@@ -358,11 +358,10 @@ struct RunState<'a> {
     k: usize,
     ticks: u64,
     tick: u64,
-    /// Whether this tick's decision is over perfect links ([`decide_all_with`]).
+    /// Whether every tick's decision is over perfect links ([`decide_all_with`]): the links are
+    /// perfect at every tick of the run ([`World::links_perfect_throughout`]) and neither the
+    /// full link model nor the messages are asked for.
     perfect: bool,
-    /// Whether the links are perfect at every tick of the run
-    /// ([`World::links_perfect_throughout`]).
-    links_perfect: bool,
     /// How many ticks so far the schedule changed a parameter at: the parameters are the same
     /// as long as this count is.
     changes: u64,
@@ -410,8 +409,7 @@ impl<'a> RunState<'a> {
             k,
             ticks,
             tick: 0,
-            perfect: false,
-            links_perfect: world.links_perfect_throughout(),
+            perfect: !opts.full_links && !opts.messages && world.links_perfect_throughout(),
             changes: 0,
             recorded: false,
             brains: (0..n as u32).map(|i| AgentBrain::new(i, seed)).collect(),
@@ -463,7 +461,6 @@ impl<'a> RunState<'a> {
         let now = world.time();
         // Over perfect links the agents' telemetry is only what they know of each other
         // (`known`, below): it is not built.
-        self.perfect = !opts.full_links && !log && self.links_perfect;
         self.tel.clear();
         if !self.perfect {
             self.tel.extend((0..n).map(|i| world.telemetry(i)));
