@@ -517,6 +517,42 @@ fn open_kth(k: usize) -> (f64, u32) {
     }
 }
 
+/// The fewest candidates whose selection looks at them [`LANES`] at a time ([`Lanes::select`]).
+const SCREEN_FROM: usize = 32;
+
+/// Candidate j of a decision's selection ([`Lanes::select`]): kept among `picked` (the indices
+/// of the kept, ranked) if it is not `own_id` and beats the current k-th `kth`, which is then
+/// updated. In at the end, then up past every kept one it beats: k is small, and `Vec::insert`
+/// would call `memmove` for each keep.
+#[inline(always)]
+fn pick(
+    isq: &[f64],
+    id: &[u32],
+    own_id: u32,
+    k: usize,
+    picked: &mut Vec<usize>,
+    j: usize,
+    kth: &mut (f64, u32),
+) {
+    if !beats(isq[j], id[j], *kth) || id[j] == own_id {
+        return;
+    }
+    if picked.len() == k {
+        picked.pop();
+    }
+    picked.push(j);
+    let mut at = picked.len() - 1;
+    while at > 0 && beats(isq[j], id[j], (isq[picked[at - 1]], id[picked[at - 1]])) {
+        picked[at] = picked[at - 1];
+        at -= 1;
+    }
+    picked[at] = j;
+    if picked.len() == k {
+        let last = picked[k - 1];
+        *kth = (isq[last], id[last]);
+    }
+}
+
 impl Lanes {
     /// Lay the candidates out; the arrays grow to the largest set seen and never shrink, so a
     /// thread's scratch stops allocating after its first decisions.
@@ -548,7 +584,19 @@ impl Lanes {
             &mut self.z[..padded],
         );
         let (c, s) = (&mut self.c[..padded], &mut self.s[..padded]);
-        for (n, j) in peers.iter().enumerate() {
+        // Four candidates at a time: a quarter of the loop's counting and tests.
+        let (fours, rest) = peers.as_chunks::<LANES>();
+        for (g, four) in fours.iter().enumerate() {
+            let at = g * LANES..g * LANES + LANES;
+            id[at.clone()].copy_from_slice(&four.each_ref().map(|j| j.id));
+            x[at.clone()].copy_from_slice(&four.each_ref().map(|j| j.pos.x));
+            y[at.clone()].copy_from_slice(&four.each_ref().map(|j| j.pos.y));
+            z[at.clone()].copy_from_slice(&four.each_ref().map(|j| j.pos.z));
+            c[at.clone()].copy_from_slice(&four.each_ref().map(|j| j.cos_phi));
+            s[at].copy_from_slice(&four.each_ref().map(|j| j.sin_phi));
+        }
+        for (n, j) in rest.iter().enumerate() {
+            let n = fours.len() * LANES + n;
             id[n] = j.id;
             x[n] = j.pos.x;
             y[n] = j.pos.y;
@@ -628,32 +676,32 @@ impl Lanes {
 
     /// The `k` most influential candidates other than `own_id` into `top`, most influential
     /// first, ties to the lower id, non-finite influences never: [`TopK::offer`]'s rule. One
-    /// pass; a candidate is compared with the current k-th only, and inserted among the k
-    /// (k is small) when it beats it.
+    /// pass; the candidates are looked at [`LANES`] at a time, and only where one of them has an
+    /// `I^2` at least the current k-th's (which beating it needs) is each compared with the k-th,
+    /// and inserted among the k (k is small) when it beats it.
     fn select(&mut self, own_id: u32, k: usize, top: &mut TopK) {
         let picked = &mut self.picked;
         picked.clear();
         let (isq, id) = (&self.isq[..self.n], &self.id[..self.n]);
         let mut kth = open_kth(k);
-        for j in 0..self.n {
-            if !beats(isq[j], id[j], kth) || id[j] == own_id {
-                continue;
+        let mut consider = |j, kth: &mut (f64, u32)| pick(isq, id, own_id, k, picked, j, kth);
+        if isq.len() < SCREEN_FROM {
+            // A few candidates, one by one: most of them would pass the chunks' test.
+            for j in 0..isq.len() {
+                consider(j, &mut kth);
             }
-            // In at the end, then up past every kept one it beats: k is small, and
-            // `Vec::insert` would call `memmove` for each keep.
-            if picked.len() == k {
-                picked.pop();
+        } else {
+            let (chunks, rest) = isq.as_chunks::<LANES>();
+            for (c, chunk) in chunks.iter().enumerate() {
+                // `|`, not `||`: four comparisons and no branch between them.
+                if chunk.iter().fold(false, |any, &q| any | (q >= kth.0)) {
+                    for j in c * LANES..c * LANES + LANES {
+                        consider(j, &mut kth);
+                    }
+                }
             }
-            picked.push(j);
-            let mut at = picked.len() - 1;
-            while at > 0 && beats(isq[j], id[j], (isq[picked[at - 1]], id[picked[at - 1]])) {
-                picked[at] = picked[at - 1];
-                at -= 1;
-            }
-            picked[at] = j;
-            if picked.len() == k {
-                let last = picked[k - 1];
-                kth = (isq[last], id[last]);
+            for j in isq.len() - rest.len()..isq.len() {
+                consider(j, &mut kth);
             }
         }
         top.reset(k);
@@ -904,6 +952,52 @@ mod tests {
                     }
                 }
             }
+        }
+
+        /// An agent's choice is [`TopK::offer`]'s over its candidates' terms, in order, bit for
+        /// bit, with few candidates and with many (those the selection screens four at a time),
+        /// where many influences tie (the candidates stand on a coarse grid, some at the same
+        /// point, some with the observer's id) and where some are not finite.
+        #[test]
+        fn the_choice_is_topk_offers_over_the_candidates(
+            pts in prop::collection::vec(
+                (0..4u8, 0..4u8, 0..3u8, 0..4u8, prop_oneof![Just(1.0), Just(f64::NAN)]), 0..120),
+            k in 0usize..5,
+            own_at in 0usize..120,
+        ) {
+            let p = Params { k, ..Params::default() };
+            let own = agent(7, 0.0, 0.0, 10.0, 0.3, 1.0);
+            let peers: Vec<Kinematics> = pts.iter().enumerate()
+                .map(|(n, &(x, y, z, phi, v))| {
+                    // Ids in any order, some repeated, the observer's own among them.
+                    let id = if n == own_at { 7 } else { (n as u32 * 37) % 50 };
+                    agent(id, f64::from(x), f64::from(y), 10.0 + f64::from(z),
+                          f64::from(phi) * 1.5, v)
+                })
+                .collect();
+            let mut lanes = Lanes::default();
+            let mut top = TopK::new(k);
+            lanes.load(&peers);
+            lanes.choose(&own, &p, &mut top);
+            let mut expected = TopK::new(k);
+            for (n, j) in peers.iter().enumerate() {
+                if j.id != own.id {
+                    expected.offer(Chosen {
+                        id: j.id,
+                        influence_sq: lanes.isq[n],
+                        terms: PairTerms {
+                            dphi_ali: lanes.ali[n],
+                            dphi_att: lanes.att[n],
+                            dv: lanes.dv[n],
+                            dvz: lanes.dvz[n],
+                        },
+                    });
+                }
+            }
+            let bits = |t: &TopK| format!("{:?}", t.chosen().iter()
+                .map(|c| (c.id, c.influence_sq.to_bits(), c.terms.dphi_ali.to_bits()))
+                .collect::<Vec<_>>());
+            prop_assert_eq!(bits(&top), bits(&expected));
         }
 
         /// The whole-swarm pass gives the same choices and terms, bit for bit, in every copy
