@@ -17,9 +17,7 @@ use crate::geometry::{Kinematics, Separation};
 use crate::interaction::pair_terms;
 use crate::interaction::{terms_with, Profiles};
 use crate::intruder::{avoidance_side_by_side, intruder_climb, intruder_course};
-use crate::navigation::{
-    altitude_hold, course_target, vertical_smoothing, vertical_smoothing_lanes,
-};
+use crate::navigation::{altitude_hold, course_target, vertical_smoothing};
 #[cfg(test)]
 use crate::neighbors::influence;
 use crate::neighbors::{influence_squared, Chosen, TopK};
@@ -195,11 +193,12 @@ pub(crate) fn decide_all_side_by_side(
             let top: [&TopK; RUNS] = std::array::from_fn(|r| &tops[r][a]);
             let noise = noises.map(|run| run[a]);
             let given = std::array::from_fn(|r| lanes.own_terms(a, r));
-            match given {
-                [Some(g0), Some(g1), Some(g2), Some(g3)] if in_lanes => {
+            match (given, lanes.climb_sines(a)) {
+                ([Some(g0), Some(g1), Some(g2), Some(g3)], Some(sines)) if in_lanes => {
                     finish_side_by_side(
                         own,
                         lanes.chosen_sums(a),
+                        sines,
                         intruders,
                         noise,
                         p,
@@ -224,7 +223,8 @@ pub(crate) fn decide_all_side_by_side(
 
 /// [`finish_given`] of one agent in each of [`RUNS`] runs, one run to a lane, where none has
 /// more than one intruder in flight or a course target (`g_nav = 0`): the bits `finish_given`
-/// gives each, the same operations lane by lane (the sums over the chosen in rank order,
+/// gives each, the same operations lane by lane (the sines of the climb angles given,
+/// `RunLanes::climb_sines`; the sums over the chosen in rank order,
 /// `RunLanes::chosen_sums`, a lane with fewer chosen adding zeros, which changes no sum: they
 /// start at +0 and never become -0; the intruder's terms added only in the lanes that have one),
 /// with the same functions for the rest; one call for the four instead of one for each.
@@ -232,13 +232,15 @@ pub(crate) fn decide_all_side_by_side(
 fn finish_side_by_side(
     own: [&Kinematics; RUNS],
     [turn, dv, dvz]: [[f64; RUNS]; 3],
+    climb_sines: [f64; RUNS],
     intruders: [&[Vector3<f64>]; RUNS],
     noise: [[f64; 3]; RUNS],
     p: [&Params; RUNS],
     given: [[f64; 3]; RUNS],
     out: [&mut Decision; RUNS],
 ) {
-    let smoothing = vertical_smoothing_lanes(own, p);
+    // `vertical_smoothing`'s product, of the sine given.
+    let smoothing: [f64; RUNS] = std::array::from_fn(|r| -p[r].g_par * climb_sines[r]);
     let intruder = intruders.map(|k| k.first());
     // A lane without an intruder is given its own position for one, whose terms are not used.
     let avoid = intruder.iter().any(Option::is_some).then(|| {

@@ -2,7 +2,6 @@
 
 use crate::geometry::{tanh_with, wrap, Kinematics};
 use crate::params::Params;
-use crate::trig::sin_lanes;
 
 /// Altitude hold (paper eq. 19) with the \[fix\] restoring sign: `-g_perp tanh((z - z_alt) / a_z)`.
 #[inline]
@@ -25,15 +24,14 @@ pub fn vertical_smoothing(i: &Kinematics, p: &Params) -> f64 {
 /// The argument of the vertical smoothing's sine: `vz / max(|v|, 0.1)`.
 #[inline(always)]
 fn climb_angle(i: &Kinematics) -> f64 {
-    i.vel.z / i.vel.norm().max(0.1)
+    climb_angle_at(i.vel.x, i.vel.y, i.vel.z)
 }
 
-/// [`vertical_smoothing`] of one agent in each of several runs, one run to a lane: the same
-/// bits, the sines taken together ([`sin_lanes`]).
-#[inline]
-pub fn vertical_smoothing_lanes<const L: usize>(i: [&Kinematics; L], p: [&Params; L]) -> [f64; L] {
-    let s = sin_lanes(i.map(climb_angle));
-    std::array::from_fn(|r| -p[r].g_par * s[r])
+/// [`climb_angle`] of the velocity `(vx, vy, vz)`, `|v|` as `nalgebra`'s norm takes it (its sum
+/// of squares from zero, in that order), for the lane loops of runs side by side.
+#[inline(always)]
+pub(crate) fn climb_angle_at(vx: f64, vy: f64, vz: f64) -> f64 {
+    vz / (0.0 + (vx * vx + vy * vy + vz * vz)).sqrt().max(0.1)
 }
 
 /// Course target (paper eq. 20, off by default): `g_nav sin(wrap(phi_target - phi_i))`.
@@ -90,5 +88,24 @@ mod tests {
         };
         let i = Kinematics::new(0, Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0), 0.0);
         assert!(course_target(&i, &p) > 0.0);
+    }
+
+    #[test]
+    fn the_climb_angle_takes_the_speed_as_nalgebras_norm_does() {
+        // A dense set of velocities, tiny, ordinary and huge, and the norm's own bits.
+        let values: [f64; 12] = [0.0, -0.0, 1e-300, 3e-9, 0.07, 0.1, 0.3, 1.0, 1.7, -2.5, 1e8, 3e200];
+        for &x in &values {
+            for &y in &values {
+                for &z in &values {
+                    let v: Vector3<f64> = Vector3::new(x, y, -z);
+                    let by_norm = v.z / v.norm().max(0.1);
+                    assert_eq!(
+                        climb_angle_at(x, y, -z).to_bits(),
+                        by_norm.to_bits(),
+                        "{v:?}"
+                    );
+                }
+            }
+        }
     }
 }

@@ -17,10 +17,11 @@ use crate::arena::{floor_ceiling_at, wall_terms_at};
 use crate::exp::exp;
 use crate::geometry::Kinematics;
 use crate::interaction::PairTerms;
-use crate::navigation::altitude_hold_at;
+use crate::navigation::{altitude_hold_at, climb_angle_at};
 use crate::neighbors::{Chosen, TopK};
 use crate::pair_lanes::{both_directions, with_thread_scratch, Consts, Simd};
 use crate::params::{Params, Scales};
+use crate::trig::sin_each;
 
 /// Runs per pass: one to each lane of an AVX2 vector of `f64`.
 pub const RUNS: usize = 4;
@@ -305,6 +306,11 @@ pub struct RunLanes {
     /// attenuation and course term, `floor_ceiling + altitude_hold`; empty unless the runs share
     /// the parameters they read ([`own_alike`]).
     own: [Vec<[f64; RUNS]>; 3],
+    /// Each agent's velocity over ground, lane by lane (x, y, z), and the sine of its climb
+    /// angle, the vertical smoothing's (`navigation::vertical_smoothing`), with the angles it
+    /// was taken of; laid out and computed where `own` is ([`RunLanes::climb_sines`]).
+    vel: [Vec<[f64; RUNS]>; 3],
+    climb: [Vec<[f64; RUNS]>; 2],
     /// Each agent's sums over its chosen, lane by lane, in the order of their ranks from +0:
     /// `dphi_ali + dphi_att`, `dv` and `dvz` ([`RunLanes::chosen_sums`]).
     sums: Vec<[[f64; RUNS]; 3]>,
@@ -359,9 +365,15 @@ impl RunLanes {
         lay_out(v, agents, |j| j.speed);
         self.pairs.prepare(n, p.map(|q| (q.g_ali, q.g_att)));
         let own = alike.then_some(p[0]);
-        for v in self.own.iter_mut() {
+        for v in self.own.iter_mut().chain(&mut self.climb) {
             // Every element is written by `own_lane_loop`: what the last pass left is not read.
             v.resize(if own.is_some() { n } else { 0 }, [0.0; RUNS]);
+        }
+        if own.is_some() {
+            let [vx, vy, vz] = &mut self.vel;
+            lay_out(vx, agents, |j| j.vel.x);
+            lay_out(vy, agents, |j| j.vel.y);
+            lay_out(vz, agents, |j| j.vel.z);
         }
         let k = Consts::of(p[0]);
         match p[0].k {
@@ -387,8 +399,15 @@ impl RunLanes {
         (att.len() > a).then(|| [att[a][r], wall[a][r], vertical[a][r]])
     }
 
-    /// The terms of [`RunLanes::own_terms`] for every agent in every lane, one loop the compiler
-    /// vectorises: the same functions as one agent's decision, with `exp::exp` itself.
+    /// The sine of agent a's climb angle in every lane (`libm::sin`'s bits), the vertical
+    /// smoothing's, if the last [`RunLanes::choose_each`] computed the own terms.
+    pub fn climb_sines(&self, a: usize) -> Option<[f64; RUNS]> {
+        self.climb[1].get(a).copied()
+    }
+
+    /// The terms of [`RunLanes::own_terms`] and the climb angles' sines for every agent in every
+    /// lane, in loops the compiler vectorises: the same functions as one agent's decision, with
+    /// `exp::exp` itself.
     #[inline(always)]
     fn own_lane_loop(&mut self, p: &Params) {
         let [x, y, z, c, s, _] = &self.agents;
@@ -417,6 +436,21 @@ impl RunLanes {
                 vertical[e] = 0.0 + altitude_hold_at(z[e], p, exp);
             }
         }
+        let [vx, vy, vz] = &self.vel;
+        let (vx, vy, vz) = (
+            &vx.as_flattened()[..m],
+            &vy.as_flattened()[..m],
+            &vz.as_flattened()[..m],
+        );
+        let [angle, sine] = &mut self.climb;
+        let (angle, sine) = (
+            &mut angle.as_flattened_mut()[..m],
+            &mut sine.as_flattened_mut()[..m],
+        );
+        for e in 0..m {
+            angle[e] = climb_angle_at(vx[e], vy[e], vz[e]);
+        }
+        sin_each(angle, sine);
     }
 
     /// Every pair through the lanes, every observer's selection, by the widest copy this CPU

@@ -54,19 +54,22 @@ fn kernel_sin(x: f64) -> f64 {
     x + v * (S[0] + z * r)
 }
 
-/// `libm::sin` of every lane, bit for bit.
-#[inline]
-pub fn sin_lanes<const L: usize>(x: [f64; L]) -> [f64; L] {
-    let mut out = x.map(kernel_sin);
-    for (o, &x) in out.iter_mut().zip(&x) {
-        let ix = high(x);
-        if ix < 0x3e50_0000 {
-            *o = x;
-        } else if ix > KERNEL_MAX {
+/// `libm::sin` of each of `x` into `out`, bit for bit: the kernel (or `x` itself, below 2^-26)
+/// in a loop the compiler vectorises, then `libm`'s own call for the few beyond about pi/4.
+#[inline(always)]
+pub(crate) fn sin_each(x: &[f64], out: &mut [f64]) {
+    for (o, &x) in out.iter_mut().zip(x) {
+        *o = if high(x) < 0x3e50_0000 {
+            x
+        } else {
+            kernel_sin(x)
+        };
+    }
+    for (o, &x) in out.iter_mut().zip(x) {
+        if high(x) > KERNEL_MAX {
             *o = libm::sin(x);
         }
     }
-    out
 }
 
 /// Below this `|x|` (high word `0x3e46a09e`, about 2^-27 sqrt(2)) `libm::sincos` returns `x` and 1.
@@ -280,7 +283,8 @@ mod tests {
     }
 
     fn check(xs: [f64; 4]) {
-        let s = sin_lanes(xs);
+        let mut s = [0.0; 4];
+        sin_each(&xs, &mut s);
         let (ss, cc) = sincos_lanes(xs);
         for (r, &x) in xs.iter().enumerate() {
             assert!(same_bits(s[r], libm::sin(x)), "sin({x:e})");
