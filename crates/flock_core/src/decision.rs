@@ -53,7 +53,7 @@ pub fn noise_stream(seed: u64, id: u32) -> Stream {
 
 /// [`decision_noise`] from the agent's [`noise_stream`], which a caller drawing at every tick
 /// keeps.
-#[inline]
+#[inline(always)]
 pub fn decision_noise_in(stream: Stream, tick: u64, p: &Params) -> [f64; 3] {
     if p.n_phi == 0.0 && p.n_v == 0.0 && p.n_z == 0.0 {
         return [0.0; 3];

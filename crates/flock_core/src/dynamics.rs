@@ -457,12 +457,19 @@ pub fn initial_gust(seed: u64, id: u32, p: &Params) -> Vector3<f64> {
     Vector3::from(Draws::at(seed, Purpose::Wind, id, 1, 0).normal3()) * p.sigma_wind
 }
 
-/// The position of vehicle `id` as its GPS reports it at control tick `tick`.
-#[inline]
+/// The position of vehicle `id` as its GPS reports it at control tick `tick`. Inlined where it
+/// is read, every vehicle at every tick: without GPS noise it is a test and a copy.
+#[inline(always)]
 pub fn gps_position(pos: &Vector3<f64>, seed: u64, id: u32, tick: u64, p: &Params) -> Vector3<f64> {
     if p.sigma_gps == 0.0 {
         return *pos;
     }
+    gps_noisy(pos, seed, id, tick, p)
+}
+
+/// [`gps_position`] with GPS noise.
+#[inline(never)]
+fn gps_noisy(pos: &Vector3<f64>, seed: u64, id: u32, tick: u64, p: &Params) -> Vector3<f64> {
     pos + Vector3::from(Draws::at(seed, Purpose::Gps, id, 0, tick).normal3()) * p.sigma_gps
 }
 
