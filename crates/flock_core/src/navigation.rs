@@ -93,7 +93,9 @@ mod tests {
     #[test]
     fn the_climb_angle_takes_the_speed_as_nalgebras_norm_does() {
         // A dense set of velocities, tiny, ordinary and huge, and the norm's own bits.
-        let values: [f64; 12] = [0.0, -0.0, 1e-300, 3e-9, 0.07, 0.1, 0.3, 1.0, 1.7, -2.5, 1e8, 3e200];
+        let values: [f64; 12] = [
+            0.0, -0.0, 1e-300, 3e-9, 0.07, 0.1, 0.3, 1.0, 1.7, -2.5, 1e8, 3e200,
+        ];
         for &x in &values {
             for &y in &values {
                 for &z in &values {

@@ -291,6 +291,13 @@ fn lay_out(
     lanes.extend((0..agents[0].len()).map(|a| std::array::from_fn(|r| q(&agents[r][a]))));
 }
 
+/// Whether the runs have the same number of agents and, in each, agent a has id a.
+fn ids_are_indices(agents: [&[Kinematics]; RUNS]) -> bool {
+    agents.iter().all(|run| {
+        run.len() == agents[0].len() && run.iter().enumerate().all(|(a, j)| j.id as usize == a)
+    })
+}
+
 /// Whether runs of `n` agents with these parameters can go side by side: at most
 /// [`MAX_AGENTS`] agents, k at most [`MAX_K`], and [`alike`] parameters.
 pub fn fits(n: usize, p: [&Params; RUNS]) -> bool {
@@ -332,6 +339,10 @@ impl RunLanes {
             fits(agents[0].len(), p),
             "these runs cannot go side by side"
         );
+        assert!(
+            ids_are_indices(agents),
+            "in every run, agent a must have id a"
+        );
         self.choose_each_fitting(agents, p, own_alike(p), Some(tops));
     }
 
@@ -347,12 +358,13 @@ impl RunLanes {
         tops: Option<[&mut [TopK]; RUNS]>,
     ) {
         let n = agents[0].len();
-        assert!(
-            agents.iter().all(
-                |run| run.len() == n && run.iter().enumerate().all(|(a, j)| j.id as usize == a)
-            ),
+        // The engine's runs know agent a as id a by construction (`World::kinematics` gives
+        // vehicle i id i); the public entry checks the ids, the engine's ticks do not.
+        debug_assert!(
+            ids_are_indices(agents),
             "in every run, agent a must have id a"
         );
+        assert!(agents.iter().all(|run| run.len() == n));
         assert!(tops.iter().flatten().all(|t| t.len() == n));
         // One quantity at a time, each by its own closure: a `match` on the quantity inside the
         // loop was compiled as a jump for every number.
@@ -616,6 +628,25 @@ mod tests {
             prop_oneof![Just(0.0), Just(0.01), 0.0..2.0f64],
             prop::bool::weighted(0.15),
         )
+    }
+
+    #[test]
+    #[should_panic(expected = "agent a must have id a")]
+    fn runs_whose_ids_are_not_their_indices_are_refused() {
+        let spec = [
+            ([0.0, 0.0, 10.0], 0.0, 1.0, false),
+            ([3.0, 1.0, 10.0], 1.0, 1.0, false),
+        ];
+        let good = swarm(&spec);
+        let mut bad = good.clone();
+        bad.swap(0, 1);
+        let p = Params::default();
+        let mut tops: [Vec<TopK>; RUNS] = std::array::from_fn(|_| vec![TopK::new(p.k); 2]);
+        RunLanes::default().choose_each(
+            [&good, &good, &bad, &good],
+            [&p; RUNS],
+            tops.each_mut().map(|t| &mut t[..]),
+        );
     }
 
     fn swarm(spec: &[([f64; 3], f64, f64, bool)]) -> Vec<Kinematics> {
