@@ -8,10 +8,10 @@
 //! `0x3fe921fb`), and of the argument less one to four quarter turns up to about 9 pi / 4; below
 //! 2^-26 (`sin`) or 2^-27 sqrt(2) (`sincos`) it returns `x` (and 1). Here the kernels (and, for
 //! `sincos`, that reduction) are computed in every lane, in the same operations in the same
-//! order (no fused operation, as in `libm`): the sine in portable code, inlined where it is
-//! used (the compiler evaluates it lane by lane, without a call), `sincos` in AVX2 instructions
-//! where the CPU has them, called from the AVX2 code of the physics so that its lanes stay in
-//! registers. Each lane then takes the kernels', `x`'s, or, for an argument beyond them (or at
+//! order (no fused operation, as in `libm`): the sine in portable code, inlined into the AVX2
+//! loop of the own terms of runs side by side, which the compiler vectorises; `sincos` in AVX2
+//! instructions where the CPU has them, called from the AVX2 code of the physics so that its
+//! lanes stay in registers. Each lane then takes the kernels', `x`'s, or, for an argument beyond them (or at
 //! one of the few points where `libm` reduces more finely, or infinite, or NaN), `libm`'s own
 //! call.
 
