@@ -11,9 +11,9 @@
 //! order (no fused operation, as in `libm`): the sine in portable code, inlined into the AVX2
 //! loop of the own terms of runs side by side, which the compiler vectorises; `sincos` in AVX2
 //! instructions where the CPU has them, called from the AVX2 code of the physics so that its
-//! lanes stay in registers. Each lane then takes the kernels', `x`'s, or, for an argument beyond them (or at
-//! one of the few points where `libm` reduces more finely, or infinite, or NaN), `libm`'s own
-//! call.
+//! lanes stay in registers. Each lane then takes the kernels', `x`'s, or, for an argument beyond
+//! them (or at one of the few points where `libm` reduces more finely, or infinite, or NaN),
+//! `libm`'s own call.
 
 /// `k_sin`'s coefficients (fdlibm's `S1` to `S6`), by their bits.
 const S: [f64; 6] = [
