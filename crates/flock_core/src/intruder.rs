@@ -96,8 +96,9 @@ pub enum Phase {
     Waiting { until: f64 },
     /// Steering at the swarm barycentre.
     Inbound,
-    /// Within `d_lock` once: holding its heading until `R_I` beyond the barycentre.
-    Locked,
+    /// Within `d_lock` once: holding its heading until `R_I` beyond the barycentre; with the
+    /// heading's cosine and sine, taken once.
+    Locked { cos: f64, sin: f64 },
     /// No more approaches.
     Done,
 }
@@ -135,7 +136,7 @@ impl IntruderPath {
 
     /// True while the intruder is in flight (agents react to it).
     pub fn active(&self) -> bool {
-        matches!(self.phase, Phase::Inbound | Phase::Locked)
+        matches!(self.phase, Phase::Inbound | Phase::Locked { .. })
     }
 
     /// The attack angle of the current approach.
@@ -149,7 +150,7 @@ impl IntruderPath {
         match self.phase {
             Phase::Done => true,
             Phase::Waiting { until } => t + 1e-9 < until,
-            Phase::Inbound | Phase::Locked => false,
+            Phase::Inbound | Phase::Locked { .. } => false,
         }
     }
 
@@ -192,15 +193,21 @@ impl IntruderPath {
             Phase::Inbound => {
                 let dx = barycentre.x - self.pos.x;
                 let dy = barycentre.y - self.pos.y;
-                if libm::hypot(dx, dy) < p.d_lock {
-                    self.phase = Phase::Locked;
-                } else {
+                let lock = libm::hypot(dx, dy) < p.d_lock;
+                if !lock {
                     self.heading = libm::atan2(dy, dx);
                 }
-                self.fly(h, p);
+                let (cos, sin) = self.direction();
+                if lock {
+                    self.phase = Phase::Locked { cos, sin };
+                }
+                self.fly(h, p, (cos, sin));
             }
-            Phase::Locked => {
-                let (cos_h, sin_h) = self.fly(h, p);
+            Phase::Locked {
+                cos: cos_h,
+                sin: sin_h,
+            } => {
+                self.fly(h, p, (cos_h, sin_h));
                 let ox = self.pos.x - barycentre.x;
                 let oy = self.pos.y - barycentre.y;
                 let away = ox * cos_h + oy * sin_h > 0.0;
@@ -214,20 +221,29 @@ impl IntruderPath {
         }
     }
 
-    /// One step along the heading; returns the heading's `(cos, sin)` (one `sincos`, the same
-    /// bits as `cos` and `sin` apart: test `sincos_gives_cos_and_sins_bits`).
-    fn fly(&mut self, h: f64, p: &Params) -> (f64, f64) {
-        let (sin_h, cos_h) = libm::sincos(self.heading);
+    /// The heading's `(cos, sin)`: held since the lock, else one `sincos` (the same bits as
+    /// `cos` and `sin` apart: test `sincos_gives_cos_and_sins_bits`).
+    fn direction(&self) -> (f64, f64) {
+        match self.phase {
+            Phase::Locked { cos, sin } => (cos, sin),
+            _ => {
+                let (sin, cos) = libm::sincos(self.heading);
+                (cos, sin)
+            }
+        }
+    }
+
+    /// One step of length `h` along the heading whose `(cos, sin)` is given.
+    fn fly(&mut self, h: f64, p: &Params, (cos_h, sin_h): (f64, f64)) {
         self.pos.x += p.v_i * h * cos_h;
         self.pos.y += p.v_i * h * sin_h;
         self.pos.z = p.z_i;
-        (cos_h, sin_h)
     }
 
     /// Velocity of the intruder (zero when not in flight).
     pub fn velocity(&self, p: &Params) -> Vector3<f64> {
         if self.active() {
-            let (sin_h, cos_h) = libm::sincos(self.heading);
+            let (cos_h, sin_h) = self.direction();
             Vector3::new(p.v_i * cos_h, p.v_i * sin_h, 0.0)
         } else {
             Vector3::zeros()
@@ -358,5 +374,36 @@ mod tests {
         assert!((t - 2.0 * p.r_i / p.v_i).abs() < 0.2, "took {t}");
         path.step(t + p.t_pause + 1.0, 0.05, &b, 0.0, &p);
         assert_eq!(path.phase, Phase::Done, "one approach only");
+    }
+
+    #[test]
+    fn a_locked_intruder_flies_and_reports_its_headings_sine_and_cosine() {
+        // A barycentre that drifts, so that the heading changes until the lock; after it, every
+        // step and the velocity use the held cosine and sine, the bits of the heading's own.
+        let p = Params::default();
+        let mut path = IntruderPath::new(0.0, vec![0.7], 1);
+        let (mut t, mut locked_steps) = (0.0, 0);
+        while t < 100.0 {
+            let b = Vector3::new(0.01 * t, -0.02 * t, 10.0);
+            let before = path.pos;
+            path.step(t, 0.05, &b, 0.3, &p);
+            if let Phase::Locked { cos, sin } = path.phase {
+                locked_steps += 1;
+                let (s, c) = libm::sincos(path.heading);
+                assert_eq!((cos.to_bits(), sin.to_bits()), (c.to_bits(), s.to_bits()));
+                let v = path.velocity(&p);
+                assert_eq!(
+                    (v.x.to_bits(), v.y.to_bits()),
+                    ((p.v_i * c).to_bits(), (p.v_i * s).to_bits())
+                );
+                let step = (before.x + p.v_i * 0.05 * c, before.y + p.v_i * 0.05 * s);
+                assert_eq!(
+                    (path.pos.x.to_bits(), path.pos.y.to_bits()),
+                    (step.0.to_bits(), step.1.to_bits())
+                );
+            }
+            t += 0.05;
+        }
+        assert!(locked_steps > 100, "{locked_steps} steps locked");
     }
 }
