@@ -705,17 +705,23 @@ impl Lanes {
             }
         }
         top.reset(k);
-        for &j in picked.iter() {
-            top.push_ranked(Chosen {
-                id: self.id[j],
-                influence_sq: self.isq[j],
-                terms: PairTerms {
-                    dphi_ali: self.ali[j],
-                    dphi_att: self.att[j],
-                    dv: self.dv[j],
-                    dvz: self.dvz[j],
-                },
-            });
+        for &j in self.picked.iter() {
+            top.push_ranked(self.chosen(j));
+        }
+    }
+
+    /// Loaded candidate j with its computed terms and influence.
+    #[inline(always)]
+    fn chosen(&self, j: usize) -> Chosen {
+        Chosen {
+            id: self.id[j],
+            influence_sq: self.isq[j],
+            terms: PairTerms {
+                dphi_ali: self.ali[j],
+                dphi_att: self.att[j],
+                dv: self.dv[j],
+                dvz: self.dvz[j],
+            },
         }
     }
 
@@ -982,16 +988,7 @@ mod tests {
             let mut expected = TopK::new(k);
             for (n, j) in peers.iter().enumerate() {
                 if j.id != own.id {
-                    expected.offer(Chosen {
-                        id: j.id,
-                        influence_sq: lanes.isq[n],
-                        terms: PairTerms {
-                            dphi_ali: lanes.ali[n],
-                            dphi_att: lanes.att[n],
-                            dv: lanes.dv[n],
-                            dvz: lanes.dvz[n],
-                        },
-                    });
+                    expected.offer(lanes.chosen(n));
                 }
             }
             let bits = |t: &TopK| format!("{:?}", t.chosen().iter()
