@@ -190,7 +190,6 @@ pub(crate) fn decide_all_side_by_side(
         for (a, d) in o0.iter_mut().zip(o1).zip(o2).zip(o3).enumerate() {
             let (((d0, d1), d2), d3) = d;
             let own = agents.map(|run| &run[a]);
-            let top: [&TopK; RUNS] = std::array::from_fn(|r| &tops[r][a]);
             let noise = noises.map(|run| run[a]);
             let given = std::array::from_fn(|r| lanes.own_terms(a, r));
             match (given, lanes.climb_sines(a)) {
@@ -208,11 +207,10 @@ pub(crate) fn decide_all_side_by_side(
                 }
                 _ => {
                     for (r, d) in [d0, d1, d2, d3].into_iter().enumerate() {
+                        let top = &tops[r][a];
                         *d = match given[r] {
-                            Some(g) => {
-                                finish_given(own[r], top[r], intruders[r], noise[r], p[r], g)
-                            }
-                            None => finish(own[r], top[r], intruders[r], noise[r], p[r]),
+                            Some(g) => finish_given(own[r], top, intruders[r], noise[r], p[r], g),
+                            None => finish(own[r], top, intruders[r], noise[r], p[r]),
                         };
                     }
                 }
