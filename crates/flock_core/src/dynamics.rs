@@ -351,28 +351,40 @@ impl SubstepLanes {
 
     /// [`SubstepLanes::substeps`] in AVX2 instructions (the compiler left the portable code half
     /// in scalar registers). Each `_mm256` operation is the portable code's IEEE operation in
-    /// every lane, so the bits are the same.
+    /// every lane, so the bits are the same. The course reference's turns read nothing the motion
+    /// reads or writes, so they go in a loop of their own after it: one loop with both held more
+    /// values than there are registers, and the positions and velocities went through the stack
+    /// at every substep.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn substeps_avx2(&mut self, substeps: usize, sums: Option<&mut [SubstepSums]>) {
+        match sums {
+            Some(sums) => self.motion_avx2::<true>(substeps, sums),
+            None => self.motion_avx2::<false>(substeps, &mut []),
+        }
+        self.turns_avx2(substeps);
+    }
+
+    /// The positions, velocities and heading of [`SubstepLanes::substeps_avx2`], with the sums
+    /// (`SUMS`) or without.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[inline]
     #[allow(clippy::needless_range_loop)]
-    unsafe fn substeps_avx2(&mut self, substeps: usize, mut sums: Option<&mut [SubstepSums]>) {
+    unsafe fn motion_avx2<const SUMS: bool>(&mut self, substeps: usize, sums: &mut [SubstepSums]) {
         use std::arch::x86_64::*;
-        use std::f64::consts::{PI, TAU};
         let load = |x: &[f64; RUNS]| _mm256_loadu_pd(x.as_ptr());
         let store = |x: &mut [f64; RUNS], y: __m256d| _mm256_storeu_pd(x.as_mut_ptr(), y);
         let (h, lag, decay) = (load(&self.h), load(&self.lag), load(&self.decay));
-        let (v_cmd, vz_cmd, omega) = (load(&self.v_cmd), load(&self.vz_cmd), load(&self.omega));
+        let (v_cmd, vz_cmd) = (load(&self.v_cmd), load(&self.vz_cmd));
         let wind = self.wind.each_ref().map(load);
         let mut pos = self.pos.each_ref().map(load);
         let mut vel = self.vel.each_ref().map(load);
-        let (mut phi_r, mut cos_m, mut sin_m) =
-            (load(&self.phi_r), load(&self.cos_m), load(&self.sin_m));
+        let (mut cos_m, mut sin_m) = (load(&self.cos_m), load(&self.sin_m));
         let (cos_step, sin_step) = (load(&self.cos_step), load(&self.sin_step));
-        let (pi, tau, zero) = (_mm256_set1_pd(PI), _mm256_set1_pd(TAU), _mm256_setzero_pd());
-        let (minus_tau, two_tau) = (_mm256_set1_pd(-TAU), _mm256_set1_pd(2.0 * TAU));
         for s in 0..substeps {
-            if let Some(sums) = sums.as_deref_mut() {
+            if SUMS {
                 let sum = &mut sums[s];
                 for a in 0..3 {
                     let added = _mm256_add_pd(load(&sum.pos[a]), pos[a]);
@@ -397,6 +409,40 @@ impl SubstepLanes {
                 pos[a] = _mm256_add_pd(pos[a], step);
                 vel[a] = _mm256_add_pd(t, _mm256_mul_pd(gap, decay));
             }
+            let cos = _mm256_sub_pd(
+                _mm256_mul_pd(cos_m, cos_step),
+                _mm256_mul_pd(sin_m, sin_step),
+            );
+            sin_m = _mm256_add_pd(
+                _mm256_mul_pd(sin_m, cos_step),
+                _mm256_mul_pd(cos_m, sin_step),
+            );
+            cos_m = cos;
+        }
+        for a in 0..3 {
+            store(&mut self.pos[a], pos[a]);
+            store(&mut self.vel[a], vel[a]);
+        }
+        store(&mut self.cos_m, cos_m);
+        store(&mut self.sin_m, sin_m);
+    }
+
+    /// The course reference's turn at every substep of [`SubstepLanes::substeps_avx2`]:
+    /// `wrap(phi_r + omega h)`, in lanes where the turned angle plus pi lies in [-2 pi, 4 pi)
+    /// (every angle but a far one), by `wrap` itself in the others.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn turns_avx2(&mut self, substeps: usize) {
+        use std::arch::x86_64::*;
+        use std::f64::consts::{PI, TAU};
+        let load = |x: &[f64; RUNS]| _mm256_loadu_pd(x.as_ptr());
+        let store = |x: &mut [f64; RUNS], y: __m256d| _mm256_storeu_pd(x.as_mut_ptr(), y);
+        let (omega, h) = (load(&self.omega), load(&self.h));
+        let mut phi_r = load(&self.phi_r);
+        let (pi, tau, zero) = (_mm256_set1_pd(PI), _mm256_set1_pd(TAU), _mm256_setzero_pd());
+        let (minus_tau, two_tau) = (_mm256_set1_pd(-TAU), _mm256_set1_pd(2.0 * TAU));
+        for _ in 0..substeps {
             let turned = _mm256_add_pd(phi_r, _mm256_mul_pd(omega, h));
             let b = _mm256_add_pd(turned, pi);
             // Within [-2 pi, 4 pi) (NaN is not): b - 2 pi from 2 pi up, b + 2 pi below 0, else b.
@@ -419,23 +465,8 @@ impl SubstepLanes {
                 }
                 phi_r = load(&ph);
             }
-            let cos = _mm256_sub_pd(
-                _mm256_mul_pd(cos_m, cos_step),
-                _mm256_mul_pd(sin_m, sin_step),
-            );
-            sin_m = _mm256_add_pd(
-                _mm256_mul_pd(sin_m, cos_step),
-                _mm256_mul_pd(cos_m, sin_step),
-            );
-            cos_m = cos;
-        }
-        for a in 0..3 {
-            store(&mut self.pos[a], pos[a]);
-            store(&mut self.vel[a], vel[a]);
         }
         store(&mut self.phi_r, phi_r);
-        store(&mut self.cos_m, cos_m);
-        store(&mut self.sin_m, sin_m);
     }
 }
 
