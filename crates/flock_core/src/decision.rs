@@ -25,6 +25,7 @@ use crate::pair_lanes::with_scratch;
 use crate::params::{Params, Scales};
 use crate::rng::{Purpose, Stream};
 use crate::run_lanes::{with_run_lanes, RUNS};
+use crate::ziggurat;
 
 /// The command vector of one control tick (the paper's `(v_i, v_i^z, omega_i)`), and the
 /// unclamped totals it came from.
@@ -60,6 +61,23 @@ pub fn decision_noise_in(stream: Stream, tick: u64, p: &Params) -> [f64; 3] {
     }
     let [a, b, c] = stream.at(tick).normal3();
     [p.n_phi * a, p.n_v * b, p.n_z * c]
+}
+
+/// [`decision_noise_in`] of every stream at tick `tick`, in order, into `out` (cleared first):
+/// the noises of a tick's agents, with the parameters' test and the ziggurat's tables taken once
+/// for the tick instead of once for each agent.
+pub fn decision_noises_into(streams: &[Stream], tick: u64, p: &Params, out: &mut Vec<[f64; 3]>) {
+    out.clear();
+    if p.n_phi == 0.0 && p.n_v == 0.0 && p.n_z == 0.0 {
+        out.resize(streams.len(), [0.0; 3]);
+        return;
+    }
+    let t = &*ziggurat::TABLES;
+    let (n_phi, n_v, n_z) = (p.n_phi, p.n_v, p.n_z);
+    out.extend(streams.iter().map(|s| {
+        let [a, b, c] = s.at(tick).normal3_from(t);
+        [n_phi * a, n_v * b, n_z * c]
+    }));
 }
 
 /// Which code computes the pair terms and chooses the neighbours. Both give the same choices and
@@ -400,6 +418,37 @@ mod tests {
             Vector3::new(v * phi.cos(), v * phi.sin(), 0.0),
             phi,
         )
+    }
+
+    /// A tick's noises drawn together are each agent's own, bit for bit: with every noise on,
+    /// with some off, and with none (zeros, drawing nothing), over enough ticks that draws beyond
+    /// their layer's box come up.
+    #[test]
+    fn a_ticks_noises_drawn_together_are_each_agents_own() {
+        let streams: Vec<Stream> = (0..13).map(|id| noise_stream(41, id)).collect();
+        let on = Params::default();
+        let some = Params {
+            n_v: 0.0,
+            ..on.clone()
+        };
+        let none = Params {
+            n_phi: 0.0,
+            n_v: 0.0,
+            n_z: 0.0,
+            ..on.clone()
+        };
+        let mut out = vec![[f64::NAN; 3]; 2];
+        for p in [&on, &some, &none] {
+            for tick in 0..400 {
+                decision_noises_into(&streams, tick, p, &mut out);
+                let alone: Vec<[u64; 3]> = streams
+                    .iter()
+                    .map(|&s| decision_noise_in(s, tick, p).map(f64::to_bits))
+                    .collect();
+                let together: Vec<[u64; 3]> = out.iter().map(|x| x.map(f64::to_bits)).collect();
+                assert_eq!(together, alone, "tick {tick}, {p:?}");
+            }
+        }
     }
 
     #[test]

@@ -17,7 +17,8 @@ use rayon::prelude::*;
 
 use crate::agent::AgentBrain;
 use crate::decision::{
-    decide_all_side_by_side, decide_all_with, decision_noise_in, noise_stream, Decision, PairPath,
+    decide_all_side_by_side, decide_all_with, decision_noises_into, noise_stream, Decision,
+    PairPath,
 };
 use crate::geometry::Kinematics;
 use crate::link::StateMsg;
@@ -538,12 +539,11 @@ impl<'a> RunState<'a> {
         if self.perfect {
             self.known.clear();
             self.known.extend((0..n).map(|i| world.kinematics(i)));
-            self.noises.clear();
-            let tick = world.tick;
-            self.noises.extend(
-                self.noise_streams
-                    .iter()
-                    .map(|&stream| decision_noise_in(stream, tick, &world.params)),
+            decision_noises_into(
+                &self.noise_streams,
+                world.tick,
+                &world.params,
+                &mut self.noises,
             );
         }
         true

@@ -94,7 +94,13 @@ impl Draws {
     /// Three standard normals (a 3-vector of noise).
     #[inline(always)]
     pub fn normal3(&mut self) -> [f64; 3] {
-        let t = &*ziggurat::TABLES;
+        self.normal3_from(&ziggurat::TABLES)
+    }
+
+    /// [`Draws::normal3`] with the ziggurat's tables at hand, for a caller that draws for many
+    /// coordinates at once (each access to [`ziggurat::TABLES`] checks that they are computed).
+    #[inline(always)]
+    pub fn normal3_from(&mut self, t: &ziggurat::Tables) -> [f64; 3] {
         let mut next = || ziggurat::standard_normal_from(t, &mut self.rng);
         [next(), next(), next()]
     }
