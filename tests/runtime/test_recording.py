@@ -99,7 +99,7 @@ def test_recording_holds_every_message_every_process_published(up_run: UpRun) ->
 
 
 def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(tmp_path: Path) -> None:
-    """The recorder stops reading (SIGSTOP) for the last fortieth of the flight and until a second
+    """The recorder stops reading (SIGSTOP) for the last hundredth of the flight and until a second
     after the sim has exited, so that the sim's last scenes (7 kB, over Zenoh's shared-memory
     threshold) reach it only once their sender is gone. Nothing is lost: payloads are sent
     inline, never as references into the sender's shared memory (which then lost them).
@@ -111,29 +111,36 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
     be far behind when it is stopped, and the stop must be short. At ten times real time, beside
     the rest of the suite, the recording twice missed nearly all that was sent during the stop, as
     it does when the stop's traffic no longer fits; at five times, stopped for the last twentieth,
-    it did so once in a week and then twice in a row. Each halving of the rate halves what the
-    recorder must keep up with, and of the stop what it must hold. In lockstep the sim's status,
-    every 0.25 s of wall time, comes about every 10-20 s of flight, so the stop could fall
-    anywhere in the last quarter. The stop comes late but before the sim's last scenes: its
-    status comes every 0.625 s of flight or more often."""
+    it did so once in a week and then twice in a row; at two and a half times, stopped for the
+    last fortieth, once more (missing the five to six ticks the stop held). Each halving of the
+    rate halves what the recorder must keep up with, and of the stop what it must hold. In
+    lockstep the sim's status, every 0.25 s of wall time, comes about every 10-20 s of flight, so
+    the stop could fall anywhere in the last quarter. The stop comes late but before the sim's
+    last scenes: its status comes every 0.625 s of flight or more often, so the first at or after
+    118.8 s is before 120 s."""
     sc = harness.scenario(duration=120.0, agents=10)
     record = tmp_path / "run.mcap"
     stopped: list[float] = []
     stopped_at: list[float] = []
+    # How long the recorder was stopped, and how long after the stop the sim exited (wall s).
+    timing: dict[str, float] = {}
 
     def slow_recorder(swarm: Swarm) -> None:
         recorder = swarm.children["recorder"].proc
         # At 2.5x real time the sim's status comes about every 0.625 s of flight.
-        swarm.wait_until(lambda s: s.t >= 0.975 * sc.duration, 120.0)
+        swarm.wait_until(lambda s: s.t >= 0.99 * sc.duration, 120.0)
         os.kill(recorder.pid, signal.SIGSTOP)
+        start = time.monotonic()
         try:
             if swarm.children["sim"].poll() is None:
                 stopped_at.append(swarm.snapshot().t)
             swarm.children["sim"].proc.wait(60.0)
             stopped.append(time.monotonic())
+            timing["sim exited after"] = stopped[0] - start
             time.sleep(1.0)  # the reader stays behind well after its sender's exit
         finally:
             os.kill(recorder.pid, signal.SIGCONT)
+            timing["stopped for"] = time.monotonic() - start
 
     outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder, clock="realtime", rate=2.5)
     assert stopped and outcome.code == 0, outcome.reason
@@ -141,7 +148,7 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
     assert stopped_at and stopped_at[0] < sc.duration, stopped_at
     assert outcome.sim_stats is not None
     check = check_recording(record, [outcome.sim_stats, *outcome.agent_stats.values()])
-    assert check.lossless, check.missing
+    assert check.lossless, (check.missing, timing)
     scenes = keys.scene_key(outcome.sim_stats["swarm"])
     assert check.recorded["/flockz/scene"] == outcome.sim_stats["published"][scenes] == 241
 
