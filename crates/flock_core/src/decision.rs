@@ -54,13 +54,12 @@ pub fn noise_stream(seed: u64, id: u32) -> Stream {
 
 /// [`decision_noise`] from the agent's [`noise_stream`], which a caller drawing at every tick
 /// keeps.
-#[inline(always)]
+#[inline]
 pub fn decision_noise_in(stream: Stream, tick: u64, p: &Params) -> [f64; 3] {
-    if p.n_phi == 0.0 && p.n_v == 0.0 && p.n_z == 0.0 {
+    if noises_off(p) {
         return [0.0; 3];
     }
-    let [a, b, c] = stream.at(tick).normal3();
-    [p.n_phi * a, p.n_v * b, p.n_z * c]
+    scaled(noise_scales(p), stream.at(tick).normal3())
 }
 
 /// [`decision_noise_in`] of every stream at tick `tick`, in order, into `out` (cleared first):
@@ -68,16 +67,34 @@ pub fn decision_noise_in(stream: Stream, tick: u64, p: &Params) -> [f64; 3] {
 /// for the tick instead of once for each agent.
 pub fn decision_noises_into(streams: &[Stream], tick: u64, p: &Params, out: &mut Vec<[f64; 3]>) {
     out.clear();
-    if p.n_phi == 0.0 && p.n_v == 0.0 && p.n_z == 0.0 {
+    if noises_off(p) {
         out.resize(streams.len(), [0.0; 3]);
         return;
     }
-    let t = &*ziggurat::TABLES;
-    let (n_phi, n_v, n_z) = (p.n_phi, p.n_v, p.n_z);
-    out.extend(streams.iter().map(|s| {
-        let [a, b, c] = s.at(tick).normal3_from(t);
-        [n_phi * a, n_v * b, n_z * c]
-    }));
+    let (t, n) = (&*ziggurat::TABLES, noise_scales(p));
+    out.extend(
+        streams
+            .iter()
+            .map(|s| scaled(n, s.at(tick).normal3_from(t))),
+    );
+}
+
+/// The decision noises' scales `(n_phi, n_v, n_z)`.
+#[inline(always)]
+fn noise_scales(p: &Params) -> [f64; 3] {
+    [p.n_phi, p.n_v, p.n_z]
+}
+
+/// Whether every decision noise is off: then none is drawn, and each is +0.
+#[inline(always)]
+fn noises_off(p: &Params) -> bool {
+    noise_scales(p) == [0.0; 3]
+}
+
+/// Three standard normals scaled by the decision noises' scales `n`.
+#[inline(always)]
+fn scaled(n: [f64; 3], [a, b, c]: [f64; 3]) -> [f64; 3] {
+    [n[0] * a, n[1] * b, n[2] * c]
 }
 
 /// Which code computes the pair terms and chooses the neighbours. Both give the same choices and
