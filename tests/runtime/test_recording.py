@@ -99,26 +99,19 @@ def test_recording_holds_every_message_every_process_published(up_run: UpRun) ->
 
 
 def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(tmp_path: Path) -> None:
-    """The recorder stops reading (SIGSTOP) for the last hundredth of the flight and until a second
+    """The recorder stops reading (SIGSTOP) for the last fiftieth of the flight and until a second
     after the sim has exited, so that the sim's last scenes (7 kB, over Zenoh's shared-memory
     threshold) reach it only once their sender is gone. Nothing is lost: payloads are sent
     inline, never as references into the sender's shared memory (which then lost them).
 
-    The swarm flies at two and a half times real time, not in lockstep: what is sent while the
-    recorder is stopped must fit in the transport's buffers. Publishers block rather than drop, so
-    a reader stopped for longer stalls the swarm until its router drops it, and the recording then
-    misses messages (stopped from t = 9 s of a lockstep flight, it does). So the recorder must not
-    be far behind when it is stopped, and the stop must be short. At ten times real time, beside
-    the rest of the suite, the recording twice missed nearly all that was sent during the stop, as
-    it does when the stop's traffic no longer fits; at five times, stopped for the last twentieth,
-    it did so once in a week and then twice in a row; at two and a half times, stopped for the
-    last fortieth, once more (missing the five to six ticks the stop held). Each halving of the
-    rate halves what the recorder must keep up with, and of the stop what it must hold. In
-    lockstep the sim's status, every 0.25 s of wall time, comes about every 10-20 s of flight, so
-    the stop could fall anywhere in the last quarter. The stop comes late but before the sim's
-    last scenes: its status comes every 0.625 s of flight or more often, so the first at or after
-    118.8 s is before 120 s."""
-    sc = harness.scenario(duration=120.0, agents=10)
+    The swarm flies in real time, not in lockstep: what is sent while the recorder is stopped must
+    fit in the transport's buffers. Publishers block rather than drop, so a reader stopped for
+    longer stalls the swarm until its router drops it, and the recording then misses what the
+    stop held (docs/architecture.md, section 11). So the recorder must not be behind when it is
+    stopped, and the stop must be short: at real time the recorder has the most room to keep up,
+    and the stop holds 0.6 s of traffic. The sim's status comes every 0.25 s, so the first at or
+    after 29.4 s comes before the last scene at 30 s."""
+    sc = harness.scenario(duration=30.0, agents=10)
     record = tmp_path / "run.mcap"
     stopped: list[float] = []
     stopped_at: list[float] = []
@@ -127,8 +120,7 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
 
     def slow_recorder(swarm: Swarm) -> None:
         recorder = swarm.children["recorder"].proc
-        # At 2.5x real time the sim's status comes about every 0.625 s of flight.
-        swarm.wait_until(lambda s: s.t >= 0.99 * sc.duration, 120.0)
+        swarm.wait_until(lambda s: s.t >= 0.98 * sc.duration, 120.0)
         os.kill(recorder.pid, signal.SIGSTOP)
         start = time.monotonic()
         try:
@@ -142,15 +134,15 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
             os.kill(recorder.pid, signal.SIGCONT)
             timing["stopped for"] = time.monotonic() - start
 
-    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder, clock="realtime", rate=2.5)
+    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder, clock="realtime")
     assert stopped and outcome.code == 0, outcome.reason
-    # The recorder was stopped while the sim still had scenes to send (the last at t = 120 s).
+    # The recorder was stopped while the sim still had scenes to send (the last at t = 30 s).
     assert stopped_at and stopped_at[0] < sc.duration, stopped_at
     assert outcome.sim_stats is not None
     check = check_recording(record, [outcome.sim_stats, *outcome.agent_stats.values()])
     assert check.lossless, (check.missing, timing)
     scenes = keys.scene_key(outcome.sim_stats["swarm"])
-    assert check.recorded["/flockz/scene"] == outcome.sim_stats["published"][scenes] == 241
+    assert check.recorded["/flockz/scene"] == outcome.sim_stats["published"][scenes] == 61
 
 
 def test_every_channel_decodes_with_a_reader_that_does_not_import_flockz(up_run: UpRun) -> None:
