@@ -1,6 +1,7 @@
 //! The engine's exponential: [`exp`], branch-free and table-free so that the lane loops of the
 //! fast pair path (`pair_lanes.rs`) vectorise it, [`exp_nonpositive`], the same bits for the
-//! pair terms' arguments, which are never positive, and [`exp1`], the same function for one
+//! pair terms' arguments, which are never positive, [`exp_nonpositive_each`], the same for a
+//! pair's three arguments taken together step by step, and [`exp1`], the same function for one
 //! argument elsewhere in the step. Within 1 ulp of the C library's on normal results, and the
 //! same bits on every CPU (docs/engine.md, "Numerics and error bounds").
 
@@ -31,12 +32,27 @@ pub fn exp(x: f64) -> f64 {
 /// the pair terms' Gaussians and one-`exp` `tanh` take `exp(-u)`, `u >= 0`.
 #[inline(always)]
 pub fn exp_nonpositive(x: f64) -> f64 {
-    exp_clamped(if x < -746.0 { -746.0 } else { x })
+    exp_nonpositive_each([x])[0]
 }
 
 /// `e^x` for `x` in [-746, 710]: the steps of [`exp`] after its clamps.
 #[inline(always)]
 fn exp_clamped(xc: f64) -> f64 {
+    exp_clamped_each([xc])[0]
+}
+
+/// [`exp_nonpositive`] of several arguments, each step taken for all of them before the next:
+/// the same operations on each, so the same bits. A pair's three exponentials go through it
+/// together: each constant is then broadcast once for the three, and their chains are
+/// interleaved (docs/engine.md, "A pair's three exponentials step by step").
+#[inline(always)]
+pub fn exp_nonpositive_each<const M: usize>(x: [f64; M]) -> [f64; M] {
+    exp_clamped_each(x.map(|x| if x < -746.0 { -746.0 } else { x }))
+}
+
+/// [`exp_clamped`] of several arguments, step by step.
+#[inline(always)]
+fn exp_clamped_each<const M: usize>(xc: [f64; M]) -> [f64; M] {
     const LOG2E: f64 = std::f64::consts::LOG2_E;
     // fdlibm's split of ln 2: the high part has 32 significant bits.
     const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
@@ -59,30 +75,37 @@ fn exp_clamped(xc: f64) -> f64 {
         1.0 / 479_001_600.0,
         1.0 / 6_227_020_800.0,
     ];
-    let t = xc * LOG2E + SHIFT;
-    let kf = t - SHIFT;
-    let r = fma(-kf, LN2_LO, fma(-kf, LN2_HI, xc));
+    let t = xc.map(|x| x * LOG2E + SHIFT);
+    let kf = t.map(|t| t - SHIFT);
+    let r: [f64; M] = each(|i| fma(-kf[i], LN2_LO, fma(-kf[i], LN2_HI, xc[i])));
     // e^r = 1 + (r + r^2 h(r)), h of degree 11 by Estrin's scheme: a short dependency chain, and
     // the rounding of the two last, largest additions kept as in Horner's.
-    let r2 = r * r;
-    let r4 = r2 * r2;
-    let a0 = fma(C[3], r, C[2]);
-    let a1 = fma(C[5], r, C[4]);
-    let a2 = fma(C[7], r, C[6]);
-    let a3 = fma(C[9], r, C[8]);
-    let a4 = fma(C[11], r, C[10]);
-    let a5 = fma(C[13], r, C[12]);
-    let b0 = fma(a1, r2, a0);
-    let b1 = fma(a3, r2, a2);
-    let b2 = fma(a5, r2, a4);
-    let h = fma(fma(b2, r4, b1), r4, b0);
-    let p = 1.0 + fma(r2, h, r);
+    let r2 = r.map(|r| r * r);
+    let r4 = r2.map(|r2| r2 * r2);
+    let a = |hi: usize, lo: usize| r.map(|r| fma(C[hi], r, C[lo]));
+    let (a0, a1, a2, a3, a4, a5) = (a(3, 2), a(5, 4), a(7, 6), a(9, 8), a(11, 10), a(13, 12));
+    let b0: [f64; M] = each(|i| fma(a1[i], r2[i], a0[i]));
+    let b1: [f64; M] = each(|i| fma(a3[i], r2[i], a2[i]));
+    let b2: [f64; M] = each(|i| fma(a5[i], r2[i], a4[i]));
+    let h: [f64; M] = each(|i| fma(fma(b2[i], r4[i], b1[i]), r4[i], b0[i]));
+    let p: [f64; M] = each(|i| 1.0 + fma(r2[i], h[i], r[i]));
     // k + 2048 as an unsigned integer (k is in [-1077, 1025]); 2^k = 2^k1 2^k2, k1 = floor(k/2).
-    let kb = t.to_bits().wrapping_sub(SHIFT.to_bits()).wrapping_add(2048);
-    let h = kb >> 1;
-    let s1 = f64::from_bits((h - 1) << 52);
-    let s2 = f64::from_bits((kb - h - 1) << 52);
-    p * s1 * s2
+    each(|i| {
+        let kb = t[i]
+            .to_bits()
+            .wrapping_sub(SHIFT.to_bits())
+            .wrapping_add(2048);
+        let h = kb >> 1;
+        let s1 = f64::from_bits((h - 1) << 52);
+        let s2 = f64::from_bits((kb - h - 1) << 52);
+        p[i] * s1 * s2
+    })
+}
+
+/// `[f(0), ..., f(M - 1)]`: one step of [`exp_clamped_each`] for each argument.
+#[inline(always)]
+fn each<const M: usize>(f: impl Fn(usize) -> f64) -> [f64; M] {
+    std::array::from_fn(f)
 }
 
 /// [`exp`] of one argument, outside the lane loops (the one-exp `tanh`, the arena's walls, the
@@ -173,6 +196,46 @@ mod tests {
         }
         for v in [f64::NAN, f64::NEG_INFINITY, -0.0, 0.0, -1e-300, -f64::MAX] {
             assert_eq!(exp_nonpositive(v).to_bits(), exp(v).to_bits(), "{v}");
+        }
+    }
+
+    #[test]
+    fn arguments_taken_together_each_give_their_own_bits() {
+        let specials = [
+            f64::NAN,
+            f64::NEG_INFINITY,
+            -0.0,
+            0.0,
+            -1e-300,
+            -f64::MAX,
+            -745.9,
+        ];
+        let mut x: f64 = -760.0;
+        let mut n = 0;
+        while x <= 0.0 {
+            // Three unlike arguments at once, a special value in turn in each place.
+            let mut args = [x, 0.37 * x * x.abs().sqrt() - 1.1, (x * 0.013).sin() - 0.5];
+            args[n % 3] = if n % 5 == 0 {
+                specials[n % specials.len()]
+            } else {
+                args[n % 3]
+            };
+            // The bits, but any NaN for a NaN: IEEE 754 leaves a NaN's sign to the operations.
+            let bits = |v: f64| {
+                if v.is_nan() {
+                    f64::NAN.to_bits()
+                } else {
+                    v.to_bits()
+                }
+            };
+            let each = exp_nonpositive_each(args);
+            for (a, e) in args.iter().zip(each) {
+                assert_eq!(bits(e), bits(exp(*a)), "{a} among {args:?}");
+            }
+            let [a, b] = exp_nonpositive_each([args[0], args[1]]);
+            assert_eq!((bits(a), bits(b)), (bits(each[0]), bits(each[1])));
+            x += 0.017_1;
+            n += 1;
         }
     }
 

@@ -9,7 +9,7 @@
 
 use std::cell::RefCell;
 
-use crate::exp::{exp_nonpositive, fma};
+use crate::exp::{exp_nonpositive_each, fma};
 use crate::geometry::Kinematics;
 use crate::interaction::PairTerms;
 use crate::neighbors::{Chosen, TopK};
@@ -114,8 +114,8 @@ struct Own {
 /// `(bx, by)` ((1, 0) when horizontally coincident, `atan2(0, 0) = 0`), whether they are apart,
 /// `d`, and the four distance profiles (the vertical one for i looking at j). All the square
 /// roots, divisions and exponentials of a pair are here. Same operations, same order as
-/// `Separation::between` and `Profiles::of`, with selections instead of branches and
-/// [`exp_nonpositive`] for the C library's `exp`.
+/// `Separation::between` and `Profiles::of`, with selections instead of branches and the three
+/// exponentials taken together by [`exp_nonpositive_each`] for the C library's `exp`.
 #[derive(Clone, Copy, Debug)]
 struct Shared {
     bx: f64,
@@ -139,16 +139,16 @@ fn shared(k: &Consts, dx: f64, dy: f64, dz: f64) -> Shared {
     let by = if apart { dy * inv } else { 0.0 };
     let d = fma(dzw, dzw, rho2).sqrt();
     let ra = d * s.inv_l_ali;
-    let f_ali = fma(d, s.inv_d0_ali, 1.0) * exp_nonpositive(-ra * ra);
     let rt = d * s.inv_l_att;
     let f_att = fma(d, s.inv_d0_att, -1.0) / fma(rt, rt, 1.0);
     let f_v = fma(d, s.inv_d0_v, -1.0) / fma(d, s.inv_l_acc, 1.0);
     let sign = if dz >= 0.0 { 1.0 } else { -1.0 };
     let rz = d * s.inv_l_z;
     let tx = fma(-sign, k.d0_z, dz) * s.inv_a_z;
-    let e = exp_nonpositive(-2.0 * tx.abs());
+    let [g_ali, e, g_z] = exp_nonpositive_each([-ra * ra, -2.0 * tx.abs(), -rz * rz]);
+    let f_ali = fma(d, s.inv_d0_ali, 1.0) * g_ali;
     let th = ((1.0 - e) / (1.0 + e)).copysign(tx);
-    let f_z = th * exp_nonpositive(-rz * rz);
+    let f_z = th * g_z;
     Shared {
         bx,
         by,
