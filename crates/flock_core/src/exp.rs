@@ -43,8 +43,9 @@ fn exp_clamped(xc: f64) -> f64 {
 
 /// [`exp_nonpositive`] of several arguments, each step taken for all of them before the next:
 /// the same operations on each, so the same bits. A pair's three exponentials go through it
-/// together: each constant is then broadcast once for the three, and their chains are
-/// interleaved (docs/engine.md, "A pair's three exponentials step by step").
+/// together, and the compiler then broadcasts most of the constants once for the three (in the
+/// agent's decision loop 45 broadcasts instead of 57; docs/engine.md, "A pair's three
+/// exponentials step by step").
 #[inline(always)]
 pub fn exp_nonpositive_each<const M: usize>(x: [f64; M]) -> [f64; M] {
     exp_clamped_each(x.map(|x| if x < -746.0 { -746.0 } else { x }))
