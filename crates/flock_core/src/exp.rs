@@ -211,6 +211,14 @@ mod tests {
             -f64::MAX,
             -745.9,
         ];
+        // The bits, but any NaN for a NaN: IEEE 754 leaves a NaN's sign to the operations.
+        let bits = |v: f64| {
+            if v.is_nan() {
+                f64::NAN.to_bits()
+            } else {
+                v.to_bits()
+            }
+        };
         let mut x: f64 = -760.0;
         let mut n = 0;
         while x <= 0.0 {
@@ -221,20 +229,12 @@ mod tests {
             } else {
                 args[n % 3]
             };
-            // The bits, but any NaN for a NaN: IEEE 754 leaves a NaN's sign to the operations.
-            let bits = |v: f64| {
-                if v.is_nan() {
-                    f64::NAN.to_bits()
-                } else {
-                    v.to_bits()
-                }
-            };
-            let each = exp_nonpositive_each(args);
-            for (a, e) in args.iter().zip(each) {
+            let together = exp_nonpositive_each(args);
+            for (a, e) in args.iter().zip(together) {
                 assert_eq!(bits(e), bits(exp(*a)), "{a} among {args:?}");
             }
             let [a, b] = exp_nonpositive_each([args[0], args[1]]);
-            assert_eq!((bits(a), bits(b)), (bits(each[0]), bits(each[1])));
+            assert_eq!((bits(a), bits(b)), (bits(together[0]), bits(together[1])));
             x += 0.017_1;
             n += 1;
         }
