@@ -91,15 +91,9 @@ pub(crate) fn floor_ceiling_at(z: f64, p: &Params, exp: impl Fn(f64) -> f64) -> 
 #[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
-    use nalgebra::Vector3;
 
     fn at(x: f64, y: f64, z: f64, phi: f64) -> Kinematics {
-        Kinematics::new(
-            0,
-            Vector3::new(x, y, z),
-            Vector3::new(phi.cos(), phi.sin(), 0.0),
-            phi,
-        )
+        crate::geometry::flying(0, x, y, z, phi, 1.0)
     }
 
     #[test]

@@ -426,16 +426,8 @@ fn commanded(dphi: f64, dv: f64, dvz: f64, p: &Params) -> Decision {
 #[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
+    use crate::geometry::flying as agent;
     use proptest::prelude::*;
-
-    fn agent(id: u32, x: f64, y: f64, z: f64, phi: f64, v: f64) -> Kinematics {
-        Kinematics::new(
-            id,
-            Vector3::new(x, y, z),
-            Vector3::new(v * phi.cos(), v * phi.sin(), 0.0),
-            phi,
-        )
-    }
 
     /// A tick's noises drawn together are each agent's own, bit for bit: with every noise on,
     /// with some off, and with none (zeros, drawing nothing), over enough ticks that draws beyond

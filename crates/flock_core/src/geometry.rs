@@ -224,6 +224,19 @@ pub fn relative_geometry(i: &Kinematics, j: &Kinematics, s: &Scales) -> PairGeom
     Separation::between(&i.pos, &j.pos, s).seen_by(i, j)
 }
 
+/// A vehicle of id `id` at `(x, y, z)` flying level at speed `v` along course `phi`: the tests'
+/// agent, its velocity from the C library's cosine and sine (independent of the engine's).
+#[cfg(test)]
+#[allow(clippy::disallowed_methods)]
+pub(crate) fn flying(id: u32, x: f64, y: f64, z: f64, phi: f64, v: f64) -> Kinematics {
+    Kinematics::new(
+        id,
+        Vector3::new(x, y, z),
+        Vector3::new(v * phi.cos(), v * phi.sin(), 0.0),
+        phi,
+    )
+}
+
 #[cfg(test)]
 // The tests compare with the C library's functions: an independent implementation.
 #[allow(clippy::disallowed_methods)]
@@ -273,12 +286,7 @@ mod tests {
     use super::*;
 
     fn agent(x: f64, y: f64, z: f64, phi: f64) -> Kinematics {
-        Kinematics::new(
-            0,
-            Vector3::new(x, y, z),
-            Vector3::new(phi.cos(), phi.sin(), 0.0),
-            phi,
-        )
+        flying(0, x, y, z, phi, 1.0)
     }
 
     #[test]

@@ -127,15 +127,9 @@ pub fn pair_terms(g: &PairGeometry, p: &Params, s: &Scales) -> PairTerms {
 mod tests {
     use super::*;
     use crate::geometry::{relative_geometry, Kinematics};
-    use nalgebra::Vector3;
 
     fn at(x: f64, y: f64, z: f64, phi: f64) -> Kinematics {
-        Kinematics::new(
-            1,
-            Vector3::new(x, y, z),
-            Vector3::new(phi.cos(), phi.sin(), 0.0),
-            phi,
-        )
+        crate::geometry::flying(1, x, y, z, phi, 1.0)
     }
 
     fn relative_geometry_p(

@@ -845,17 +845,8 @@ pub(crate) fn with_thread_scratch<T: Default, R>(
 #[allow(clippy::disallowed_methods)]
 mod tests {
     use super::*;
-    use nalgebra::Vector3;
+    use crate::geometry::flying as agent;
     use proptest::prelude::*;
-
-    fn agent(id: u32, x: f64, y: f64, z: f64, phi: f64, v: f64) -> Kinematics {
-        Kinematics::new(
-            id,
-            Vector3::new(x, y, z),
-            Vector3::new(v * phi.cos(), v * phi.sin(), 0.0),
-            phi,
-        )
-    }
 
     /// Within 1e-12 absolutely or relatively, whichever is looser.
     fn close(a: f64, b: f64) -> bool {
