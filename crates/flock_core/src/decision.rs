@@ -666,7 +666,7 @@ mod tests {
             let mut cands: Vec<Kinematics> = peers;
             for (d, b, dz, phi, v) in near {
                 let pos = own.pos + Vector3::new(d * b.cos(), d * b.sin(), dz);
-                cands.push(Kinematics::new(0, pos, Vector3::new(v * phi.cos(), v * phi.sin(), 0.0), phi));
+                cands.push(agent(0, pos.x, pos.y, pos.z, phi, v));
             }
             for _ in 0..twins {
                 cands.push(own);
