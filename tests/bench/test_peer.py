@@ -62,6 +62,7 @@ def test_a_short_peer_run_prints_finite_figures_and_the_ratio(
     assert result["ratio"] == pytest.approx(result["flockz"]["agent_steps_per_s"]
                                             / result["peer"]["agent_steps_per_s"])
     assert result["goal_met"] == (result["ratio"] >= 1000)
+    assert result["goal_met_side_by_side"] == (result["ratio_side_by_side"] >= 1000)
     assert result["peer"]["sanity_checks_failed"] == []
     assert 0 <= result["peer"]["final_polarization"] <= 1
     assert f"{result['ratio']:.4g}" in text

@@ -103,10 +103,11 @@ def agent_steps(repeats: int = 3, duration: float = 1000.0) -> list[Figure]:
         Figure("agent-steps/s, N=10, k=2, 20 Hz, no arena, 1 core", best, "steps/s",
                f"median of {repeats}: {statistics.median(fast):.3g}"),
         Figure("  the same, straightforward pair path", ref, "steps/s",
-               f"fast / straightforward = {best / ref:.2f}; the engine goal >= 3: "
+               f"fast / straightforward = {best / ref:.2f}; the engine goal >= 3 in one run: "
                + verdict(best / ref >= 3)),
         Figure("  the same, four runs side by side (a sweep)", four, "steps/s",
-               f"side by side / one run = {four / best:.2f}; / straightforward = {four / ref:.2f}"),
+               f"side by side / one run = {four / best:.2f}; / straightforward = {four / ref:.2f}; "
+               f"the engine goal >= 3 side by side: {verdict(four / ref >= 3)}"),
     ]
 
 

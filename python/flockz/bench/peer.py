@@ -271,6 +271,7 @@ def compare_with(sf: ModuleType, directory: str | Path, agents: int = 10, durati
         "ratio": ratio, "ratio_of_medians": y_med / x_med, "ratio_straightforward": y_ref / x,
         "ratio_side_by_side": max(side) / x,
         "goal_ratio": GOAL_RATIO, "goal_met": ratio >= GOAL_RATIO,
+        "goal_met_side_by_side": max(side) / x >= GOAL_RATIO,
     }
 
 
@@ -285,6 +286,8 @@ def figures(result: dict[str, Any]) -> list[Figure]:
                f"best of {fz['runs']}, median {fz['median']:.3g}"),
         Figure("flockz / peer per agent-step", result["ratio"], "x",
                f"asked >= {result['goal_ratio']:g}x: {verdict(result['goal_met'])}"),
+        Figure("  the same, four runs side by side", result["ratio_side_by_side"], "x",
+               f"asked >= {result['goal_ratio']:g}x: {verdict(result['goal_met_side_by_side'])}"),
     ]
 
 
@@ -307,8 +310,8 @@ def format_report(result: dict[str, Any]) -> str:
         f"ratio {result['ratio_straightforward']:.4g}; ratio of the medians {result['ratio_of_medians']:.4g}",
         f"    flockz, four runs side by side (as a sweep runs them): "
         f"{fz['side_by_side_agent_steps_per_s']:.4g} agent-steps/s, ratio {result['ratio_side_by_side']:.4g}",
-        f"  goal: flockz >= {result['goal_ratio']:g}x the peer per agent-step: "
-        + verdict(result["goal_met"]),
+        f"  goal: flockz >= {result['goal_ratio']:g}x the peer per agent-step: one run "
+        f"{verdict(result['goal_met'])}, four runs side by side {verdict(result['goal_met_side_by_side'])}",
         f"  sanity (not a differential test): peer's final polarization {peer['final_polarization']:.3f}, "
         + sanity,
     ]
