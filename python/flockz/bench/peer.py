@@ -250,7 +250,7 @@ def compare_with(sf: ModuleType, directory: str | Path, agents: int = 10, durati
     x = best.agent_steps_per_s
     x_med = statistics.median(r.agent_steps_per_s for r in runs)
     y, y_ref, y_med = max(fast), max(reference), statistics.median(fast)
-    ratio = y / x
+    ratio, side_ratio = y / x, max(side) / x
     return {
         "peer": {
             "directory": str(Path(directory).resolve()),
@@ -269,9 +269,9 @@ def compare_with(sf: ModuleType, directory: str | Path, agents: int = 10, durati
             "side_by_side_agent_steps_per_s": max(side),
         },
         "ratio": ratio, "ratio_of_medians": y_med / x_med, "ratio_straightforward": y_ref / x,
-        "ratio_side_by_side": max(side) / x,
+        "ratio_side_by_side": side_ratio,
         "goal_ratio": GOAL_RATIO, "goal_met": ratio >= GOAL_RATIO,
-        "goal_met_side_by_side": max(side) / x >= GOAL_RATIO,
+        "goal_met_side_by_side": side_ratio >= GOAL_RATIO,
     }
 
 
