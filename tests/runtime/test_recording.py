@@ -98,21 +98,33 @@ def test_recording_holds_every_message_every_process_published(up_run: UpRun) ->
     assert meta["flockz.run"]["scenario"] == "demo" and meta["flockz.run"]["seed"] == "4"
 
 
+#: Zenoh's lease for the stopped-recorder test's router and recorder: longer than the test's
+#: longest stop (the sim's exit, waited for up to 60 s, and a second).
+LONG_LEASE_MS = 90_000
+
+
 def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(tmp_path: Path) -> None:
     """The recorder stops reading (SIGSTOP) for the last fiftieth of the flight and until a second
     after the sim has exited, so that the sim's last scenes (7 kB, over Zenoh's shared-memory
     threshold) reach it only once their sender is gone. Nothing is lost: payloads are sent
     inline, never as references into the sender's shared memory (which then lost them).
 
-    The swarm flies in real time, not in lockstep: what is sent while the recorder is stopped must
-    fit in the transport's buffers. Publishers block rather than drop, so a reader stopped for
-    longer stalls the swarm until its router drops it, and the recording then misses what the
-    stop held (docs/architecture.md, section 11). So the recorder must not be behind when it is
-    stopped, and the stop must be short: at real time the recorder has the most room to keep up,
-    and the stop holds 0.6 s of traffic. The sim's status comes every 0.25 s, so the first at or
-    after 29.4 s comes before the last scene at 30 s."""
+    A reader stopped for longer than Zenoh's lease (10 s by default) loses what the stop held,
+    whatever room the buffers have: the router, hearing nothing from it, closes its link, or the
+    reader closes it itself on waking (docs/architecture.md, section 11). The stop lasts as long as
+    the sim takes to exit, which a loaded machine can stretch past that, so the router and the
+    recorder of this run hold their links for 90 s. The swarm flies in real time: what is sent
+    while the recorder is stopped (0.6 s of traffic) must fit in the transport's buffers, which
+    hold far more. The sim's status comes every 0.25 s, so the first at or after 29.4 s comes
+    before the last scene at 30 s."""
     sc = harness.scenario(duration=30.0, agents=10)
     record = tmp_path / "run.mcap"
+    lease = {"transport": {"link": {"tx": {"lease": LONG_LEASE_MS}}},
+             "scouting": {"multicast": {"enabled": False}}}
+    router_config = tmp_path / "router.json5"
+    router_config.write_text(json.dumps({"mode": "router", **lease}))
+    recorder_config = tmp_path / "recorder.json5"
+    recorder_config.write_text(json.dumps(lease))
     stopped: list[float] = []
     stopped_at: list[float] = []
     # How long the recorder was stopped, and how long after the stop the sim exited (wall s).
@@ -134,7 +146,9 @@ def test_a_recorder_still_reading_after_the_sim_has_gone_gets_all_it_published(t
             os.kill(recorder.pid, signal.SIGCONT)
             timing["stopped for"] = time.monotonic() - start
 
-    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder, clock="realtime")
+    outcome = harness.fly(tmp_path, sc, record=record, during=slow_recorder, clock="realtime",
+                          router_config=router_config, listen=[f"tcp/127.0.0.1:{transport.free_port()}"],
+                          recorder_args=["--zenoh-config", str(recorder_config)])
     assert stopped and outcome.code == 0, outcome.reason
     # The recorder was stopped while the sim still had scenes to send (the last at t = 30 s).
     assert stopped_at and stopped_at[0] < sc.duration, stopped_at
