@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -337,7 +338,11 @@ def test_replay_runs_as_a_module(recording: Recording, router: transport.Embedde
             check=False,
         )
         assert result.returncode == 0, result.stderr
-        assert wait_for(lambda: len(received) >= len(expected))
+        # On a failure, say which messages never came and what the replay said on its way out.
+        assert wait_for(lambda: len(received) >= len(expected)), (
+            f"{len(received)} of {len(expected)} received; missing by key: "
+            f"{dict(Counter(k for k, _ in expected) - Counter(k for k, _ in list(received)))}; "
+            f"stderr: {result.stderr[-2000:]}")
     assert received == expected
 
 
