@@ -10,6 +10,7 @@ harness itself.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -28,6 +29,7 @@ from flockz.model import scene
 from flockz.model.batch import RunResult
 from flockz.model.scenario import Scenario
 from flockz.runtime.launcher import Swarm, SwarmOutcome, SwarmSpec, child_env
+from flockz.runtime.router import READY_PREFIX
 
 #: Wall-clock bound on one swarm run in a test: far above what any run here needs.
 RUN_TIMEOUT = 240.0
@@ -208,3 +210,35 @@ def cli(args: Sequence[str], cwd: Path, env: Mapping[str, str] | None = None,
 def detached_env() -> dict[str, str]:
     """A child's environment: this same flockz importable, no launcher's pipe to watch."""
     return child_env({"FLOCKZ_PARENT_PIPE": "0"})
+
+
+class RouterProcess:
+    """``python -m flockz.runtime router ARGS`` as a child, waited for until it listens."""
+
+    def __init__(self, *args: str, timeout: float = 30.0) -> None:
+        self.timeout = timeout
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "flockz.runtime", "router", *args],
+            env=detached_env(),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert self.proc.stderr is not None
+        line = self.proc.stderr.readline()  # blocks until the ready line, or EOF if it died
+        if not line.startswith(READY_PREFIX):
+            self.stop()
+            raise AssertionError(f"router did not start: {line}{self.proc.stderr.read()}")
+
+    def stop(self, sig: int = signal.SIGTERM) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(self.timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if self.proc.stderr is not None:
+            self.proc.stderr.close()
+        return self.proc.returncode

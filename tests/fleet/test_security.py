@@ -10,12 +10,9 @@ denied ones would have been too.
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -27,12 +24,11 @@ import zenoh
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-import flockz.runtime.router
 from flockz.bus import keys, transport, wire
 from flockz.cli import fleet as commands_fleet
 from flockz.fleet import certs, secure
 from flockz.logs import mcap as mcaplog
-from harness import cli, needs_processes
+from harness import RouterProcess, cli, needs_processes
 from harness import wait_for as harness_wait_for
 
 #: Every test here starts processes (or a router) of its own.
@@ -668,43 +664,6 @@ def test_certs_commands_make_a_swarm_and_its_configs(
         zenoh.Config.from_file(str(path))
     assert fleet("certs", "show", str(Path(pki) / "router.pem")) == 0
     assert "198.18.1.1" in capsys.readouterr().out
-
-
-def _child_env() -> dict[str, str]:
-    package_root = str(Path(flockz.runtime.router.__file__).absolute().parents[2])
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
-    return env
-
-
-class RouterProcess:
-    """``python -m flockz.runtime router ARGS`` as a child, waited for until it listens."""
-
-    def __init__(self, *args: str) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "flockz.runtime", "router", *args],
-            env=_child_env(),
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        assert self.proc.stderr is not None
-        line = self.proc.stderr.readline()  # blocks until the ready line, or EOF if it died
-        if not line.startswith(flockz.runtime.router.READY_PREFIX):
-            self.stop()
-            raise AssertionError(f"router did not start: {line}{self.proc.stderr.read()}")
-
-    def stop(self, sig: int = signal.SIGTERM) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(TIMEOUT)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        if self.proc.stderr is not None:
-            self.proc.stderr.close()
-        return self.proc.returncode
 
 
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL], ids=["stopped", "killed"])

@@ -21,8 +21,11 @@ import zenoh
 from mcap.reader import make_reader
 
 import flockz.runtime.recorder
+import harness
 from flockz.bus import keys, transport, wire
 from flockz.logs import mcap as mcaplog
+from flockz.logs.runlog import batch_to_mcap
+from flockz.model.scenario import Scenario
 from flockz.runtime import replay
 from harness import detached_env, needs_processes
 from harness import wait_for as harness_wait_for
@@ -344,6 +347,49 @@ def test_replay_runs_as_a_module(recording: Recording, router: transport.Embedde
             f"{dict(Counter(k for k, _ in expected) - Counter(k for k, _ in list(received)))}; "
             f"stderr: {result.stderr[-2000:]}")
     assert received == expected
+
+
+@needs_processes
+def test_a_replay_whose_router_stalls_as_it_ends_delivers_its_last_messages(tmp_path: Path) -> None:
+    """The router stops reading (SIGSTOP) for 4 s as soon as the first message of a full-speed
+    replay is through: the replay has by then put the rest of the log (a 60-s flight of ten
+    drones, some 5 000 messages) in the transport and is closing its session. Closing drains for
+    2.5 s only and then drops what is left: without the wait for the router (``transport.flush``),
+    57-307 of 5 156 messages came through. With it, every one does, in order."""
+    sc = Scenario.builtin("demo").replace(agents=10, duration=60.0)
+    log = batch_to_mcap(flockz.simulate(sc, 3, messages=True), tmp_path / "run.mcap")
+    # What the replay publishes: every message but the presence events, the view's on their keys.
+    expected = [(keys.key_of_topic(r.topic, "batch"), r.data) for r in mcaplog.iter_raw(log)
+                if keys.view_kind(r.topic) or keys.parse_key(r.topic).kind != keys.EVENTS]
+    assert len(expected) > 4000 and all(k.startswith("flockz/batch/") for k, _ in expected)
+    endpoint = f"tcp/127.0.0.1:{transport.free_port()}"
+    router = harness.RouterProcess("--listen", endpoint)
+    received: list[tuple[str, bytes]] = []
+    session = transport.open_session("client", connect=[endpoint])
+    try:
+        transport.declare_subscriber(session, "flockz/batch/**",
+                                     lambda s: received.append((str(s.key_expr), transport.payload_bytes(s))))
+        replaying = subprocess.Popen(
+            [sys.executable, "-m", "flockz.runtime", "replay", str(log), "--rate", "0",
+             "--connect", endpoint, "--wait-matching", str(TIMEOUT)],
+            env=detached_env(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE, text=True)
+        try:
+            assert wait_for(lambda: len(received) > 0 or replaying.poll() is not None)
+            router.proc.send_signal(signal.SIGSTOP)
+            time.sleep(4.0)
+            router.proc.send_signal(signal.SIGCONT)
+            _, err = replaying.communicate(timeout=TIMEOUT * 2)
+        finally:
+            if replaying.poll() is None:
+                replaying.kill()
+                replaying.wait()
+        assert replaying.returncode == 0, err
+        assert wait_for(lambda: len(received) >= len(expected)), (len(received), len(expected), err)
+        assert received == expected
+    finally:
+        session.close()
+        router.stop()
 
 
 @needs_processes

@@ -258,6 +258,38 @@ def declare_liveliness_subscriber(
     return session.liveliness().declare_subscriber(key, callback, history=history)
 
 
+#: The key of :func:`flush`'s query. No flockz queryable answers on it (the sim's is
+#: ``flockz/<swarm>/sim/config``), so the router alone ends the query.
+FLUSH_KEY = "flockz/flush"
+
+#: How long :func:`flush` waits at most (s): far longer than a loaded machine's stall.
+FLUSH_TIMEOUT = 20.0
+
+
+def flush(session: zenoh.Session, timeout: float = FLUSH_TIMEOUT) -> bool:
+    """Wait until the router has taken everything ``session`` has published so far; True if it
+    said so within ``timeout`` s. Call it before closing a session whose last messages matter.
+
+    Closing a session drains what it still holds for a quarter of the lease only (2.5 s by
+    default); what is left then is dropped, and the connection is reset as the process exits.
+    A router that reads slowly at that moment (a loaded machine, or a reader downstream holding
+    it back) thus loses a process's last messages without a word. A query goes out behind the
+    session's puts, in the same queue (the same priority, congestion control BLOCK), and the
+    router answers it once it has read and routed them; so its end means they are through. In
+    peer mode, without a router, it ends at once and proves nothing (docs/architecture.md,
+    section 12).
+    """
+    start = time.monotonic()
+    try:
+        for _ in session.get(FLUSH_KEY, timeout=timeout, priority=zenoh.Priority.DATA,
+                             congestion_control=zenoh.CongestionControl.BLOCK, express=False,
+                             allowed_destination=zenoh.Locality.REMOTE):
+            pass
+    except zenoh.ZError:
+        return False
+    return time.monotonic() - start < timeout
+
+
 def wait_matching(publisher: zenoh.Publisher, timeout: float) -> bool:
     """Wait up to ``timeout`` s until some subscriber matches ``publisher``; True if one does.
 

@@ -85,6 +85,8 @@ class Process(ABC):
         try:
             return self.serve(session, stop)
         finally:
+            # What the process published last reaches the router before the session closes.
+            transport.flush(session)
             session.close()
 
 
