@@ -267,17 +267,17 @@ FLUSH_TIMEOUT = 20.0
 
 
 def flush(session: zenoh.Session, timeout: float = FLUSH_TIMEOUT) -> bool:
-    """Wait until the router has taken everything ``session`` has published so far; True if it
-    said so within ``timeout`` s. Call it before closing a session whose last messages matter.
+    """Wait until the router has taken everything ``session`` has published so far; True if the
+    wait ended within ``timeout`` s. Call it before closing a session whose last messages matter.
 
     Closing a session drains what it still holds for a quarter of the lease only (2.5 s by
     default); what is left then is dropped, and the connection is reset as the process exits.
     A router that reads slowly at that moment (a loaded machine, or a reader downstream holding
     it back) thus loses a process's last messages without a word. A query goes out behind the
     session's puts, in the same queue (the same priority, congestion control BLOCK), and the
-    router answers it once it has read and routed them; so its end means they are through. In
-    peer mode, without a router, it ends at once and proves nothing (docs/architecture.md,
-    section 12).
+    router answers it once it has read and routed them; so its end means they are through.
+    Without a router (peer mode, or the link gone) it ends at once and proves nothing
+    (docs/architecture.md, section 12).
     """
     start = time.monotonic()
     try:
