@@ -393,6 +393,48 @@ def test_a_replay_whose_router_stalls_as_it_ends_delivers_its_last_messages(tmp_
 
 
 @needs_processes
+def test_a_recorder_told_to_stop_while_suspended_keeps_what_waited_for_it(
+    router: transport.EmbeddedRouter, tmp_path: Path
+) -> None:
+    """The recorder is suspended (SIGSTOP), 200 messages are sent to it, and it is told to stop
+    (SIGTERM) before it resumes: it reads what waited in the transport before it stops. Its
+    linger (1 s of quiet before it stops) counts from the stop, not from the last message it had
+    read before the pause (then long past, so that it stopped at once and lost all 200)."""
+    swarm, out = "pausetest", tmp_path / "pause.mcap"
+    key = keys.telemetry_key(swarm, 0)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "flockz.runtime", "record", str(out), "--swarm", swarm,
+         "--connect", router.endpoint, "--linger", "1.0"],
+        env=detached_env(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE, text=True)
+    session = transport.open_session("client", connect=[router.endpoint])
+    try:
+        pub = transport.declare_publisher(session, key)
+        assert transport.wait_matching(pub, TIMEOUT)
+        example = wire.example("Telemetry")
+
+        def send(ticks: range) -> None:
+            for tick in ticks:
+                pub.put(wire.encode("Telemetry", {**example, "id": 0, "tick": tick, "t": 0.5 * tick}))
+
+        send(range(0, 20))
+        time.sleep(1.0)  # the recorder has read them
+        proc.send_signal(signal.SIGSTOP)
+        send(range(20, 220))
+        proc.send_signal(signal.SIGTERM)
+        time.sleep(1.5)  # longer than the linger
+        proc.send_signal(signal.SIGCONT)
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        session.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert mcaplog.summarize_log(out).topics.get(key, 0) == 220, err
+
+
+@needs_processes
 def test_recorder_writes_its_summary_on_sigterm_too(router: transport.EmbeddedRouter, tmp_path: Path) -> None:
     out = tmp_path / "term.mcap"
     proc = subprocess.Popen(

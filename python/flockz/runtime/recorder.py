@@ -304,8 +304,8 @@ def run_recorder(
     ``attachments`` typically ``{"scenario.toml": bytes}``. ``n_agents`` / ``n_intruders``, when
     given, make out-of-range ids invalid. ``ready_event`` is set once the subscriptions and the
     recorder's own liveliness token are declared. With ``linger`` > 0, once ``stop_event`` is set
-    the recorder goes on until no sample has arrived for ``linger`` seconds (at most 20 times
-    that), so that what was still on its way when the run ended is kept. The file is complete
+    the recorder goes on until no sample has arrived for ``linger`` seconds since the stop (at
+    most 20 times that), so that what was still on its way when the run ended is kept. The file is complete
     (summary, footer, the ``flockz.recorder`` record) when this returns, also if it returns by an
     exception. ``max_queue`` bounds the samples waiting to be written (see the module docstring).
     With ``split_after`` (seconds) the recording goes into a new file that often (:class:`_Parts`);
@@ -373,13 +373,16 @@ def run_recorder(
             token = transport.declare_token(session, keys.alive_recorder_key(swarm))
             if ready_event is not None:
                 ready_event.set()
-            stop_by: float | None = None
+            stopped_at: float | None = None
             while True:
                 if stop_event.is_set():
                     now = time.monotonic()
-                    if stop_by is None:
-                        stop_by = now + 20 * linger
-                    if linger <= 0 or now - last_arrival[0] >= linger or now >= stop_by:
+                    if stopped_at is None:
+                        stopped_at = now
+                    # Quiet counted from the stop at the earliest: a recorder told to stop while
+                    # it was suspended still reads what waited for it in the transport.
+                    quiet = now - max(last_arrival[0], stopped_at)
+                    if linger <= 0 or quiet >= linger or now >= stopped_at + 20 * linger:
                         break
                 if parts.due():
                     parts.rotate(figures().as_metadata())
