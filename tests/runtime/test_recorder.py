@@ -355,7 +355,7 @@ def test_a_replay_whose_router_stalls_as_it_ends_delivers_its_last_messages(tmp_
     replay is through: the replay has by then put the rest of the log (a 60-s flight of ten
     drones, some 5 000 messages) in the transport and is closing its session. Closing drains for
     2.5 s only and then drops what is left: without the wait for the router (``transport.flush``),
-    57-307 of 5 156 messages came through. With it, every one does, in order."""
+    334 of the 5 293 came through. With it, every one does, in order."""
     sc = Scenario.builtin("demo").replace(agents=10, duration=60.0)
     log = batch_to_mcap(flockz.simulate(sc, 3, messages=True), tmp_path / "run.mcap")
     # What the replay publishes: every message but the presence events, the view's on their keys.
@@ -399,7 +399,8 @@ def test_a_recorder_told_to_stop_while_suspended_keeps_what_waited_for_it(
     """The recorder is suspended (SIGSTOP), 200 messages are sent to it, and it is told to stop
     (SIGTERM) before it resumes: it reads what waited in the transport before it stops. Its
     linger (1 s of quiet before it stops) counts from the stop, not from the last message it had
-    read before the pause (then long past, so that it stopped at once and lost all 200)."""
+    read before the pause (then long past: it stopped at once, and kept 25 and 63 of the 220 in
+    two runs of three)."""
     swarm, out = "pausetest", tmp_path / "pause.mcap"
     key = keys.telemetry_key(swarm, 0)
     proc = subprocess.Popen(

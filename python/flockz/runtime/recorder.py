@@ -305,12 +305,13 @@ def run_recorder(
     given, make out-of-range ids invalid. ``ready_event`` is set once the subscriptions and the
     recorder's own liveliness token are declared. With ``linger`` > 0, once ``stop_event`` is set
     the recorder goes on until no sample has arrived for ``linger`` seconds since the stop (at
-    most 20 times that), so that what was still on its way when the run ended is kept. The file is complete
-    (summary, footer, the ``flockz.recorder`` record) when this returns, also if it returns by an
-    exception. ``max_queue`` bounds the samples waiting to be written (see the module docstring).
-    With ``split_after`` (seconds) the recording goes into a new file that often (:class:`_Parts`);
-    the readers of :mod:`flockz.logs.mcap` given ``out_path`` read them all. ``session``, if
-    given, is used and left open; otherwise one is opened from the other session arguments.
+    most 20 times that), so that what was still on its way when the run ended is kept. The file
+    is complete (summary, footer, the ``flockz.recorder`` record) when this returns, also if it
+    returns by an exception. ``max_queue`` bounds the samples waiting to be written (see the
+    module docstring). With ``split_after`` (seconds) the recording goes into a new file that
+    often (:class:`_Parts`); the readers of :mod:`flockz.logs.mcap` given ``out_path`` read them
+    all. ``session``, if given, is used and left open; otherwise one is opened from the other
+    session arguments.
     """
     keys.check_swarm(swarm)
     if max_queue < 1:
