@@ -282,8 +282,7 @@ def flush(session: zenoh.Session, timeout: float = FLUSH_TIMEOUT) -> bool:
     start = time.monotonic()
     try:
         for _ in session.get(FLUSH_KEY, timeout=timeout, priority=zenoh.Priority.DATA,
-                             congestion_control=zenoh.CongestionControl.BLOCK, express=False,
-                             allowed_destination=zenoh.Locality.REMOTE):
+                             congestion_control=zenoh.CongestionControl.BLOCK, express=False):
             pass
     except zenoh.ZError:
         return False
