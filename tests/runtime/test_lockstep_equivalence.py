@@ -12,9 +12,7 @@ router process, as on a second machine) fly the batch run too.
 
 from __future__ import annotations
 
-import socket
-import subprocess
-import sys
+import signal
 from pathlib import Path
 
 import pytest
@@ -22,15 +20,15 @@ import pytest
 from flockz.bus import transport
 from flockz.logs.runlog import batch_to_mcap
 from flockz.model.scenario import Scenario
-from flockz.runtime.launcher import Swarm, child_env
+from flockz.runtime.launcher import Swarm
 from harness import (
+    RouterProcess,
     assert_bit_identical,
     assert_same_messages,
     batch_of,
     fly,
     needs_processes,
     scenario,
-    wait_for,
 )
 
 pytestmark = [needs_processes, pytest.mark.slow]
@@ -90,25 +88,15 @@ def test_lockstep_is_bit_identical_whatever_the_process_layout(tmp_path: Path) -
     assert_bit_identical(batch_of(outcome, 5), outcome.result)
 
 
-def _listening(port: int) -> bool:
-    with socket.socket() as sock:
-        return sock.connect_ex(("127.0.0.1", port)) == 0
-
-
 def test_lockstep_is_bit_identical_across_two_routers(tmp_path: Path) -> None:
     # The layout of a swarm spread over two hosts: the sim and agents 0-2 on the swarm's router,
     # agents 3-5 on a second router process linked to it, as a second machine's would be.
     sc = scenario(DURATION, 6, l0=0.3, loss_model="bernoulli", p_loss=0.15)
     port = transport.free_port()
-    routers: list[subprocess.Popen[bytes]] = []
+    routers: list[RouterProcess] = []
 
     def second_host(swarm: Swarm) -> None:
-        routers.append(subprocess.Popen(
-            [sys.executable, "-m", "flockz", "router", "--listen", f"tcp/127.0.0.1:{port}",
-             "--connect", swarm.endpoints[0]], env=child_env(), stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
-        assert wait_for(lambda: _listening(port) or routers[0].poll() is not None, 60.0)
-        assert routers[0].poll() is None, "no second router"
+        routers.append(RouterProcess("--listen", f"tcp/127.0.0.1:{port}", "--connect", swarm.endpoints[0]))
         for i in range(3, 6):
             swarm.spawn(f"agent-{i}", ["agent", "--swarm", swarm.swarm, "--id", str(i), "--quiet",
                                        "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"])
@@ -117,8 +105,7 @@ def test_lockstep_is_bit_identical_across_two_routers(tmp_path: Path) -> None:
         outcome = fly(tmp_path, sc, seed=9, during=second_host, agent_ids=range(3))
     finally:
         for router in routers:
-            router.kill()
-            router.wait(30)
+            router.stop(signal.SIGKILL)
     assert outcome.code == 0, outcome.reason
     assert sorted(outcome.agent_stats) == list(range(6))
     assert outcome.result is not None
