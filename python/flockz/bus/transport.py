@@ -12,6 +12,7 @@ settings and the realtime latency design".
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import json
 import os
@@ -266,9 +267,9 @@ FLUSH_KEY = "flockz/flush"
 FLUSH_TIMEOUT = 20.0
 
 
-def flush(session: zenoh.Session, timeout: float = FLUSH_TIMEOUT) -> bool:
-    """Wait until the router has taken everything ``session`` has published so far; True if the
-    wait ended within ``timeout`` s. Call it before closing a session whose last messages matter.
+def flush(session: zenoh.Session, timeout: float = FLUSH_TIMEOUT) -> None:
+    """Wait, at most ``timeout`` s, until the router has taken everything ``session`` has
+    published so far. Call it before closing a session whose last messages matter.
 
     Closing a session drains what it still holds for a quarter of the lease only (2.5 s by
     default); what is left then is dropped, and the connection is reset as the process exits.
@@ -279,14 +280,11 @@ def flush(session: zenoh.Session, timeout: float = FLUSH_TIMEOUT) -> bool:
     Without a router (peer mode, or the link gone) it ends at once and proves nothing
     (docs/architecture.md, section 12).
     """
-    start = time.monotonic()
-    try:
+    # A session already closed has nothing left to send.
+    with contextlib.suppress(zenoh.ZError):
         for _ in session.get(FLUSH_KEY, timeout=timeout, priority=zenoh.Priority.DATA,
                              congestion_control=zenoh.CongestionControl.BLOCK, express=False):
             pass
-    except zenoh.ZError:
-        return False
-    return time.monotonic() - start < timeout
 
 
 def wait_matching(publisher: zenoh.Publisher, timeout: float) -> bool:
