@@ -101,12 +101,11 @@ def replay(
                 on_message(raw)
             published += 1
     finally:
-        if own_session:
-            # The log's last messages reach the router before the session closes.
-            transport.flush(session)
         for publisher in publishers.values():
             publisher.undeclare()
         if own_session:
+            # The log's last messages reach the router before the session closes.
+            transport.flush(session)
             session.close()
     return published
 
