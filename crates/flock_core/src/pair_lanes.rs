@@ -553,6 +553,41 @@ fn pick(
     }
 }
 
+/// [`pair`] of every candidate, from the candidates' lanes `[x, y, z, cos phi, sin phi]` into
+/// the outputs' (all of the inputs' length). Every output a parameter of its own, so that the
+/// compiler knows they do not overlap the inputs or each other and vectorises the loop without
+/// checking that at run time.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn each_candidate(
+    o: &Own,
+    k: &Consts,
+    [x, y, z, c, s]: [&[f64]; 5],
+    ali: &mut [f64],
+    att: &mut [f64],
+    dv: &mut [f64],
+    dvz: &mut [f64],
+    isq: &mut [f64],
+) {
+    let len = x.len();
+    let (y, z, c, s) = (&y[..len], &z[..len], &c[..len], &s[..len]);
+    let (ali, att, dv, dvz, isq) = (
+        &mut ali[..len],
+        &mut att[..len],
+        &mut dv[..len],
+        &mut dvz[..len],
+        &mut isq[..len],
+    );
+    for j in 0..len {
+        let t = pair(o, k, x[j], y[j], z[j], c[j], s[j]);
+        ali[j] = t.0;
+        att[j] = t.1;
+        dv[j] = t.2;
+        dvz[j] = t.3;
+        isq[j] = t.4;
+    }
+}
+
 impl Lanes {
     /// Lay the candidates out; the arrays grow to the largest set seen and never shrink, so a
     /// thread's scratch stops allocating after its first decisions.
@@ -649,29 +684,16 @@ impl Lanes {
 
     #[inline(always)]
     fn lane_loop(&mut self, o: &Own, k: &Consts) {
-        let len = self.x.len();
-        let (x, y, z, c, s) = (
-            &self.x[..len],
-            &self.y[..len],
-            &self.z[..len],
-            &self.c[..len],
-            &self.s[..len],
+        each_candidate(
+            o,
+            k,
+            [&self.x, &self.y, &self.z, &self.c, &self.s],
+            &mut self.ali,
+            &mut self.att,
+            &mut self.dv,
+            &mut self.dvz,
+            &mut self.isq,
         );
-        let (ali, att, dv, dvz, isq) = (
-            &mut self.ali[..len],
-            &mut self.att[..len],
-            &mut self.dv[..len],
-            &mut self.dvz[..len],
-            &mut self.isq[..len],
-        );
-        for j in 0..len {
-            let t = pair(o, k, x[j], y[j], z[j], c[j], s[j]);
-            ali[j] = t.0;
-            att[j] = t.1;
-            dv[j] = t.2;
-            dvz[j] = t.3;
-            isq[j] = t.4;
-        }
     }
 
     /// The `k` most influential candidates other than `own_id` into `top`, most influential
