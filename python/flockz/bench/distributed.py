@@ -298,7 +298,8 @@ def _sample_rss(swarm: Swarm, after: float) -> float:
 def recorder_figures(messages: int = 50_000, topics: int = 50) -> dict[str, Any]:
     """Messages per second a recorder process writes: ``messages`` telemetry samples on ``topics``
     keys, sent as fast as Zenoh takes them; the time is from the first sent to the file closed,
-    less the recorder's linger after the last arrival. Checks that the file holds every one."""
+    less the recorder's linger (stopped as soon as the router has taken every message). Checks
+    that the file holds every one."""
     swarm = "benchrec"
     with tempfile.TemporaryDirectory(prefix="flockz-bench-") as tmp, transport.EmbeddedRouter() as router:
         out = Path(tmp) / "rec.mcap"
@@ -325,7 +326,10 @@ def recorder_figures(messages: int = 50_000, topics: int = 50) -> dict[str, Any]
             for i, data in enumerate(payloads):
                 pubs[i % topics].put(data)
             sent = time.perf_counter() - start
-            time.sleep(0.2)
+            # The stop once the router has taken every message: what the recorder then lacks it
+            # lost, and its linger, counted from the later of its last arrival and the stop,
+            # starts about when the last message reaches it.
+            transport.flush(session)
             proc.send_signal(signal.SIGTERM)
             try:
                 proc.wait(600.0)
