@@ -154,6 +154,47 @@ def test_a_cluster_that_loses_every_worker_fails_clearly(tmp_path: Path) -> None
             timer.cancel()
 
 
+def test_a_cluster_that_loses_its_worker_with_results_not_yet_fetched_fails_clearly(
+        tmp_path: Path) -> None:
+    # The one worker has finished every chunk and holds their results; the runner has fetched the
+    # first (its progress report is where the worker is killed) but not the others, which Dask
+    # can only compute again. The sweep must end with the clear error, not wait for them forever.
+    base = Scenario.from_preset("paper-sim", agents=4, duration=5.0, arena=False)
+    with LoopbackCluster(workers=1, nthreads=1, log_dir=tmp_path / "dask") as c, \
+            ClusterRunner(c.address, lost_after=3.0) as runner, c.client() as watcher:
+        held: list[int] = []
+
+        def progress(done: int, total: int) -> None:
+            if held:
+                return
+            deadline = time.monotonic() + 120.0
+            while time.monotonic() < deadline:
+                on_worker = sum(len(keys) for keys in watcher.has_what().values())
+                if on_worker >= len(runner.last_chunks) and not any(watcher.processing().values()):
+                    break
+                time.sleep(0.05)
+            held.append(on_worker)
+            c.kill_worker(0)
+
+        outcome: list[BaseException | str] = []
+
+        def run() -> None:
+            try:
+                sweep(base, {"g_ali": [0.05, 0.1, 0.2, 0.3]}, range(40), progress=progress,
+                      runner=runner)
+                outcome.append("finished")
+            except BaseException as e:  # noqa: BLE001 - the test reads what it was
+                outcome.append(e)
+
+        thread = threading.Thread(target=run, daemon=True)
+        thread.start()
+        thread.join(300.0)
+        assert not thread.is_alive(), "the sweep still waits for results its lost worker held"
+    assert len(runner.last_chunks) >= 2 and held == [len(runner.last_chunks)]
+    assert len(outcome) == 1 and isinstance(outcome[0], ClusterError), outcome
+    assert "lost every worker" in str(outcome[0])
+
+
 def test_an_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:
     address = f"tcp://127.0.0.1:{free_port()}"  # nothing listens there
     start = time.monotonic()

@@ -47,6 +47,8 @@ class ClusterRunner:
         self._client: Any = None
         self.workers: Workers | None = None
         self.last_chunks: list[Chunk] = []
+        # Since when the cluster has had no worker, while a sweep waits (None: it has some).
+        self._no_worker_since: float | None = None
 
     def __enter__(self) -> ClusterRunner:
         self.open()
@@ -119,7 +121,7 @@ class ClusterRunner:
         seen: set[int] = set()
         done = 0
         queue = as_completed(futures, loop=client.loop)
-        no_worker_since: float | None = None
+        self._no_worker_since = None
         next_check = 0.0
         while len(seen) < len(by_key):
             batch = queue.next_batch(block=False) if queue.has_ready() else []
@@ -145,34 +147,42 @@ class ClusterRunner:
             now = time.monotonic()
             if now >= next_check:
                 next_check = now + 1.0
-                no_worker_since = self._watch(no_worker_since, now)
+                self._watch(now)
             time.sleep(0.02)
         assert all(r is not None for r in results)
         return [r for r in results if r is not None]
 
     def _result(self, fut: Any, chunk: Chunk) -> dict[str, Any]:
+        """The finished chunk's payload, fetched from the worker that holds it. If that worker
+        dies first, Dask computes the chunk again once a worker is there, and the fetch waits for
+        that; so it waits in steps, the cluster watched between them as while chunks compute.
+        Each step is twice the last: a step that ends drops its transfer, and a payload that takes
+        long to come gets a step long enough."""
         from distributed.scheduler import KilledWorker
 
-        try:
-            payload = fut.result()
-        except KilledWorker as e:
-            raise ClusterError(f"chunk {chunk.index} ({chunk.runs} runs) was on "
-                               f"several workers that all died ({e}); the runs may exhaust the "
-                               "workers' memory, or the workers are being killed") from None
-        return dict(payload)
+        step = 1.0
+        while True:
+            try:
+                return dict(fut.result(timeout=step))
+            except KilledWorker as e:
+                raise ClusterError(f"chunk {chunk.index} ({chunk.runs} runs) was on "
+                                   f"several workers that all died ({e}); the runs may exhaust the "
+                                   "workers' memory, or the workers are being killed") from None
+            except TimeoutError:
+                self._watch(time.monotonic())
+                step *= 2
 
-    def _watch(self, since: float | None, now: float) -> float | None:
+    def _watch(self, now: float) -> None:
         """Fail when the cluster has had no worker for ``lost_after`` seconds."""
         try:
             n = len(self._client.nthreads())
         except (OSError, TimeoutError) as e:
             raise ClusterError(f"lost the Dask scheduler at {self.address} ({e})") from None
         if n > 0:
-            return None
-        if since is None:
-            return now
-        if now - since >= self.lost_after:
+            self._no_worker_since = None
+        elif self._no_worker_since is None:
+            self._no_worker_since = now
+        elif now - self._no_worker_since >= self.lost_after:
             raise ClusterError(f"the Dask cluster at {self.address} has lost every worker (none for "
                                f"{self.lost_after:g} s); the sweep cannot finish. Start workers with "
                                f"`dask worker {self.address}` and run it again")
-        return since
