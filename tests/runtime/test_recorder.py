@@ -21,13 +21,12 @@ import zenoh
 from mcap.reader import make_reader
 
 import flockz.runtime.recorder
-import harness
 from flockz.bus import keys, transport, wire
 from flockz.logs import mcap as mcaplog
 from flockz.logs.runlog import batch_to_mcap
 from flockz.model.scenario import Scenario
 from flockz.runtime import replay
-from harness import detached_env, needs_processes
+from harness import RouterProcess, detached_env, needs_processes
 from harness import wait_for as harness_wait_for
 
 #: Every test here starts processes (or a router) of its own.
@@ -363,7 +362,7 @@ def test_a_replay_whose_router_stalls_as_it_ends_delivers_its_last_messages(tmp_
                 if keys.view_kind(r.topic) or keys.parse_key(r.topic).kind != keys.EVENTS]
     assert len(expected) > 4000 and all(k.startswith("flockz/batch/") for k, _ in expected)
     endpoint = f"tcp/127.0.0.1:{transport.free_port()}"
-    router = harness.RouterProcess("--listen", endpoint)
+    router = RouterProcess("--listen", endpoint)
     received: list[tuple[str, bytes]] = []
     session = transport.open_session("client", connect=[endpoint])
     try:

@@ -287,6 +287,13 @@ def flush(session: zenoh.Session, timeout: float = FLUSH_TIMEOUT) -> None:
             pass
 
 
+def close_after_flush(session: zenoh.Session) -> None:
+    """Close a session whose last messages matter: :func:`flush` first, so that they reach the
+    router before the close drops what it has not sent."""
+    flush(session)
+    session.close()
+
+
 def wait_matching(publisher: zenoh.Publisher, timeout: float) -> bool:
     """Wait up to ``timeout`` s until some subscriber matches ``publisher``; True if one does.
 

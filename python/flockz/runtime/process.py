@@ -85,9 +85,7 @@ class Process(ABC):
         try:
             return self.serve(session, stop)
         finally:
-            # What the process published last reaches the router before the session closes.
-            transport.flush(session)
-            session.close()
+            transport.close_after_flush(session)
 
 
 def add_member_arguments(p: argparse.ArgumentParser, stats: str) -> None:

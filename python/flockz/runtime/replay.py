@@ -104,9 +104,7 @@ def replay(
         for publisher in publishers.values():
             publisher.undeclare()
         if own_session:
-            # The log's last messages reach the router before the session closes.
-            transport.flush(session)
-            session.close()
+            transport.close_after_flush(session)
     return published
 
 
