@@ -58,9 +58,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--print-job-script", action="store_true",
                    help="print the batch script of one job and exit (submits nothing)")
     args = p.parse_args(raw)
+    import dask
     from dask_jobqueue import SLURMCluster
 
-    with SLURMCluster(**cluster_options(args)) as cluster:
+    # The scheduler runs in this process: a worker unheard for 60 s (a hung node) is dropped and
+    # its chunks move to the others, as with the systemd units (Dask's default waits 5 minutes).
+    with dask.config.set({"distributed.scheduler.worker-ttl": "60s"}), \
+            SLURMCluster(**cluster_options(args)) as cluster:
         if args.print_job_script:
             print(cluster.job_script())
             return 0

@@ -1,16 +1,18 @@
 """Sweeps on a real Dask cluster on loopback: a ``dask scheduler`` and ``dask worker`` processes.
 
 A sweep through the cluster is the local sweep bit for bit; a worker killed with SIGKILL mid-sweep
-costs nothing (Dask reruns its chunk elsewhere, nothing is counted twice); an unreachable
-scheduler, a worker whose engine file differs, and a cluster that loses every worker are clear
-errors. Timings are never asserted.
+costs nothing (Dask reruns its chunk elsewhere, nothing is counted twice); a worker stopped with
+SIGSTOP stalls nothing; an unreachable scheduler, a worker whose engine file differs, and a cluster
+that loses every worker are clear errors. Timings are never asserted.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
+import signal
 import threading
 import time
 from collections.abc import Iterator
@@ -21,6 +23,7 @@ import pytest
 
 from flockz import Scenario
 from flockz.cluster import ClusterError, ClusterRunner
+from flockz.cluster.client import Workers
 from flockz.cluster.loopback import LoopbackCluster, free_port
 from flockz.model.batch import RunResult, sweep
 from harness import cli
@@ -193,6 +196,48 @@ def test_a_cluster_that_loses_its_worker_with_results_not_yet_fetched_fails_clea
     assert len(runner.last_chunks) >= 2 and held == [len(runner.last_chunks)]
     assert len(outcome) == 1 and isinstance(outcome[0], ClusterError), outcome
     assert "lost every worker" in str(outcome[0])
+
+
+def test_a_worker_that_stops_answering_stalls_neither_the_check_nor_the_sweep(tmp_path: Path) -> None:
+    # A worker stopped with SIGSTOP keeps its connections open and answers nothing: the check
+    # names it and goes on with the other worker, and a chunk Dask gives it moves to the other
+    # once the scheduler drops it (worker_ttl). Before, the check waited for it forever.
+    base = Scenario.from_preset("paper-sim", agents=10, duration=60.0, arena=False)
+    axes = {"g_ali": [0.05, 0.1, 0.2, 0.3]}
+    local = sweep(base, axes, range(6), progress=False)
+    with LoopbackCluster(workers=2, nthreads=1, worker_ttl=30.0, log_dir=tmp_path / "dask") as c, \
+            c.client() as watcher:
+        by_name = {info["name"]: addr for addr, info in watcher.scheduler_info()["workers"].items()}
+        os.kill(c.worker_procs[1].pid, signal.SIGSTOP)
+        try:
+            runner = ClusterRunner(c.address, timeout=5.0)
+            first: list[tuple[Workers, str]] = []
+            outcome: list[BaseException | list[RunResult]] = []
+
+            def run() -> None:
+                try:
+                    first.append((runner.open(), runner.describe()))
+                    outcome.append(sweep(base, axes, range(6), progress=False, runner=runner))
+                except BaseException as e:  # noqa: BLE001 - the test reads what it was
+                    outcome.append(e)
+                finally:
+                    runner.close()
+
+            thread = threading.Thread(target=run, daemon=True)
+            thread.start()
+            thread.join(300.0)
+            assert not thread.is_alive(), "the check or the sweep still waits for the stopped worker"
+            # Checked at once: within 5 s, long before the scheduler drops the worker at 30 s.
+            assert len(first) == 1, outcome
+            workers, described = first[0]
+            assert workers.silent == (by_name["w1"],) and list(workers.facts) == [by_name["w0"]]
+            assert "1 more did not answer the check (" + by_name["w1"] in described
+            assert len(outcome) == 1 and isinstance(outcome[0], list), outcome
+            assert_same_bits(local, outcome[0])
+            # The scheduler has dropped the stopped worker, which is still there.
+            assert c.live_workers() == 1 and c.worker_procs[1].poll() is None
+        finally:
+            c.kill_worker(1)
 
 
 def test_an_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:

@@ -38,7 +38,17 @@ def exec_start(unit: str, env: dict[str, str]) -> list[str]:
     return shlex.split(line)
 
 
+def unit_environment(unit: str) -> dict[str, str]:
+    """The unit's ``Environment=`` assignments."""
+    text = (DEPLOY / "systemd" / unit).read_text()
+    pairs = (x[len("Environment="):].split("=", 1) for x in text.splitlines()
+             if x.startswith("Environment="))
+    return {k: v for k, v in pairs}
+
+
 def test_the_systemd_units_make_a_cluster_of_engine_slots(tmp_path: Path) -> None:
+    from distributed import Client
+
     port = free_port()
     env = {"FLOCKZ_DASK_HOST": "127.0.0.1", "FLOCKZ_DASK_PORT": str(port),
            "FLOCKZ_DASK_SCHEDULER": f"tcp://127.0.0.1:{port}", "FLOCKZ_DASK_THREADS": "2"}
@@ -48,8 +58,10 @@ def test_the_systemd_units_make_a_cluster_of_engine_slots(tmp_path: Path) -> Non
     assert "--resources" in " ".join(worker) and "engine=1" in " ".join(worker)
     procs = []
     try:
-        for cmd in (scheduler, worker):
-            procs.append(subprocess.Popen(cmd, env=package_env(env), stdin=subprocess.DEVNULL,
+        for unit, cmd in (("flockz-dask-scheduler.service", scheduler),
+                          ("flockz-dask-worker.service", worker)):
+            procs.append(subprocess.Popen(cmd, env=package_env({**unit_environment(unit), **env}),
+                                          stdin=subprocess.DEVNULL,
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                           start_new_session=True))
         base = Scenario.from_preset("paper-sim", agents=10, duration=60.0).with_params(t_skip=20.0)
@@ -57,6 +69,10 @@ def test_the_systemd_units_make_a_cluster_of_engine_slots(tmp_path: Path) -> Non
         with ClusterRunner(f"tcp://127.0.0.1:{port}", timeout=60.0) as runner:
             workers = runner.open()
             assert workers.engine_resource and workers.slots == 1 and workers.threads == 2
+            # The scheduler drops a worker unheard for 60 s, not Dask's 5 minutes.
+            with Client(f"tcp://127.0.0.1:{port}", timeout="60s", set_as_default=False) as client:
+                ttl = client.run_on_scheduler(lambda dask_scheduler: float(dask_scheduler.worker_ttl))
+                assert ttl == 60.0
             remote = sweep(base, axes, range(5), progress=False, runner=runner)
         local = sweep(base, axes, range(5), progress=False)
         assert [r.summary for r in remote] == [r.summary for r in local]

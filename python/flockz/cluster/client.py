@@ -3,10 +3,13 @@
 :func:`connect` opens a ``distributed.Client`` (a clear :class:`ClusterError` when the scheduler
 does not answer in time); :func:`check_workers` asks every worker, on the worker, for its flockz
 version, engine hash, threads and resources, and refuses a cluster where any differs from here.
+A worker that does not answer within the wait (stopped, hung) is named and left out of the count;
+the scheduler moves the chunks it is given once it drops the worker (``worker-ttl``).
 """
 
 from __future__ import annotations
 
+import asyncio
 import re
 from dataclasses import dataclass
 from typing import Any
@@ -62,6 +65,9 @@ class Workers:
     #: True when every worker declares the engine resource: one chunk per worker at a time, on
     #: all its threads; otherwise Dask runs one single-thread chunk per worker thread.
     engine_resource: bool
+    #: Workers that did not answer the check in time. Dask may still give them chunks; it moves
+    #: those to the others once the scheduler drops the silent worker (its ``worker-ttl``).
+    silent: tuple[str, ...] = ()
 
     @property
     def slots(self) -> int:
@@ -85,18 +91,49 @@ def mismatches(facts: dict[str, dict[str, Any]], here: dict[str, str]) -> list[s
     return lines
 
 
+async def _ask_each(client: Any, addresses: list[str], wait: float) -> list[Any]:
+    """:func:`worker_facts` of each worker, each asked on its own with its own deadline: a worker
+    stopped with its connections open never answers, and must not hold up the answers of the
+    others. A worker's entry is its facts, the exception its call raised or met (a closed
+    connection is an ``OSError``), or None (no answer in time)."""
+    async def one(addr: str) -> Any:
+        try:
+            got = await client.run(worker_facts, workers=[addr], on_error="return",
+                                   asynchronous=True, callback_timeout=wait)
+        except (TimeoutError, OSError):
+            return None
+        return got.get(addr)
+    return list(await asyncio.gather(*(one(a) for a in addresses)))
+
+
 def check_workers(client: Any, address: str, wait: float = 10.0) -> Workers:
-    """The cluster's workers once at least one is there and all run this flockz and engine."""
+    """The cluster's workers that answer within ``wait`` seconds, once at least one is there and
+    all that answer run this flockz and engine."""
     try:
         client.wait_for_workers(1, timeout=wait)
     except (TimeoutError, OSError):
         raise ClusterError(f"the Dask scheduler at {address} has no worker (waited {wait:g} s); "
                            f"start one with `dask worker {address}`") from None
-    facts: dict[str, dict[str, Any]] = client.run(worker_facts)
-    bad = mismatches(facts, identity())
+    addresses = sorted(client.nthreads())
+    answers = client.sync(_ask_each, client, addresses, wait)
+    facts: dict[str, dict[str, Any]] = {}
+    failed: list[str] = []
+    silent: list[str] = []
+    for addr, got in zip(addresses, answers, strict=True):
+        if got is None or isinstance(got, OSError):  # no answer, or its connection closed
+            silent.append(addr)
+        elif isinstance(got, BaseException):
+            failed.append(f"worker {addr}: cannot report its build ({type(got).__name__}: {got})")
+        else:
+            facts[addr] = got
+    if not facts and not failed:
+        raise ClusterError(f"no worker of the Dask scheduler at {address} answered within {wait:g} s "
+                           f"({', '.join(silent)}): are they stopped, hung or overloaded? "
+                           "(--cluster-timeout sets the wait)")
+    bad = failed + mismatches(facts, identity())
     if bad:
         raise ClusterError("workers run another flockz or engine, so their results would not be "
                            "the bits of a local run; install the same build on them:\n  "
                            + "\n  ".join(bad))
     with_resource = all(ENGINE_RESOURCE in f["resources"] for f in facts.values())
-    return Workers(facts=facts, engine_resource=with_resource)
+    return Workers(facts=facts, engine_resource=with_resource, silent=tuple(silent))

@@ -2,7 +2,8 @@
 
 For the tests and ``flockz bench --cluster``: the same programs an operator runs (deploy/), bound
 to 127.0.0.1 on free ports, without nannies (a worker killed stays dead), every process stopped on
-exit; the scheduler also ends itself after ``idle_timeout`` s without work, should its parent die.
+exit; the scheduler also ends itself after ``idle_timeout`` s without work, should its parent die,
+and drops a worker that has not been heard from for ``worker_ttl`` s (as the deploy units do).
 """
 
 from __future__ import annotations
@@ -17,6 +18,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
+
+#: The environment variable of the scheduler's ``distributed.scheduler.worker-ttl``: how long a
+#: worker may go unheard (no heartbeat) before the scheduler drops it and moves its chunks.
+WORKER_TTL_ENV = "DASK_DISTRIBUTED__SCHEDULER__WORKER_TTL"
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -43,6 +48,7 @@ class LoopbackCluster:
     nthreads: int = 1
     log_dir: Path | None = None
     idle_timeout: float = 600.0
+    worker_ttl: float = 60.0
     start_timeout: float = 120.0
     port: int = field(default_factory=free_port)
     scheduler: subprocess.Popen[bytes] | None = field(default=None, init=False)
@@ -78,7 +84,7 @@ class LoopbackCluster:
         self.scheduler = self._spawn(
             ["distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(self.port),
              "--no-dashboard", "--no-show", "--idle-timeout", f"{self.idle_timeout:g}s"],
-            "scheduler", None)
+            "scheduler", {WORKER_TTL_ENV: f"{self.worker_ttl:g}s"})
         for _ in range(self.workers):
             self.add_worker()
         self.wait_for_workers(self.workers)

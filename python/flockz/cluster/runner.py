@@ -82,8 +82,11 @@ class ClusterRunner:
             return f"Dask cluster at {self.address}"
         mode = "one chunk per worker on all its threads" if w.engine_resource else \
             "one single-thread chunk per worker thread"
-        return (f"Dask cluster at {self.address}: {len(w.facts)} workers, {w.threads} threads "
-                f"({mode})")
+        text = f"Dask cluster at {self.address}: {len(w.facts)} workers, {w.threads} threads ({mode})"
+        if w.silent:
+            text += (f"; {len(w.silent)} more did not answer the check ({', '.join(w.silent)}): a "
+                     "chunk Dask gives them moves to the others once the scheduler drops them")
+        return text
 
     def run(self, jobs: Sequence[Job], *, series: bool = False, reduce: Reduce | None = None,
             progress: Progress | None = None) -> list[RunResult]:
