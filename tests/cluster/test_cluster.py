@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import signal
 import threading
@@ -236,7 +237,13 @@ def test_a_worker_that_stops_answering_stalls_neither_the_check_nor_the_sweep(tm
             assert_same_bits(local, outcome[0])
             # The scheduler has dropped the stopped worker, which is still there.
             assert c.live_workers() == 1 and c.worker_procs[1].poll() is None
+            # With the other one stopped too, no worker answers: a clear error, not a wait.
+            os.kill(c.worker_procs[0].pid, signal.SIGSTOP)
+            with pytest.raises(ClusterError, match="no worker of the Dask scheduler .* answered "
+                               r"within 5 s \(" + re.escape(by_name["w0"])):
+                ClusterRunner(c.address, timeout=5.0).open()
         finally:
+            c.kill_worker(0)
             c.kill_worker(1)
 
 
