@@ -4,7 +4,8 @@ The chunks of a sweep are submitted at once as pure tasks with deterministic key
 put back in job order as they complete (``distributed.as_completed``), so they are the bits of a
 local sweep whatever the number of workers and the order chunks finish in. A worker that dies has
 its chunks rerun by Dask; this runner resubmits nothing and counts each chunk once. Clear errors:
-an unreachable scheduler, a worker with another build, a cluster that has lost every worker.
+an unreachable scheduler, a worker with another build, no worker answering the check, a cluster
+that has lost every worker.
 """
 
 from __future__ import annotations
@@ -160,7 +161,9 @@ class ClusterRunner:
         dies first, Dask computes the chunk again once a worker is there, and the fetch waits for
         that; so it waits in steps, the cluster watched between them as while chunks compute.
         Each step is twice the last: a step that ends drops its transfer, and a payload that takes
-        long to come gets a step long enough."""
+        long to come gets a step long enough. While the cluster has no worker nothing can be in
+        transfer, so the steps go back to 1 s and the sweep fails ``lost_after`` after the last
+        worker left, not up to twice that."""
         from distributed.scheduler import KilledWorker
 
         step = 1.0
@@ -173,7 +176,7 @@ class ClusterRunner:
                                    "workers' memory, or the workers are being killed") from None
             except TimeoutError:
                 self._watch(time.monotonic())
-                step *= 2
+                step = 1.0 if self._no_worker_since is not None else step * 2
 
     def _watch(self, now: float) -> None:
         """Fail when the cluster has had no worker for ``lost_after`` seconds."""
