@@ -61,8 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     import dask
     from dask_jobqueue import SLURMCluster
 
-    # The scheduler runs in this process: a worker unheard for 60 s (a hung node) is dropped and
-    # its chunks move to the others, as with the systemd units (Dask's default waits 5 minutes).
+    # The scheduler runs in this process: a worker unheard for 60 s (a hung node) is dropped at its
+    # next look (one every 60 s) and its chunks move to the others, as with the systemd units
+    # (Dask's default waits 5 minutes).
     with dask.config.set({"distributed.scheduler.worker-ttl": "60s"}), \
             SLURMCluster(**cluster_options(args)) as cluster:
         if args.print_job_script:

@@ -228,7 +228,7 @@ def test_a_worker_that_stops_answering_stalls_neither_the_check_nor_the_sweep(tm
             thread.start()
             thread.join(300.0)
             assert not thread.is_alive(), "the check or the sweep still waits for the stopped worker"
-            # Checked at once: within 5 s, long before the scheduler drops the worker at 30 s.
+            # Checked at once: within 5 s, long before the scheduler drops the worker (at 30-60 s).
             assert len(first) == 1, outcome
             workers, described = first[0]
             assert workers.silent == (by_name["w1"],) and list(workers.facts) == [by_name["w0"]]

@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import IO, Any
 
 #: The environment variable of the scheduler's ``distributed.scheduler.worker-ttl``: how long a
-#: worker may go unheard (no heartbeat) before the scheduler drops it and moves its chunks.
+#: worker may go unheard (no heartbeat) before the scheduler drops it and moves its chunks. The
+#: scheduler looks once a ``worker-ttl``: a silent worker goes after one to two of them.
 WORKER_TTL_ENV = "DASK_DISTRIBUTED__SCHEDULER__WORKER_TTL"
 
 
