@@ -2,8 +2,8 @@
 
 A sweep through the cluster is the local sweep bit for bit; a worker killed with SIGKILL mid-sweep
 costs nothing (Dask reruns its chunk elsewhere, nothing is counted twice); a worker stopped with
-SIGSTOP stalls nothing; an unreachable scheduler, a worker whose engine file differs, and a cluster
-that loses every worker are clear errors. Timings are never asserted.
+SIGSTOP stalls nothing; a stopped scheduler, an unreachable one, a worker whose engine file
+differs, and a cluster that loses every worker are clear errors. Timings are never asserted.
 """
 
 from __future__ import annotations
@@ -245,6 +245,43 @@ def test_a_worker_that_stops_answering_stalls_neither_the_check_nor_the_sweep(tm
         finally:
             c.kill_worker(0)
             c.kill_worker(1)
+
+
+def test_a_scheduler_that_stops_answering_fails_the_sweep_clearly(tmp_path: Path) -> None:
+    # A scheduler stopped with SIGSTOP mid-sweep keeps its connections open and answers nothing.
+    # Before, the runner's watch waited for its answer forever.
+    base = Scenario.from_preset("paper-sim", agents=10, duration=60.0, arena=False)
+    with LoopbackCluster(workers=1, nthreads=1, log_dir=tmp_path / "dask") as c:
+        assert c.scheduler is not None
+        scheduler = c.scheduler
+        runner = ClusterRunner(c.address, timeout=5.0, lost_after=3.0)
+        outcome: list[BaseException | str] = []
+
+        def progress(done: int, total: int) -> None:
+            if not outcome:
+                outcome.append("stopped")
+                os.kill(scheduler.pid, signal.SIGSTOP)
+
+        def run() -> None:
+            try:
+                sweep(base, {"g_ali": [0.05, 0.1, 0.2, 0.3]}, range(40), progress=progress,
+                      runner=runner)
+                outcome.append("finished")
+            except BaseException as e:  # noqa: BLE001 - the test reads what it was
+                outcome.append(e)
+            finally:
+                runner.close()
+
+        try:
+            thread = threading.Thread(target=run, daemon=True)
+            thread.start()
+            thread.join(300.0)
+            assert not thread.is_alive(), "the sweep still waits for the stopped scheduler"
+        finally:
+            os.kill(scheduler.pid, signal.SIGCONT)
+    assert len(outcome) == 2 and outcome[0] == "stopped", outcome
+    assert isinstance(outcome[1], ClusterError), outcome
+    assert f"the Dask scheduler at {c.address} has not answered for 3 s" in str(outcome[1])
 
 
 def test_an_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:

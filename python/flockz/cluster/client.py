@@ -114,7 +114,11 @@ def check_workers(client: Any, address: str, wait: float = 10.0) -> Workers:
     except (TimeoutError, OSError):
         raise ClusterError(f"the Dask scheduler at {address} has no worker (waited {wait:g} s); "
                            f"start one with `dask worker {address}`") from None
-    addresses = sorted(client.nthreads())
+    try:
+        addresses = sorted(client.nthreads(callback_timeout=wait))
+    except (TimeoutError, OSError) as e:
+        raise ClusterError(f"the Dask scheduler at {address} did not answer within {wait:g} s "
+                           f"({type(e).__name__}); is it stopped or hung?") from None
     answers = client.sync(_ask_each, client, addresses, wait)
     facts: dict[str, dict[str, Any]] = {}
     failed: list[str] = []

@@ -5,7 +5,7 @@ put back in job order as they complete (``distributed.as_completed``), so they a
 local sweep whatever the number of workers and the order chunks finish in. A worker that dies has
 its chunks rerun by Dask; this runner resubmits nothing and counts each chunk once. Clear errors:
 an unreachable scheduler, a worker with another build, no worker answering the check, a cluster
-that has lost every worker.
+that has lost every worker, a scheduler that stops answering.
 """
 
 from __future__ import annotations
@@ -179,10 +179,15 @@ class ClusterRunner:
                 step = 1.0 if self._no_worker_since is not None else step * 2
 
     def _watch(self, now: float) -> None:
-        """Fail when the cluster has had no worker for ``lost_after`` seconds."""
+        """Fail when the cluster has had no worker for ``lost_after`` seconds, or the scheduler has
+        not answered for as long (a scheduler stopped or hung keeps its connection open)."""
         try:
-            n = len(self._client.nthreads())
-        except (OSError, TimeoutError) as e:
+            n = len(self._client.nthreads(callback_timeout=self.lost_after))
+        except TimeoutError:
+            raise ClusterError(f"the Dask scheduler at {self.address} has not answered for "
+                               f"{self.lost_after:g} s (stopped, hung or cut off?); the sweep "
+                               "cannot finish") from None
+        except OSError as e:
             raise ClusterError(f"lost the Dask scheduler at {self.address} ({e})") from None
         if n > 0:
             self._no_worker_since = None
