@@ -16,15 +16,15 @@ import shutil
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import pytest
 
 from flockz import Scenario
 from flockz.cluster import ClusterError, ClusterRunner
-from flockz.cluster.client import Workers
 from flockz.cluster.loopback import LoopbackCluster, free_port
 from flockz.model.batch import RunResult, sweep
 from harness import cli
@@ -34,6 +34,7 @@ pytestmark = pytest.mark.slow
 pytest.importorskip("distributed")
 
 G_ALI = [0.0, 0.05, 0.1, 0.2, 0.4]
+T = TypeVar("T")
 
 
 def assert_same_bits(a: list[RunResult], b: list[RunResult]) -> None:
@@ -44,6 +45,24 @@ def assert_same_bits(a: list[RunResult], b: list[RunResult]) -> None:
         assert sorted(x.series) == sorted(y.series)
         for k in x.series:
             assert np.array_equal(x.series[k], y.series[k], equal_nan=True), k
+
+
+def within(seconds: float, what: str, fn: Callable[[], T]) -> T | BaseException:
+    """``fn()`` in a thread: its value, or the exception it raised; the test fails if it still
+    runs after ``seconds`` (a hang becomes a failure that says what waited)."""
+    out: list[T | BaseException] = []
+
+    def run() -> None:
+        try:
+            out.append(fn())
+        except BaseException as e:  # noqa: BLE001 - the test reads what it was
+            out.append(e)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(seconds)
+    assert out, f"{what} still waits after {seconds:g} s"
+    return out[0]
 
 
 @pytest.fixture(scope="module")
@@ -180,23 +199,11 @@ def test_a_cluster_that_loses_its_worker_with_results_not_yet_fetched_fails_clea
             held.append(on_worker)
             c.kill_worker(0)
 
-        outcome: list[BaseException | str] = []
-
-        def run() -> None:
-            try:
-                sweep(base, {"g_ali": [0.05, 0.1, 0.2, 0.3]}, range(40), progress=progress,
-                      runner=runner)
-                outcome.append("finished")
-            except BaseException as e:  # noqa: BLE001 - the test reads what it was
-                outcome.append(e)
-
-        thread = threading.Thread(target=run, daemon=True)
-        thread.start()
-        thread.join(300.0)
-        assert not thread.is_alive(), "the sweep still waits for results its lost worker held"
+        got = within(300.0, "the sweep", lambda: sweep(base, {"g_ali": [0.05, 0.1, 0.2, 0.3]}, range(40),
+                                                       progress=progress, runner=runner))
     assert len(runner.last_chunks) >= 2 and held == [len(runner.last_chunks)]
-    assert len(outcome) == 1 and isinstance(outcome[0], ClusterError), outcome
-    assert "lost every worker" in str(outcome[0])
+    assert isinstance(got, ClusterError), got
+    assert "lost every worker" in str(got)
 
 
 def test_a_worker_that_stops_answering_stalls_neither_the_check_nor_the_sweep(tmp_path: Path) -> None:
@@ -212,29 +219,19 @@ def test_a_worker_that_stops_answering_stalls_neither_the_check_nor_the_sweep(tm
         os.kill(c.worker_procs[1].pid, signal.SIGSTOP)
         try:
             runner = ClusterRunner(c.address, timeout=5.0)
-            first: list[tuple[Workers, str]] = []
-            outcome: list[BaseException | list[RunResult]] = []
-
-            def run() -> None:
-                try:
-                    first.append((runner.open(), runner.describe()))
-                    outcome.append(sweep(base, axes, range(6), progress=False, runner=runner))
-                except BaseException as e:  # noqa: BLE001 - the test reads what it was
-                    outcome.append(e)
-                finally:
-                    runner.close()
-
-            thread = threading.Thread(target=run, daemon=True)
-            thread.start()
-            thread.join(300.0)
-            assert not thread.is_alive(), "the check or the sweep still waits for the stopped worker"
+            try:
+                first = within(60.0, "the check", lambda: (runner.open(), runner.describe()))
+                got = within(300.0, "the sweep", lambda: sweep(base, axes, range(6), progress=False,
+                                                               runner=runner))
+            finally:
+                runner.close()
             # Checked at once: within 5 s, long before the scheduler drops the worker (at 30-60 s).
-            assert len(first) == 1, outcome
-            workers, described = first[0]
+            assert isinstance(first, tuple), first
+            workers, described = first
             assert workers.silent == (by_name["w1"],) and list(workers.facts) == [by_name["w0"]]
             assert "1 more did not answer the check (" + by_name["w1"] in described
-            assert len(outcome) == 1 and isinstance(outcome[0], list), outcome
-            assert_same_bits(local, outcome[0])
+            assert isinstance(got, list), got
+            assert_same_bits(local, got)
             # The scheduler has dropped the stopped worker, which is still there.
             assert c.live_workers() == 1 and c.worker_procs[1].poll() is None
             # With the other one stopped too, no worker answers: a clear error, not a wait.
@@ -255,33 +252,21 @@ def test_a_scheduler_that_stops_answering_fails_the_sweep_clearly(tmp_path: Path
         assert c.scheduler is not None
         scheduler = c.scheduler
         runner = ClusterRunner(c.address, timeout=5.0, lost_after=3.0)
-        outcome: list[BaseException | str] = []
+        stopped: list[int] = []
 
         def progress(done: int, total: int) -> None:
-            if not outcome:
-                outcome.append("stopped")
+            if not stopped:
+                stopped.append(done)
                 os.kill(scheduler.pid, signal.SIGSTOP)
 
-        def run() -> None:
-            try:
-                sweep(base, {"g_ali": [0.05, 0.1, 0.2, 0.3]}, range(40), progress=progress,
-                      runner=runner)
-                outcome.append("finished")
-            except BaseException as e:  # noqa: BLE001 - the test reads what it was
-                outcome.append(e)
-            finally:
-                runner.close()
-
         try:
-            thread = threading.Thread(target=run, daemon=True)
-            thread.start()
-            thread.join(300.0)
-            assert not thread.is_alive(), "the sweep still waits for the stopped scheduler"
+            got = within(300.0, "the sweep", lambda: sweep(base, {"g_ali": [0.05, 0.1, 0.2, 0.3]},
+                                                           range(40), progress=progress, runner=runner))
         finally:
             os.kill(scheduler.pid, signal.SIGCONT)
-    assert len(outcome) == 2 and outcome[0] == "stopped", outcome
-    assert isinstance(outcome[1], ClusterError), outcome
-    assert f"the Dask scheduler at {c.address} has not answered for 3 s" in str(outcome[1])
+            runner.close()
+    assert len(stopped) == 1 and isinstance(got, ClusterError), got
+    assert f"the Dask scheduler at {c.address} has not answered for 3 s" in str(got)
 
 
 def test_an_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:
