@@ -246,7 +246,7 @@ def test_a_worker_that_stops_answering_stalls_neither_the_check_nor_the_sweep(tm
 
 def test_a_scheduler_that_stops_answering_fails_the_sweep_clearly(tmp_path: Path) -> None:
     # A scheduler stopped with SIGSTOP mid-sweep keeps its connections open and answers nothing.
-    # Before, the runner's watch waited for its answer forever.
+    # Before, the runner's watch waited for its answer forever, and so did a new client's handshake.
     base = Scenario.from_preset("paper-sim", agents=10, duration=60.0, arena=False)
     with LoopbackCluster(workers=1, nthreads=1, log_dir=tmp_path / "dask") as c:
         assert c.scheduler is not None
@@ -262,11 +262,15 @@ def test_a_scheduler_that_stops_answering_fails_the_sweep_clearly(tmp_path: Path
         try:
             got = within(300.0, "the sweep", lambda: sweep(base, {"g_ali": [0.05, 0.1, 0.2, 0.3]},
                                                            range(40), progress=progress, runner=runner))
+            # A new client on the stopped scheduler: Dask's handshake is bounded too.
+            again = within(60.0, "the connection", lambda: ClusterRunner(c.address, timeout=3.0).open())
         finally:
             os.kill(scheduler.pid, signal.SIGCONT)
             runner.close()
     assert len(stopped) == 1 and isinstance(got, ClusterError), got
     assert f"the Dask scheduler at {c.address} has not answered for 3 s" in str(got)
+    assert isinstance(again, ClusterError), again
+    assert f"cannot reach the Dask scheduler at {c.address} within 3 s (TimeoutError)" in str(again)
 
 
 def test_an_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:

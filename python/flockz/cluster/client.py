@@ -1,8 +1,9 @@
 """Reaching a Dask scheduler and vouching for its workers before any work is sent.
 
 :func:`connect` opens a ``distributed.Client`` (a clear :class:`ClusterError` when the scheduler
-does not answer in time); :func:`check_workers` asks every worker, on the worker, for its flockz
-version, engine hash, threads and resources, and refuses a cluster where any differs from here.
+cannot be reached or does not finish Dask's handshake in time); :func:`check_workers` asks every
+worker, on the worker, for its flockz version, engine hash, threads and resources, and refuses a
+cluster where any differs from here.
 A worker that does not answer within the wait (stopped, hung) is named and left out of the count;
 the scheduler moves the chunks it is given once it drops the worker (``worker-ttl``).
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import re
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,11 +45,30 @@ def connect(address: str, timeout: float = 10.0) -> Any:
     except ImportError as e:  # pragma: no cover - the cluster extra is not installed
         raise ClusterError("--cluster needs dask.distributed: pip install 'flockz[cluster]'") from e
     try:
+        _handshake(address, timeout)
         return Client(address, timeout=f"{timeout}s", set_as_default=False)
     except (OSError, TimeoutError) as e:
+        what = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
         raise ClusterError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s "
-                           f"({type(e).__name__}: {e}); is `dask scheduler` running there and the "
-                           "port open?") from None
+                           f"({what}); is `dask scheduler` running there, answering, and the port "
+                           "open?") from None
+
+
+def _handshake(address: str, timeout: float) -> None:
+    """Dask's handshake with the scheduler, within ``timeout`` (else ``TimeoutError``).
+    ``Client(timeout=)`` bounds the connection but not the handshake after it, so a scheduler
+    that is stopped or hung with its port open would hold the client forever."""
+    from distributed.comm import connect as dask_connect
+    from distributed.security import Security
+
+    async def shake() -> None:
+        args = Security().get_connection_args("client")
+        comm = await asyncio.wait_for(dask_connect(address, timeout=timeout, **args), timeout)
+        await comm.close()
+
+    # A loop of its own, on a thread of its own: whatever loop the caller's thread runs.
+    with ThreadPoolExecutor(1) as pool:
+        pool.submit(asyncio.run, shake()).result()
 
 
 def worker_facts(dask_worker: Any) -> dict[str, Any]:
