@@ -232,7 +232,11 @@ def test_a_worker_that_stops_answering_stalls_neither_the_check_nor_the_sweep(tm
             assert "1 more did not answer the check (" + by_name["w1"] in described
             assert isinstance(got, list), got
             assert_same_bits(local, got)
-            # The scheduler has dropped the stopped worker, which is still there.
+            # The scheduler drops the stopped worker (which is still there): at once if it held a
+            # chunk the sweep waited for, else at its next look.
+            deadline = time.monotonic() + 150.0
+            while c.live_workers() > 1 and time.monotonic() < deadline:
+                time.sleep(1.0)
             assert c.live_workers() == 1 and c.worker_procs[1].poll() is None
             # With the other one stopped too, no worker answers: a clear error, not a wait.
             os.kill(c.worker_procs[0].pid, signal.SIGSTOP)
