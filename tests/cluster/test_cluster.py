@@ -27,7 +27,7 @@ from flockz import Scenario
 from flockz.cluster import ClusterError, ClusterRunner
 from flockz.cluster.loopback import LoopbackCluster, free_port
 from flockz.model.batch import RunResult, sweep
-from harness import cli
+from harness import cli, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -234,10 +234,8 @@ def test_a_worker_that_stops_answering_stalls_neither_the_check_nor_the_sweep(tm
             assert_same_bits(local, got)
             # The scheduler drops the stopped worker (which is still there): at once if it held a
             # chunk the sweep waited for, else at its next look.
-            deadline = time.monotonic() + 150.0
-            while c.live_workers() > 1 and time.monotonic() < deadline:
-                time.sleep(1.0)
-            assert c.live_workers() == 1 and c.worker_procs[1].poll() is None
+            assert wait_for(lambda: c.live_workers() == 1, 150.0)
+            assert c.worker_procs[1].poll() is None
             # With the other one stopped too, no worker answers: a clear error, not a wait.
             os.kill(c.worker_procs[0].pid, signal.SIGSTOP)
             with pytest.raises(ClusterError, match="no worker of the Dask scheduler .* answered "

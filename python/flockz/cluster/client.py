@@ -48,10 +48,14 @@ def connect(address: str, timeout: float = 10.0) -> Any:
         _handshake(address, timeout)
         return Client(address, timeout=f"{timeout}s", set_as_default=False)
     except (OSError, TimeoutError) as e:
-        what = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
         raise ClusterError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s "
-                           f"({what}); is `dask scheduler` running there, answering, and the port "
-                           "open?") from None
+                           f"({_what(e)}); is `dask scheduler` running there, answering, and the "
+                           "port open?") from None
+
+
+def _what(e: BaseException) -> str:
+    """An exception for a message: its type, and its text when it has one."""
+    return f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
 
 
 def _handshake(address: str, timeout: float) -> None:
@@ -115,15 +119,16 @@ def mismatches(facts: dict[str, dict[str, Any]], here: dict[str, str]) -> list[s
 async def _ask_each(client: Any, addresses: list[str], wait: float) -> list[Any]:
     """:func:`worker_facts` of each worker, each asked on its own with its own deadline: a worker
     stopped with its connections open never answers, and must not hold up the answers of the
-    others. A worker's entry is its facts, the exception its call raised or met (a closed
-    connection is an ``OSError``), or None (no answer in time)."""
+    others. A worker's entry is its facts, the exception its call raised, or None: no answer in
+    time, or its connection closed (an ``OSError``, raised or returned)."""
     async def one(addr: str) -> Any:
         try:
             got = await client.run(worker_facts, workers=[addr], on_error="return",
                                    asynchronous=True, callback_timeout=wait)
         except (TimeoutError, OSError):
             return None
-        return got.get(addr)
+        answer = got.get(addr)
+        return None if isinstance(answer, OSError) else answer
     return list(await asyncio.gather(*(one(a) for a in addresses)))
 
 
@@ -139,16 +144,16 @@ def check_workers(client: Any, address: str, wait: float = 10.0) -> Workers:
         addresses = sorted(client.nthreads(callback_timeout=wait))
     except (TimeoutError, OSError) as e:
         raise ClusterError(f"the Dask scheduler at {address} did not answer within {wait:g} s "
-                           f"({type(e).__name__}); is it stopped or hung?") from None
+                           f"({_what(e)}); is it stopped or hung?") from None
     answers = client.sync(_ask_each, client, addresses, wait)
     facts: dict[str, dict[str, Any]] = {}
     failed: list[str] = []
     silent: list[str] = []
     for addr, got in zip(addresses, answers, strict=True):
-        if got is None or isinstance(got, OSError):  # no answer, or its connection closed
+        if got is None:
             silent.append(addr)
         elif isinstance(got, BaseException):
-            failed.append(f"worker {addr}: cannot report its build ({type(got).__name__}: {got})")
+            failed.append(f"worker {addr}: cannot report its build ({_what(got)})")
         else:
             facts[addr] = got
     if not facts and not failed:
