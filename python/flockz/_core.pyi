@@ -58,9 +58,10 @@ def swarm_pair_ns(n: int, reps: int, reference: bool = False, seed: int = 1) -> 
     engine's perfect-link path, each pair's shared part once for both directions), same swarm as
     :func:`pair_interaction_ns`; ``reference`` takes the straightforward pair path."""
 
-def lane_copies() -> tuple[list[str], int]:
+def lane_copies() -> tuple[list[str], int, int]:
     """The compiled copies of the fast path's lane loops this CPU runs, widest first
-    (``Avx512``, ``Avx2``, ``Baseline``), and the shortest loop the widest runs (0: every loop)."""
+    (``Avx512``, ``Avx2``, ``Baseline``), and the shortest loops the widest runs (0: every loop):
+    of one run's decisions, and the longest diagonal of runs side by side."""
 
 def agent_steps_per_s(
     n: int, duration: float, reference: bool = False, seed: int = 1, side_by_side: bool = False

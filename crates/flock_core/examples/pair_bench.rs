@@ -5,8 +5,11 @@
 //! (`Simd::for_length`), interleaved in short rounds, best of many.
 //! `pair_bench [repeats] [duration] [sizes, e.g. 10,100]`.
 
-use flock_core::bench::{agent_steps_per_s, pair_interaction_ns_with, swarm_pair_ns_with};
-use flock_core::pair_lanes::{use_simd_on_this_thread, Simd};
+use flock_core::bench::{
+    agent_steps_per_s, agent_steps_side_by_side_per_s, pair_interaction_ns_with, swarm_pair_ns_with,
+};
+use flock_core::pair_lanes::Simd;
+use flock_core::run_lanes::{use_simd_on_this_thread, MAX_AGENTS};
 use flock_core::PairPath;
 
 fn main() {
@@ -57,7 +60,7 @@ fn main() {
         .collect();
     for &n in &sizes {
         let reps = (100_000 / (n * n)).max(2);
-        let mut best = vec![[f64::INFINITY; 3]; copies.len()];
+        let mut best = vec![[f64::INFINITY; 4]; copies.len()];
         for _ in 0..10 * repeats {
             for (b, &simd) in best.iter_mut().zip(&copies) {
                 use_simd_on_this_thread(simd);
@@ -65,6 +68,9 @@ fn main() {
                 b[1] = b[1].min(swarm_pair_ns_with(PairPath::Fast, n, reps, 1));
                 if n == 10 {
                     b[2] = b[2].min(1e9 / agent_steps_per_s(PairPath::Fast, n, 10.0, 1));
+                }
+                if n <= MAX_AGENTS {
+                    b[3] = b[3].min(1e9 / agent_steps_side_by_side_per_s(n, 10.0, 1));
                 }
             }
         }
@@ -77,6 +83,9 @@ fn main() {
             );
             if n == 10 {
                 print!(", agent-step {:6.1} ns", b[2]);
+            }
+            if n <= MAX_AGENTS {
+                print!(", side by side {:6.1} ns", b[3]);
             }
             println!();
         }

@@ -8,6 +8,7 @@
 //! pair path", gives the layout, the error bounds and the measurements.
 
 use std::cell::RefCell;
+use std::ops::Range;
 
 use crate::exp::{exp_nonpositive_each, fma};
 use crate::geometry::Kinematics;
@@ -18,8 +19,18 @@ use crate::params::{Params, Scales};
 /// Candidates per chunk of the lane loop; the candidate arrays are padded to a multiple of it.
 pub const LANES: usize = 4;
 
-/// The shortest loop that [`Simd::for_length`] runs in eight lanes.
-pub const AVX512_FROM: usize = 64;
+/// The shortest loop of one run's decisions that [`Simd::for_length`] runs in eight lanes: below
+/// it, the eight-lane copy would hand every lane to the four-lane one.
+pub const AVX512_FROM: usize = 2 * LANES;
+
+/// Where the eight-lane copy of a loop over `len` lanes hands over to the four-lane one: its
+/// vectors take the lanes below (a multiple of eight); the rest, four lanes or none (every
+/// loop's length is a multiple of [`LANES`]), go through the four-lane copy in one step, where
+/// the eight-lane loop would run them one lane at a time. Every copy gives the same bits.
+#[inline(always)]
+pub(crate) fn in_eights(len: usize) -> usize {
+    len - len % (2 * LANES)
+}
 
 /// Which compiled copy of the lane loops runs. All give the same bits: the same IEEE operations
 /// lane by lane, and every `fma` a single rounding in each (an instruction in the AVX copies,
@@ -51,12 +62,11 @@ impl Simd {
         Simd::Baseline
     }
 
-    /// The copy to run over `lanes` lanes: AVX-512 only from [`AVX512_FROM`] lanes up. On short
-    /// loops its 8-lane steps did not pay (`examples/pair_bench.rs`: a decision among 9
-    /// candidates took about 1.5 times as long in 8 lanes as in 4, the swarm of 10 about as
-    /// long); on long ones they did (N = 20 to 1000: 1.04-1.5 times faster).
-    pub fn for_length(self, lanes: usize) -> Simd {
-        if self == Simd::Avx512 && lanes < AVX512_FROM {
+    /// The copy to run over a loop of `lanes` lanes: AVX-512 only from `from` lanes up
+    /// ([`AVX512_FROM`] for one run's loops, [`crate::run_lanes::AVX512_FROM`] for runs side by
+    /// side), AVX2 below.
+    pub fn for_length(self, lanes: usize, from: usize) -> Simd {
+        if self == Simd::Avx512 && lanes < from {
             Simd::Avx2
         } else {
             self
@@ -355,59 +365,77 @@ impl PairBlock {
         }
     }
 
-    /// Both directions of every loaded pair (the loaded length rounded up to [`LANES`]).
+    /// The loaded length rounded up to [`LANES`].
+    fn padded(&self) -> usize {
+        self.len.div_ceil(LANES) * LANES
+    }
+
+    /// Both directions of the loaded pairs in `lanes`.
     #[inline(always)]
-    fn lane_loop(&mut self, k: &Consts) {
-        let m = self.len.div_ceil(LANES) * LANES;
+    fn lane_loop(&mut self, k: &Consts, lanes: Range<usize>) {
+        let l = lanes;
         let [ab0, ab1, ab2, ab3, ab4] = &mut self.ab;
         let [ba0, ba1, ba2, ba3, ba4] = &mut self.ba;
-        let (dx, dy, dz) = (&self.dx[..m], &self.dy[..m], &self.dz[..m]);
+        let (dx, dy, dz) = (
+            &self.dx[l.clone()],
+            &self.dy[l.clone()],
+            &self.dz[l.clone()],
+        );
         both_directions(
             k,
             |q| (dx[q], dy[q], dz[q]),
             |_| (k.g_ali, k.g_att),
             [
-                &self.ca[..m],
-                &self.sa[..m],
-                &self.va[..m],
-                &self.cb[..m],
-                &self.sb[..m],
-                &self.vb[..m],
+                &self.ca[l.clone()],
+                &self.sa[l.clone()],
+                &self.va[l.clone()],
+                &self.cb[l.clone()],
+                &self.sb[l.clone()],
+                &self.vb[l.clone()],
             ],
-            &mut ab0[..m],
-            &mut ab1[..m],
-            &mut ab2[..m],
-            &mut ab3[..m],
-            &mut ab4[..m],
-            &mut ba0[..m],
-            &mut ba1[..m],
-            &mut ba2[..m],
-            &mut ba3[..m],
-            &mut ba4[..m],
+            &mut ab0[l.clone()],
+            &mut ab1[l.clone()],
+            &mut ab2[l.clone()],
+            &mut ab3[l.clone()],
+            &mut ab4[l.clone()],
+            &mut ba0[l.clone()],
+            &mut ba1[l.clone()],
+            &mut ba2[l.clone()],
+            &mut ba3[l.clone()],
+            &mut ba4[l],
         );
     }
 
+    /// Eight lanes at a time, the last four (if any) by the four-lane copy ([`in_eights`]).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
     unsafe fn compute_avx512(&mut self, k: &Consts) {
-        self.lane_loop(k);
+        let (m, wide) = (self.padded(), in_eights(self.padded()));
+        self.lane_loop(k, 0..wide);
+        if wide < m {
+            self.lane_loop_avx2(k, wide..m);
+        }
     }
 
+    /// Never inlined, so that the eight-lane copy's last four lanes run in this copy's vectors.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn compute_avx2(&mut self, k: &Consts) {
-        self.lane_loop(k);
+    #[inline(never)]
+    unsafe fn lane_loop_avx2(&mut self, k: &Consts, lanes: Range<usize>) {
+        self.lane_loop(k, lanes);
     }
 
-    /// [`PairBlock::lane_loop`] in the given copy, which the CPU must run ([`Simd::detect`]).
+    /// [`PairBlock::lane_loop`] over the loaded pairs in the given copy, which the CPU must run
+    /// ([`Simd::detect`]).
     fn compute(&mut self, k: &Consts, simd: Simd) {
+        let m = self.padded();
         match simd {
             // SAFETY: `simd` is `Simd::detect()` or one of `Simd::available()`.
             #[cfg(target_arch = "x86_64")]
             Simd::Avx512 => unsafe { self.compute_avx512(k) },
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx2 => unsafe { self.compute_avx2(k) },
-            _ => self.lane_loop(k),
+            Simd::Avx2 => unsafe { self.lane_loop_avx2(k, 0..m) },
+            _ => self.lane_loop(k, 0..m),
         }
     }
 }
@@ -665,34 +693,49 @@ impl Lanes {
             #[cfg(target_arch = "x86_64")]
             Simd::Avx512 => unsafe { self.compute_avx512(&o, k) },
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx2 => unsafe { self.compute_avx2(&o, k) },
-            _ => self.lane_loop(&o, k),
+            Simd::Avx2 => unsafe { self.lane_loop_avx2(&o, k, 0..self.x.len()) },
+            _ => self.lane_loop(&o, k, 0..self.x.len()),
         }
     }
 
+    /// Eight lanes at a time, the last four (if any) by the four-lane copy ([`in_eights`]).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
     unsafe fn compute_avx512(&mut self, o: &Own, k: &Consts) {
-        self.lane_loop(o, k);
+        let (m, wide) = (self.x.len(), in_eights(self.x.len()));
+        self.lane_loop(o, k, 0..wide);
+        if wide < m {
+            self.lane_loop_avx2(o, k, wide..m);
+        }
     }
 
+    /// Never inlined, so that the eight-lane copy's last four lanes run in this copy's vectors.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn compute_avx2(&mut self, o: &Own, k: &Consts) {
-        self.lane_loop(o, k);
+    #[inline(never)]
+    unsafe fn lane_loop_avx2(&mut self, o: &Own, k: &Consts, lanes: Range<usize>) {
+        self.lane_loop(o, k, lanes);
     }
 
+    /// [`pair`] of the loaded candidates in `lanes`.
     #[inline(always)]
-    fn lane_loop(&mut self, o: &Own, k: &Consts) {
+    fn lane_loop(&mut self, o: &Own, k: &Consts, lanes: Range<usize>) {
+        let l = lanes;
         each_candidate(
             o,
             k,
-            [&self.x, &self.y, &self.z, &self.c, &self.s],
-            &mut self.ali,
-            &mut self.att,
-            &mut self.dv,
-            &mut self.dvz,
-            &mut self.isq,
+            [
+                &self.x[l.clone()],
+                &self.y[l.clone()],
+                &self.z[l.clone()],
+                &self.c[l.clone()],
+                &self.s[l.clone()],
+            ],
+            &mut self.ali[l.clone()],
+            &mut self.att[l.clone()],
+            &mut self.dv[l.clone()],
+            &mut self.dvz[l.clone()],
+            &mut self.isq[l],
         );
     }
 
@@ -819,7 +862,7 @@ impl Lanes {
     /// the length.
     fn copy_for(&self, lanes: usize) -> Simd {
         self.simd
-            .unwrap_or_else(|| Simd::detect().for_length(lanes))
+            .unwrap_or_else(|| Simd::detect().for_length(lanes, AVX512_FROM))
     }
 
     /// Run the given copy of the lane loops from now on (`None`: the default);
@@ -964,6 +1007,10 @@ mod tests {
             a.compute(&own, &Consts::of(&p), Simd::Baseline);
             for simd in Simd::available() {
                 let mut b = a.clone();
+                // No output left from the baseline's pass: a lane a copy skipped shows.
+                for v in [&mut b.ali, &mut b.att, &mut b.dv, &mut b.dvz, &mut b.isq] {
+                    v.fill(f64::NAN);
+                }
                 b.compute(&own, &Consts::of(&p), simd);
                 for (u, v) in [(&a.ali, &b.ali), (&a.att, &b.att), (&a.dv, &b.dv), (&a.dvz, &b.dvz), (&a.isq, &b.isq)] {
                     for (x, y) in u[..a.n].iter().zip(&v[..a.n]) {

@@ -140,16 +140,20 @@ fn pair_path(reference: bool) -> crate::decision::PairPath {
 }
 
 /// The compiled copies of the lane loops this CPU runs, widest first (`pair_lanes::Simd`), and
-/// the shortest loop the widest runs (shorter ones take the next, `Simd::for_length`).
+/// the shortest loops the widest runs: of one run's decisions and, by their longest diagonal, of
+/// runs side by side (shorter ones take the next, `Simd::for_length`).
 #[pyfunction]
-fn lane_copies() -> (Vec<String>, usize) {
+fn lane_copies() -> (Vec<String>, usize, usize) {
     let copies = crate::pair_lanes::Simd::available();
     let names = copies.iter().map(|s| format!("{s:?}")).collect();
     let from = match copies.first() {
-        Some(crate::pair_lanes::Simd::Avx512) => crate::pair_lanes::AVX512_FROM,
-        _ => 0,
+        Some(crate::pair_lanes::Simd::Avx512) => (
+            crate::pair_lanes::AVX512_FROM,
+            crate::run_lanes::AVX512_FROM,
+        ),
+        _ => (0, 0),
     };
-    (names, from)
+    (names, from.0, from.1)
 }
 
 /// Nanoseconds per directed pair interaction inside the whole-swarm decision (`decide_all`, the

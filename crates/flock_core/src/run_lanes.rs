@@ -12,6 +12,7 @@
 //! gives the measurements.
 
 use std::cell::RefCell;
+use std::ops::Range;
 
 use crate::arena::{floor_ceiling_at, wall_terms_at};
 use crate::exp::exp;
@@ -19,7 +20,7 @@ use crate::geometry::Kinematics;
 use crate::interaction::PairTerms;
 use crate::navigation::{altitude_hold_at, climb_angle_at};
 use crate::neighbors::{Chosen, TopK};
-use crate::pair_lanes::{both_directions, with_thread_scratch, Consts, Simd};
+use crate::pair_lanes::{both_directions, in_eights, with_thread_scratch, Consts, Simd};
 use crate::params::{Params, Scales};
 use crate::trig::sin_each;
 
@@ -100,6 +101,10 @@ fn same_but_gains(x: &Consts, y: &Consts) -> bool {
     bits(x) == bits(y)
 }
 
+/// The shortest longest diagonal, in lanes, for which runs side by side take the eight-lane copy
+/// ([`Simd::for_length`]): with fewer agents (below 9) the four-lane copy was faster.
+pub const AVX512_FROM: usize = 32;
+
 /// The largest swarm whose runs go side by side: its pairs' lanes (about 330 KB at 32 agents)
 /// stay in the second-level cache.
 pub const MAX_AGENTS: usize = 32;
@@ -158,40 +163,74 @@ impl Pairs {
 
     /// Both directions of every pair, in every lane, diagonal by diagonal, from the agents'
     /// lanes (`agents[f][a]` is quantity f of agent a in every run: x, y, z, cos phi, sin phi,
-    /// V).
+    /// V). In the eight-lane copy (`eights`), the last four lanes of a diagonal whose length is
+    /// not a multiple of eight go through the four-lane copy ([`in_eights`]).
     #[inline(always)]
-    fn lane_loop(&mut self, k: &Consts, agents: &[Vec<[f64; RUNS]>; 6]) {
+    fn lane_loop(&mut self, k: &Consts, agents: &[Vec<[f64; RUNS]>; 6], eights: bool) {
         let n = agents[0].len();
         let fields = agents.each_ref().map(|f| f.as_flattened());
+        for d in 1..n {
+            let len = (n - d) * RUNS;
+            let wide = if eights { in_eights(len) } else { len };
+            self.diagonal(k, fields, d, 0..wide);
+            if wide < len {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `eights` is set only in the eight-lane copy, which implies AVX2 and FMA.
+                unsafe {
+                    self.diagonal_avx2(k, fields, d, wide..len)
+                };
+                #[cfg(not(target_arch = "x86_64"))]
+                self.diagonal(k, fields, d, wide..len);
+            }
+        }
+    }
+
+    /// Never inlined, so that the eight-lane copy's last four lanes run in this copy's vectors.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline(never)]
+    unsafe fn diagonal_avx2(
+        &mut self,
+        k: &Consts,
+        fields: [&[f64]; 6],
+        d: usize,
+        lanes: Range<usize>,
+    ) {
+        self.diagonal(k, fields, d, lanes);
+    }
+
+    /// The lanes `lanes` of the d-th diagonal (`fields` are the agents' lanes, flattened).
+    #[inline(always)]
+    fn diagonal(&mut self, k: &Consts, fields: [&[f64]; 6], d: usize, lanes: Range<usize>) {
+        let n = fields[0].len() / RUNS;
+        let (at, len) = (lanes.start, lanes.len());
         let [ga, gt] = &self.gains;
         let [ab0, ab1, ab2, ab3, ab4] = &mut self.ab;
         let [ba0, ba1, ba2, ba3, ba4] = &mut self.ba;
-        for d in 1..n {
-            let len = (n - d) * RUNS;
-            let (from, to) = (self.offsets[d] * RUNS, self.offsets[d] * RUNS + len);
-            let [xa, ya, za, ca, sa, va] = fields.map(|f| &f[..len]);
-            let [xb, yb, zb, cb, sb, vb] = fields.map(|f| &f[d * RUNS..n * RUNS]);
-            // The closures' slices cut to `len` itself, so that the compiler knows every index
-            // below `len` is in bounds and leaves no check in the vectorised loop.
-            let (xb, yb, zb) = (&xb[..len], &yb[..len], &zb[..len]);
-            let (ga, gt) = (&ga[..len], &gt[..len]);
-            both_directions(
-                k,
-                |q| (xb[q] - xa[q], yb[q] - ya[q], zb[q] - za[q]),
-                |q| (ga[q], gt[q]),
-                [ca, sa, va, cb, sb, vb],
-                &mut ab0[from..to],
-                &mut ab1[from..to],
-                &mut ab2[from..to],
-                &mut ab3[from..to],
-                &mut ab4[from..to],
-                &mut ba0[from..to],
-                &mut ba1[from..to],
-                &mut ba2[from..to],
-                &mut ba3[from..to],
-                &mut ba4[from..to],
-            );
-        }
+        let from = self.offsets[d] * RUNS + at;
+        let to = from + len;
+        let [xa, ya, za, ca, sa, va] = fields.map(|f| &f[at..at + len]);
+        let [xb, yb, zb, cb, sb, vb] = fields.map(|f| &f[d * RUNS + at..n * RUNS][..len]);
+        // The closures' slices cut to `len` itself, so that the compiler knows every index
+        // below `len` is in bounds and leaves no check in the vectorised loop.
+        let (xb, yb, zb) = (&xb[..len], &yb[..len], &zb[..len]);
+        let (ga, gt) = (&ga[at..at + len], &gt[at..at + len]);
+        both_directions(
+            k,
+            |q| (xb[q] - xa[q], yb[q] - ya[q], zb[q] - za[q]),
+            |q| (ga[q], gt[q]),
+            [ca, sa, va, cb, sb, vb],
+            &mut ab0[from..to],
+            &mut ab1[from..to],
+            &mut ab2[from..to],
+            &mut ab3[from..to],
+            &mut ab4[from..to],
+            &mut ba0[from..to],
+            &mut ba1[from..to],
+            &mut ba2[from..to],
+            &mut ba3[from..to],
+            &mut ba4[from..to],
+        );
     }
 
     /// Observer a's K places in every lane, its candidates offered to them one after the
@@ -477,7 +516,7 @@ impl RunLanes {
         let longest = self.agents[0].len().saturating_sub(1) * RUNS;
         let simd = self
             .simd
-            .unwrap_or_else(|| Simd::detect().for_length(longest));
+            .unwrap_or_else(|| Simd::detect().for_length(longest, AVX512_FROM));
         match simd {
             // SAFETY: `simd` is `Simd::detect()`'s (or AVX2, which it implies) or one of
             // `Simd::available()`.
@@ -485,18 +524,21 @@ impl RunLanes {
             Simd::Avx512 => unsafe { self.pass_avx512::<K>(k, own, tops) },
             #[cfg(target_arch = "x86_64")]
             Simd::Avx2 => unsafe { self.pass_avx2::<K>(k, own, tops) },
-            _ => self.pass_here::<K>(k, own, tops),
+            _ => self.pass_here::<K>(k, own, tops, false),
         }
     }
 
+    /// The pass itself, inlined into each copy; `eights` in the eight-lane one
+    /// ([`Pairs::lane_loop`]).
     #[inline(always)]
     fn pass_here<const K: usize>(
         &mut self,
         k: &Consts,
         own: Option<&Params>,
         tops: Option<[&mut [TopK]; RUNS]>,
+        eights: bool,
     ) {
-        self.pairs.lane_loop(k, &self.agents);
+        self.pairs.lane_loop(k, &self.agents, eights);
         if let Some(p) = own {
             self.own_lane_loop(p);
         }
@@ -559,7 +601,7 @@ impl RunLanes {
         own: Option<&Params>,
         tops: Option<[&mut [TopK]; RUNS]>,
     ) {
-        self.pass_here::<K>(k, own, tops);
+        self.pass_here::<K>(k, own, tops, true);
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -570,12 +612,22 @@ impl RunLanes {
         own: Option<&Params>,
         tops: Option<[&mut [TopK]; RUNS]>,
     ) {
-        self.pass_here::<K>(k, own, tops);
+        self.pass_here::<K>(k, own, tops, false);
     }
 }
 
 thread_local! {
     static SCRATCH: RefCell<RunLanes> = RefCell::new(RunLanes::default());
+}
+
+/// Make this thread's runs side by side and its one-run decisions
+/// ([`crate::pair_lanes::use_simd_on_this_thread`]) run the given copy of the lane loops
+/// (`None`: the default, by the CPU and the loop's length), for the benchmarks that time the
+/// copies side by side; panics unless it is one of [`Simd::available`]. Every copy gives the
+/// same bits.
+pub fn use_simd_on_this_thread(simd: Option<Simd>) {
+    crate::pair_lanes::use_simd_on_this_thread(simd);
+    with_run_lanes(|lanes| lanes.simd = simd);
 }
 
 /// Run `f` with this thread's scratch (rayon's workers keep theirs from batch to batch).

@@ -46,9 +46,10 @@ def machine() -> dict[str, Any]:
 
 def lane_loops() -> str:
     """Which compiled copy of the fast path's lane loops runs here (docs/engine.md)."""
-    copies, widest_from = _core.lane_copies()
-    if widest_from and len(copies) > 1:
-        return f"{copies[0]} from {widest_from} lanes, {copies[1]} below"
+    copies, one_run_from, side_by_side_from = _core.lane_copies()
+    if one_run_from and len(copies) > 1:
+        return (f"{copies[0]} from {one_run_from} lanes (runs side by side: from a diagonal of "
+                f"{side_by_side_from}), {copies[1]} below")
     return copies[0]
 
 
