@@ -20,7 +20,7 @@ use crate::geometry::Kinematics;
 use crate::interaction::PairTerms;
 use crate::navigation::{altitude_hold_at, climb_angle_at};
 use crate::neighbors::{Chosen, TopK};
-use crate::pair_lanes::{both_directions, in_eights, with_thread_scratch, Consts, Simd};
+use crate::pair_lanes::{both_directions, in_eights, with_thread_scratch, Consts, Simd, LANES};
 use crate::params::{Params, Scales};
 use crate::trig::sin_each;
 
@@ -102,8 +102,8 @@ fn same_but_gains(x: &Consts, y: &Consts) -> bool {
 }
 
 /// The shortest longest diagonal, in lanes, for which runs side by side take the eight-lane copy
-/// ([`Simd::for_length`]): with fewer agents (below 9) the four-lane copy was faster.
-pub const AVX512_FROM: usize = 32;
+/// ([`Simd::for_length`]): with fewer agents (below 8) the four-lane copy was faster.
+pub const AVX512_FROM: usize = 28;
 
 /// The largest swarm whose runs go side by side: its pairs' lanes (about 330 KB at 32 agents)
 /// stay in the second-level cache.
@@ -129,6 +129,22 @@ struct Pairs {
     /// The bits of the gains that `gains` holds: they change only when a run's schedule changes
     /// them, and are written again only then (or for another size of swarm).
     gains_held: Option<[[u64; 2]; RUNS]>,
+    ab: [Vec<f64>; 5],
+    ba: [Vec<f64>; 5],
+    /// The eight-lane copy's leftovers ([`Pairs::tails`]).
+    tails: Tails,
+}
+
+/// The last pair of every diagonal whose lanes are not a multiple of eight (an odd number of
+/// pairs), gathered so that the eight-lane copy computes them in one loop of its own instead of
+/// a loop's scalar remainder: each one's inputs (the separation, both agents' course and speed,
+/// the gains) and outputs, [`RUNS`] lanes each, padded to a multiple of eight lanes.
+#[derive(Clone, Debug, Default)]
+struct Tails {
+    /// The diagonals whose last pair is gathered, in order.
+    of: Vec<usize>,
+    /// `dx, dy, dz, g_ali, g_att`, then both agents' `cos phi, sin phi, V`.
+    inputs: [Vec<f64>; 11],
     ab: [Vec<f64>; 5],
     ba: [Vec<f64>; 5],
 }
@@ -163,8 +179,8 @@ impl Pairs {
 
     /// Both directions of every pair, in every lane, diagonal by diagonal, from the agents'
     /// lanes (`agents[f][a]` is quantity f of agent a in every run: x, y, z, cos phi, sin phi,
-    /// V). In the eight-lane copy (`eights`), the last four lanes of a diagonal whose length is
-    /// not a multiple of eight go through the four-lane copy ([`in_eights`]).
+    /// V). In the eight-lane copy (`eights`), each diagonal runs up to its last multiple of eight
+    /// lanes ([`in_eights`]), and the last pairs of the others go through [`Pairs::tails`].
     #[inline(always)]
     fn lane_loop(&mut self, k: &Consts, agents: &[Vec<[f64; RUNS]>; 6], eights: bool) {
         let n = agents[0].len();
@@ -173,30 +189,85 @@ impl Pairs {
             let len = (n - d) * RUNS;
             let wide = if eights { in_eights(len) } else { len };
             self.diagonal(k, fields, d, 0..wide);
-            if wide < len {
-                #[cfg(target_arch = "x86_64")]
-                // SAFETY: `eights` is set only in the eight-lane copy, which implies AVX2 and FMA.
-                unsafe {
-                    self.diagonal_avx2(k, fields, d, wide..len)
-                };
-                #[cfg(not(target_arch = "x86_64"))]
-                self.diagonal(k, fields, d, wide..len);
-            }
+        }
+        if eights {
+            self.tails(k, agents);
         }
     }
 
-    /// Never inlined, so that the eight-lane copy's last four lanes run in this copy's vectors.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    #[inline(never)]
-    unsafe fn diagonal_avx2(
-        &mut self,
-        k: &Consts,
-        fields: [&[f64]; 6],
-        d: usize,
-        lanes: Range<usize>,
-    ) {
-        self.diagonal(k, fields, d, lanes);
+    /// The last pair of each diagonal with an odd number of pairs: gathered into [`Tails`],
+    /// through the lane loop there, and back to the diagonal's outputs. The same inputs (the
+    /// separation is the same subtraction as along the diagonal) and the same operations, so the
+    /// same bits.
+    #[inline(always)]
+    fn tails(&mut self, k: &Consts, agents: &[Vec<[f64; RUNS]>; 6]) {
+        let n = agents[0].len();
+        let t = &mut self.tails;
+        t.of.clear();
+        t.of.extend((1..n).filter(|d| in_eights((n - d) * RUNS) < (n - d) * RUNS));
+        if t.of.is_empty() {
+            return;
+        }
+        let m = (t.of.len() * RUNS).div_ceil(2 * LANES) * 2 * LANES;
+        for v in t.inputs.iter_mut().chain(&mut t.ab).chain(&mut t.ba) {
+            v.resize(m, 0.0);
+        }
+        let [x, y, z, c, s, v] = agents;
+        let (b, gains) = (n - 1, [&self.gains[0], &self.gains[1]]);
+        let lanes = |i: usize| i * RUNS..i * RUNS + RUNS;
+        for (i, &d) in t.of.iter().enumerate() {
+            // Diagonal d's last pair is (n - 1 - d, n - 1); its gains are every pair's.
+            let a = n - 1 - d;
+            for (j, f) in [x, y, z].into_iter().enumerate() {
+                let lane = &mut t.inputs[j][lanes(i)];
+                for r in 0..RUNS {
+                    lane[r] = f[b][r] - f[a][r];
+                }
+            }
+            t.inputs[3][lanes(i)].copy_from_slice(&gains[0][..RUNS]);
+            t.inputs[4][lanes(i)].copy_from_slice(&gains[1][..RUNS]);
+            for (j, f) in [c, s, v].into_iter().enumerate() {
+                t.inputs[5 + j][lanes(i)].copy_from_slice(&f[a]);
+                t.inputs[8 + j][lanes(i)].copy_from_slice(&f[b]);
+            }
+        }
+        // Padding: unit-distance dummies whose results are never read.
+        for (j, pad) in [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0]
+            .into_iter()
+            .enumerate()
+        {
+            t.inputs[j][t.of.len() * RUNS..].fill(pad);
+        }
+        let [dx, dy, dz, ga, gt, ca, sa, va, cb, sb, vb] = t.inputs.each_ref().map(|v| &v[..m]);
+        let [ab0, ab1, ab2, ab3, ab4] = &mut t.ab;
+        let [ba0, ba1, ba2, ba3, ba4] = &mut t.ba;
+        both_directions(
+            k,
+            |q| (dx[q], dy[q], dz[q]),
+            |q| (ga[q], gt[q]),
+            [ca, sa, va, cb, sb, vb],
+            &mut ab0[..m],
+            &mut ab1[..m],
+            &mut ab2[..m],
+            &mut ab3[..m],
+            &mut ab4[..m],
+            &mut ba0[..m],
+            &mut ba1[..m],
+            &mut ba2[..m],
+            &mut ba3[..m],
+            &mut ba4[..m],
+        );
+        for (i, &d) in t.of.iter().enumerate() {
+            let at = (self.offsets[d] + n - 1 - d) * RUNS;
+            for (out, tail) in self
+                .ab
+                .iter_mut()
+                .zip(&t.ab)
+                .chain(self.ba.iter_mut().zip(&t.ba))
+            {
+                out[at..at + RUNS].copy_from_slice(&tail[lanes(i)]);
+            }
+        }
     }
 
     /// The lanes `lanes` of the d-th diagonal (`fields` are the agents' lanes, flattened).
