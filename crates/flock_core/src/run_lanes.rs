@@ -12,7 +12,6 @@
 //! gives the measurements.
 
 use std::cell::RefCell;
-use std::ops::Range;
 
 use crate::arena::{floor_ceiling_at, wall_terms_at};
 use crate::exp::exp;
@@ -187,8 +186,7 @@ impl Pairs {
         let fields = agents.each_ref().map(|f| f.as_flattened());
         for d in 1..n {
             let len = (n - d) * RUNS;
-            let wide = if eights { in_eights(len) } else { len };
-            self.diagonal(k, fields, d, 0..wide);
+            self.diagonal(k, fields, d, if eights { in_eights(len) } else { len });
         }
         if eights {
             self.tails(k, agents);
@@ -270,22 +268,20 @@ impl Pairs {
         }
     }
 
-    /// The lanes `lanes` of the d-th diagonal (`fields` are the agents' lanes, flattened).
+    /// The first `len` lanes of the d-th diagonal (`fields` are the agents' lanes, flattened).
     #[inline(always)]
-    fn diagonal(&mut self, k: &Consts, fields: [&[f64]; 6], d: usize, lanes: Range<usize>) {
+    fn diagonal(&mut self, k: &Consts, fields: [&[f64]; 6], d: usize, len: usize) {
         let n = fields[0].len() / RUNS;
-        let (at, len) = (lanes.start, lanes.len());
         let [ga, gt] = &self.gains;
         let [ab0, ab1, ab2, ab3, ab4] = &mut self.ab;
         let [ba0, ba1, ba2, ba3, ba4] = &mut self.ba;
-        let from = self.offsets[d] * RUNS + at;
-        let to = from + len;
-        let [xa, ya, za, ca, sa, va] = fields.map(|f| &f[at..at + len]);
-        let [xb, yb, zb, cb, sb, vb] = fields.map(|f| &f[d * RUNS + at..n * RUNS][..len]);
+        let (from, to) = (self.offsets[d] * RUNS, self.offsets[d] * RUNS + len);
+        let [xa, ya, za, ca, sa, va] = fields.map(|f| &f[..len]);
+        let [xb, yb, zb, cb, sb, vb] = fields.map(|f| &f[d * RUNS..n * RUNS][..len]);
         // The closures' slices cut to `len` itself, so that the compiler knows every index
         // below `len` is in bounds and leaves no check in the vectorised loop.
         let (xb, yb, zb) = (&xb[..len], &yb[..len], &zb[..len]);
-        let (ga, gt) = (&ga[at..at + len], &gt[at..at + len]);
+        let (ga, gt) = (&ga[..len], &gt[..len]);
         both_directions(
             k,
             |q| (xb[q] - xa[q], yb[q] - ya[q], zb[q] - za[q]),
