@@ -54,16 +54,16 @@ pub fn pair_interaction_ns_with(path: PairPath, n: usize, reps: usize, seed: u64
     };
     let agents = bench_swarm(n, seed);
     let mut top = TopK::new(p.k);
-    let mut sink = 0.0;
     let start = Instant::now();
     for r in 0..reps {
         for own in &agents {
             let noise = [r as f64 * 1e-12, 0.0, 0.0];
-            sink += decide_with(path, own, &agents, &[], noise, &p, &mut top).omega;
+            // The whole decision is kept: with only a part of it read, the compiler may leave
+            // out what that part does not need (the vertical terms, once `decide` is inlined).
+            std::hint::black_box(decide_with(path, own, &agents, &[], noise, &p, &mut top));
         }
     }
     let elapsed = start.elapsed().as_secs_f64();
-    std::hint::black_box(sink);
     elapsed * 1e9 / (reps * n * (n - 1)) as f64
 }
 
@@ -80,15 +80,13 @@ pub fn swarm_pair_ns_with(path: PairPath, n: usize, reps: usize, seed: u64) -> f
     let mut tops = vec![TopK::new(p.k); n];
     let mut out = vec![Decision::default(); n];
     let mut noises = vec![[0.0; 3]; n];
-    let mut sink = 0.0;
     let start = Instant::now();
     for r in 0..reps {
         noises[0][0] = r as f64 * 1e-12;
         decide_all_with(path, &agents, &[], &noises, &p, &mut tops, &mut out);
-        sink += out[0].omega;
+        std::hint::black_box(&mut out);
     }
     let elapsed = start.elapsed().as_secs_f64();
-    std::hint::black_box(sink);
     elapsed * 1e9 / (reps * n * (n - 1)) as f64
 }
 
