@@ -1,8 +1,9 @@
 //! The fast and the straightforward pair paths side by side, interleaved in one run, best of
 //! `repeats`: ns per pair interaction (N = 10, 20, 100, 1000) and agent-steps per second on one
-//! core (N = 10, 20 Hz, no arena); then the fast path's figures in each compiled copy of its
-//! lane loops that this CPU runs (`pair_lanes::Simd`) and in the default choice
-//! (`Simd::for_length`), interleaved in short rounds, best of many.
+//! core (N = 10, 20 Hz, no arena); then the fast path's figures (and, up to 32 agents, ns per
+//! agent-step of four runs side by side) in each compiled copy of its lane loops that this CPU
+//! runs (`pair_lanes::Simd`) and in the default choice (`Simd::for_length`), interleaved in short
+//! rounds, best of many.
 //! `pair_bench [repeats] [duration] [sizes, e.g. 10,100]`.
 
 use flock_core::bench::{
