@@ -374,35 +374,19 @@ impl PairBlock {
     #[inline(always)]
     fn lane_loop(&mut self, k: &Consts, lanes: Range<usize>) {
         let l = lanes;
-        let [ab0, ab1, ab2, ab3, ab4] = &mut self.ab;
-        let [ba0, ba1, ba2, ba3, ba4] = &mut self.ba;
         let (dx, dy, dz) = (
             &self.dx[l.clone()],
             &self.dy[l.clone()],
             &self.dz[l.clone()],
         );
-        both_directions(
+        let inputs = [&self.ca, &self.sa, &self.va, &self.cb, &self.sb, &self.vb];
+        both_directions_into(
             k,
             |q| (dx[q], dy[q], dz[q]),
             |_| (k.g_ali, k.g_att),
-            [
-                &self.ca[l.clone()],
-                &self.sa[l.clone()],
-                &self.va[l.clone()],
-                &self.cb[l.clone()],
-                &self.sb[l.clone()],
-                &self.vb[l.clone()],
-            ],
-            &mut ab0[l.clone()],
-            &mut ab1[l.clone()],
-            &mut ab2[l.clone()],
-            &mut ab3[l.clone()],
-            &mut ab4[l.clone()],
-            &mut ba0[l.clone()],
-            &mut ba1[l.clone()],
-            &mut ba2[l.clone()],
-            &mut ba3[l.clone()],
-            &mut ba4[l],
+            inputs.map(|v| &v[l.clone()]),
+            [&mut self.ab, &mut self.ba],
+            l,
         );
     }
 
@@ -511,6 +495,38 @@ pub(crate) fn both_directions(
         ba3[q] = u.3;
         ba4[q] = u.4;
     }
+}
+
+/// [`both_directions`] into the lanes `at` of the outputs, `[ab, ba]`, one array per quantity
+/// (`[dphi_ali, dphi_att, dv, dvz, I^2]`): each cut to its own parameter, so that the compiler
+/// knows they do not overlap.
+#[inline(always)]
+pub(crate) fn both_directions_into(
+    k: &Consts,
+    sep: impl Fn(usize) -> (f64, f64, f64),
+    gains: impl Fn(usize) -> (f64, f64),
+    inputs: [&[f64]; 6],
+    [ab, ba]: [&mut [Vec<f64>; 5]; 2],
+    at: Range<usize>,
+) {
+    let [ab0, ab1, ab2, ab3, ab4] = ab;
+    let [ba0, ba1, ba2, ba3, ba4] = ba;
+    both_directions(
+        k,
+        sep,
+        gains,
+        inputs,
+        &mut ab0[at.clone()],
+        &mut ab1[at.clone()],
+        &mut ab2[at.clone()],
+        &mut ab3[at.clone()],
+        &mut ab4[at.clone()],
+        &mut ba0[at.clone()],
+        &mut ba1[at.clone()],
+        &mut ba2[at.clone()],
+        &mut ba3[at.clone()],
+        &mut ba4[at],
+    );
 }
 
 /// Whether a candidate of influence `isq` and id `id` ranks before the current k-th `(t, t_id)`

@@ -19,7 +19,9 @@ use crate::geometry::Kinematics;
 use crate::interaction::PairTerms;
 use crate::navigation::{altitude_hold_at, climb_angle_at};
 use crate::neighbors::{Chosen, TopK};
-use crate::pair_lanes::{both_directions, in_eights, with_thread_scratch, Consts, Simd, LANES};
+use crate::pair_lanes::{
+    both_directions_into, in_eights, with_thread_scratch, Consts, Simd, LANES,
+};
 use crate::params::{Params, Scales};
 use crate::trig::sin_each;
 
@@ -237,23 +239,13 @@ impl Pairs {
             t.inputs[j][t.of.len() * RUNS..].fill(pad);
         }
         let [dx, dy, dz, ga, gt, ca, sa, va, cb, sb, vb] = t.inputs.each_ref().map(|v| &v[..m]);
-        let [ab0, ab1, ab2, ab3, ab4] = &mut t.ab;
-        let [ba0, ba1, ba2, ba3, ba4] = &mut t.ba;
-        both_directions(
+        both_directions_into(
             k,
             |q| (dx[q], dy[q], dz[q]),
             |q| (ga[q], gt[q]),
             [ca, sa, va, cb, sb, vb],
-            &mut ab0[..m],
-            &mut ab1[..m],
-            &mut ab2[..m],
-            &mut ab3[..m],
-            &mut ab4[..m],
-            &mut ba0[..m],
-            &mut ba1[..m],
-            &mut ba2[..m],
-            &mut ba3[..m],
-            &mut ba4[..m],
+            [&mut t.ab, &mut t.ba],
+            0..m,
         );
         for (i, &d) in t.of.iter().enumerate() {
             let at = (self.offsets[d] + n - 1 - d) * RUNS;
@@ -273,30 +265,20 @@ impl Pairs {
     fn diagonal(&mut self, k: &Consts, fields: [&[f64]; 6], d: usize, len: usize) {
         let n = fields[0].len() / RUNS;
         let [ga, gt] = &self.gains;
-        let [ab0, ab1, ab2, ab3, ab4] = &mut self.ab;
-        let [ba0, ba1, ba2, ba3, ba4] = &mut self.ba;
-        let (from, to) = (self.offsets[d] * RUNS, self.offsets[d] * RUNS + len);
+        let from = self.offsets[d] * RUNS;
         let [xa, ya, za, ca, sa, va] = fields.map(|f| &f[..len]);
         let [xb, yb, zb, cb, sb, vb] = fields.map(|f| &f[d * RUNS..n * RUNS][..len]);
         // The closures' slices cut to `len` itself, so that the compiler knows every index
         // below `len` is in bounds and leaves no check in the vectorised loop.
         let (xb, yb, zb) = (&xb[..len], &yb[..len], &zb[..len]);
         let (ga, gt) = (&ga[..len], &gt[..len]);
-        both_directions(
+        both_directions_into(
             k,
             |q| (xb[q] - xa[q], yb[q] - ya[q], zb[q] - za[q]),
             |q| (ga[q], gt[q]),
             [ca, sa, va, cb, sb, vb],
-            &mut ab0[from..to],
-            &mut ab1[from..to],
-            &mut ab2[from..to],
-            &mut ab3[from..to],
-            &mut ab4[from..to],
-            &mut ba0[from..to],
-            &mut ba1[from..to],
-            &mut ba2[from..to],
-            &mut ba3[from..to],
-            &mut ba4[from..to],
+            [&mut self.ab, &mut self.ba],
+            from..from + len,
         );
     }
 
