@@ -3,13 +3,14 @@
 //! 20 Hz physics, arena), `profile_run intruder` (paper-sim with an intruder approaching every
 //! 100 s from t = 60 s, as in the campaign's intruder job, `t_pause` = 70 s), `profile_run
 //! phase20` (paper-sim without arena at N = 20, as the campaign's second phase diagram),
-//! `profile_run range` (N = 1000 at R_comm = 5 m); a second argument
+//! `profile_run range` (N = 1000 at R_comm = 5 m), `profile_run decide` (one agent's decision
+//! among N = 10 with full knowledge, `flockz bench`'s pair interaction); a second argument
 //! repeats the run that many times, for a profile with enough samples; a third, `reference`,
 //! runs the straightforward pair path instead of the fast one, and `side` runs the repeats
 //! after the first four at a time side by side (`run_lanes.rs`). It prints the last run's mean
 //! polarization in full (equal text, equal bits), so that two builds can be compared.
 
-use flock_core::bench::agent_steps_scenario;
+use flock_core::bench::{agent_steps_scenario, pair_interaction_ns};
 use flock_core::engine::simulate_side_by_side;
 use flock_core::run_lanes::RUNS;
 use flock_core::scenario::IntruderPlan;
@@ -17,6 +18,14 @@ use flock_core::{simulate_with, PairPath, Params, RunOptions, Scenario};
 
 fn main() {
     let which = std::env::args().nth(1).unwrap_or_else(|| "bench".into());
+    if which == "decide" {
+        let repeats: usize = std::env::args()
+            .nth(2)
+            .map_or(1, |r| r.parse().expect("repeats"));
+        let ns = pair_interaction_ns(10, 100_000 * repeats, 1);
+        println!("decide: {ns:.2} ns per pair interaction at N = 10");
+        return;
+    }
     let (n, duration, p) = match which.as_str() {
         "paper" => (10, 3000.0, Params::default()),
         "intruder" => (

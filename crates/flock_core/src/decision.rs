@@ -21,7 +21,7 @@ use crate::navigation::{altitude_hold, course_target, vertical_smoothing};
 #[cfg(test)]
 use crate::neighbors::influence;
 use crate::neighbors::{influence_squared, Chosen, TopK};
-use crate::pair_lanes::with_scratch;
+use crate::pair_lanes::{with_scratch, Consts};
 use crate::params::{Params, Scales};
 use crate::rng::{Purpose, Stream};
 use crate::run_lanes::{with_run_lanes, RUNS};
@@ -120,11 +120,15 @@ pub fn decide(
     p: &Params,
     top: &mut TopK,
 ) -> Decision {
+    // The terms of the agent's own state first: they do not wait for the pairs, so the CPU
+    // works them out while the pair loops' long chains of dependent operations run.
+    let (given, steering) = (own_terms(own, p), steering_terms(own, p));
+    let k = Consts::of(p);
     with_scratch(|lanes| {
         lanes.load(peers);
-        lanes.choose(own, p, top);
+        lanes.choose_with(own, &k, p.k, top);
     });
-    finish(own, top, intruders, noise, p)
+    finish_steered(own, top, intruders, noise, p, given, steering)
 }
 
 /// [`decide`] through the given pair path.
@@ -372,9 +376,23 @@ fn finish(
     noise: [f64; 3],
     p: &Params,
 ) -> Decision {
+    finish_given(own, top, intruders, noise, p, own_terms(own, p))
+}
+
+/// The terms of an agent's decision that come from its own state alone: the wall's attenuation
+/// and course term and `floor_ceiling + altitude_hold`, as [`finish_given`] takes them.
+#[inline]
+fn own_terms(own: &Kinematics, p: &Params) -> [f64; 3] {
     let (attenuation, wall) = wall_terms(own, p);
     let vertical = floor_ceiling(own, p) + altitude_hold(own, p);
-    finish_given(own, top, intruders, noise, p, [attenuation, wall, vertical])
+    [attenuation, wall, vertical]
+}
+
+/// The other terms of an agent's decision from its own state alone: the course target and the
+/// vertical smoothing, as [`finish_steered`] takes them.
+#[inline]
+fn steering_terms(own: &Kinematics, p: &Params) -> [f64; 2] {
+    [course_target(own, p), vertical_smoothing(own, p)]
 }
 
 /// [`finish`] with the terms that come from the agent's own state alone given: the wall's
@@ -387,7 +405,21 @@ fn finish_given(
     intruders: &[Vector3<f64>],
     noise: [f64; 3],
     p: &Params,
+    given: [f64; 3],
+) -> Decision {
+    finish_steered(own, top, intruders, noise, p, given, steering_terms(own, p))
+}
+
+/// [`finish_given`] with the [`steering_terms`] given too.
+#[inline]
+fn finish_steered(
+    own: &Kinematics,
+    top: &TopK,
+    intruders: &[Vector3<f64>],
+    noise: [f64; 3],
+    p: &Params,
     [attenuation, wall, vertical]: [f64; 3],
+    [course, smoothing]: [f64; 2],
 ) -> Decision {
     let (mut turn, mut dv, mut dvz) = (0.0, 0.0, 0.0);
     for c in top.chosen() {
@@ -395,8 +427,8 @@ fn finish_given(
         dv += c.terms.dv;
         dvz += c.terms.dvz;
     }
-    let mut dphi = attenuation * turn + wall + course_target(own, p);
-    dvz += vertical + vertical_smoothing(own, p);
+    let mut dphi = attenuation * turn + wall + course;
+    dvz += vertical + smoothing;
     for k in intruders {
         dphi += intruder_course(own, k, p);
         dvz += intruder_climb(own, k, p);

@@ -811,7 +811,7 @@ impl Lanes {
         self.choose_with(own, &Consts::of(p), p.k, top);
     }
 
-    fn choose_with(&mut self, own: &Kinematics, k: &Consts, kk: usize, top: &mut TopK) {
+    pub(crate) fn choose_with(&mut self, own: &Kinematics, k: &Consts, kk: usize, top: &mut TopK) {
         let simd = self.copy_for(self.x.len());
         self.compute(own, k, simd);
         self.select(own.id, kk, top);
