@@ -28,10 +28,12 @@ use crate::trig::sin_each;
 /// Runs per pass: one to each lane of an AVX2 vector of `f64`.
 pub const RUNS: usize = 4;
 
-/// What a place holds, lane by lane: `I^2`, and the candidate's key, [`key`]: its id and where
+/// What a place holds, lane by lane: `I^2`; the candidate's key, [`key`]: its id and where
 /// its terms are, as the bits of an `f64` (only ever selected, never compared: reading it back is
-/// then a move, not a conversion).
-const FIELDS: usize = 2;
+/// then a move, not a conversion); and the three terms that the decision adds up over the chosen,
+/// `dphi_ali + dphi_att`, `dv` and `dvz` (so that the sums read the places, not the terms' arrays
+/// at the keys, one lane at a time).
+const FIELDS: usize = 5;
 
 /// A candidate's key: where its terms are (`2 q` for pair q seen by its first agent, `2 q + 1`
 /// by its second) above the 6 bits of its id (below [`MAX_AGENTS`]).
@@ -286,31 +288,46 @@ impl Pairs {
     /// other ([`offer_last`]); the places stay in registers throughout.
     #[inline(always)]
     fn select<const K: usize>(&self, n: usize, a: usize) -> [[[f64; RUNS]; FIELDS]; K] {
-        let (ab, ba) = (
-            self.ab[4].as_chunks::<RUNS>().0,
-            self.ba[4].as_chunks::<RUNS>().0,
-        );
+        let (ab, ba) = (run_lanes_of(&self.ab), run_lanes_of(&self.ba));
         let mut places = [EMPTY; K];
-        let mut take = |b: usize, isq: [f64; RUNS], slot: usize| {
-            offer_last(&mut places, [isq, [key(slot, b); RUNS]]);
-        };
         // The candidates in the order of their ids (which [`offer_last`] needs): b < a, seen by
         // the second agent of pair (b, a), then b > a, by the first of (a, b).
         let offsets = &self.offsets[..n];
         for b in 0..a {
             let q = offsets[a - b] + b;
-            take(b, ba[q], 2 * q + 1);
+            offer_last(&mut places, candidate(&ba, q, key(2 * q + 1, b)));
         }
         for b in a + 1..n {
             let q = offsets[b - a] + a;
-            take(b, ab[q], 2 * q);
+            offer_last(&mut places, candidate(&ab, q, key(2 * q, b)));
         }
         places
     }
 }
 
-/// An empty place: `I^2 = -inf`, which every finite influence beats.
-const EMPTY: [[f64; RUNS]; FIELDS] = [[f64::NEG_INFINITY; RUNS], [0.0; RUNS]];
+/// Each of the five outputs of a pass, one pair's [`RUNS`] lanes at a time.
+#[inline(always)]
+fn run_lanes_of(out: &[Vec<f64>; 5]) -> [&[[f64; RUNS]]; 5] {
+    out.each_ref().map(|v| v.as_chunks::<RUNS>().0)
+}
+
+/// Pair q's candidate in the outputs `out` of one direction, with its key, as a place holds it.
+#[inline(always)]
+fn candidate(out: &[&[[f64; RUNS]]; 5], q: usize, key: f64) -> [[f64; RUNS]; FIELDS] {
+    let [ali, att, dv, dvz, isq] = out.map(|v| v[q]);
+    let turn = std::array::from_fn(|r| ali[r] + att[r]);
+    [isq, [key; RUNS], turn, dv, dvz]
+}
+
+/// An empty place: `I^2 = -inf`, which every finite influence beats, and terms +0, which
+/// change no sum over the chosen.
+const EMPTY: [[f64; RUNS]; FIELDS] = [
+    [f64::NEG_INFINITY; RUNS],
+    [0.0; RUNS],
+    [0.0; RUNS],
+    [0.0; RUNS],
+    [0.0; RUNS],
+];
 
 /// A candidate into an observer's K ranked places, in every lane at once, by [`TopK::offer`]'s
 /// rule (larger `I^2` first, ties to the lower id, a non-finite influence never), for a
@@ -605,17 +622,12 @@ impl RunLanes {
                 (id, [out[0][at], out[1][at], out[2][at], out[3][at]])
             };
             let mut sums = [[0.0; RUNS]; 3];
-            // A place still empty holds -inf; every kept one a finite I^2.
+            // A place still empty holds +0 for its terms.
             for place in places.iter() {
-                for r in 0..RUNS {
-                    let t = if place[0][r].is_finite() {
-                        terms(place, r).1
-                    } else {
-                        [0.0; 4]
-                    };
-                    sums[0][r] += t[0] + t[1];
-                    sums[1][r] += t[2];
-                    sums[2][r] += t[3];
+                for (sum, field) in sums.iter_mut().zip(&place[2..]) {
+                    for r in 0..RUNS {
+                        sum[r] += field[r];
+                    }
                 }
             }
             self.sums.push(sums);
