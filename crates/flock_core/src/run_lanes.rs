@@ -305,10 +305,12 @@ impl Pairs {
     }
 }
 
-/// Each of the five outputs of a pass, one pair's [`RUNS`] lanes at a time.
+/// Each of the five outputs of a pass, one pair's [`RUNS`] lanes at a time, all cut to the
+/// first one's length, so that one bounds check of a pair's index serves the five.
 #[inline(always)]
 fn run_lanes_of(out: &[Vec<f64>; 5]) -> [&[[f64; RUNS]]; 5] {
-    out.each_ref().map(|v| v.as_chunks::<RUNS>().0)
+    let pairs = out[0].len() / RUNS;
+    out.each_ref().map(|v| &v.as_chunks::<RUNS>().0[..pairs])
 }
 
 /// Pair q's candidate in the outputs `out` of one direction, with its key, as a place holds it.
