@@ -230,9 +230,8 @@ pub(crate) fn decide_all_side_by_side(
             let (((d0, d1), d2), d3) = d;
             let own = agents.map(|run| &run[a]);
             let noise = noises.map(|run| run[a]);
-            let given = std::array::from_fn(|r| lanes.own_terms(a, r));
-            match (given, lanes.climb_sines(a)) {
-                ([Some(g0), Some(g1), Some(g2), Some(g3)], Some(sines)) if in_lanes => {
+            match lanes.own_lanes(a) {
+                Some([att, wall, vertical, sines]) if in_lanes => {
                     finish_side_by_side(
                         own,
                         lanes.chosen_sums(a),
@@ -240,11 +239,12 @@ pub(crate) fn decide_all_side_by_side(
                         intruders,
                         noise,
                         p,
-                        [g0, g1, g2, g3],
+                        [att, wall, vertical],
                         [d0, d1, d2, d3],
                     );
                 }
                 _ => {
+                    let given: [_; RUNS] = std::array::from_fn(|r| lanes.own_terms(a, r));
                     for (r, d) in [d0, d1, d2, d3].into_iter().enumerate() {
                         let top = &tops[r][a];
                         *d = match given[r] {
@@ -261,7 +261,7 @@ pub(crate) fn decide_all_side_by_side(
 /// [`finish_given`] of one agent in each of [`RUNS`] runs, one run to a lane, where none has
 /// more than one intruder in flight or a course target (`g_nav = 0`): the bits `finish_given`
 /// gives each, the same operations lane by lane (the sines of the climb angles given,
-/// `RunLanes::climb_sines`; the sums over the chosen in rank order,
+/// `RunLanes::own_lanes`; the sums over the chosen in rank order,
 /// `RunLanes::chosen_sums`, a lane with fewer chosen adding zeros, which changes no sum: they
 /// start at +0 and never become -0; the intruder's terms added only in the lanes that have one),
 /// with the same functions for the rest; one call for the four instead of one for each.
@@ -273,7 +273,7 @@ fn finish_side_by_side(
     intruders: [&[Vector3<f64>]; RUNS],
     noise: [[f64; 3]; RUNS],
     p: [&Params; RUNS],
-    given: [[f64; 3]; RUNS],
+    [attenuation, wall, vertical]: [[f64; RUNS]; 3],
     out: [&mut Decision; RUNS],
 ) {
     // `vertical_smoothing`'s product, of the sine given.
@@ -285,11 +285,10 @@ fn finish_side_by_side(
         avoidance_side_by_side(own, k, p)
     });
     for (r, out) in out.into_iter().enumerate() {
-        let [attenuation, wall, vertical] = given[r];
         let q = p[r];
         // The course target is +0 (`g_nav = 0`), added as `finish_given` adds it.
-        let mut dphi = attenuation * turn[r] + wall + 0.0;
-        let mut dvz = dvz[r] + (vertical + smoothing[r]);
+        let mut dphi = attenuation[r] * turn[r] + wall[r] + 0.0;
+        let mut dvz = dvz[r] + (vertical[r] + smoothing[r]);
         if let (Some(_), Some((course, climb))) = (intruder[r], &avoid) {
             dphi += course[r];
             dvz += climb[r];

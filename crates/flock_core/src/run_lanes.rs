@@ -422,7 +422,7 @@ pub struct RunLanes {
     own: [Vec<[f64; RUNS]>; 3],
     /// Each agent's velocity over ground, lane by lane (x, y, z), and the sine of its climb
     /// angle, the vertical smoothing's (`navigation::vertical_smoothing`), with the angles it
-    /// was taken of; laid out and computed where `own` is ([`RunLanes::climb_sines`]).
+    /// was taken of; laid out and computed where `own` is ([`RunLanes::own_lanes`]).
     vel: [Vec<[f64; RUNS]>; 3],
     climb: [Vec<[f64; RUNS]>; 2],
     /// Each agent's sums over its chosen, lane by lane, in the order of their ranks from +0:
@@ -518,10 +518,15 @@ impl RunLanes {
         (att.len() > a).then(|| [att[a][r], wall[a][r], vertical[a][r]])
     }
 
-    /// The sine of agent a's climb angle in every lane (`libm::sin`'s bits), the vertical
-    /// smoothing's, if the last [`RunLanes::choose_each`] computed the own terms.
-    pub fn climb_sines(&self, a: usize) -> Option<[f64; RUNS]> {
-        self.climb[1].get(a).copied()
+    /// Agent a's terms of `finish` from its own state alone in every lane (the wall's
+    /// attenuation, its course term, `floor_ceiling + altitude_hold`) and the sine of its climb
+    /// angle (`libm::sin`'s bits, the vertical smoothing's), if the last
+    /// [`RunLanes::choose_each`] computed them: [`RunLanes::own_terms`] of every run at once, and
+    /// the sines.
+    #[inline]
+    pub fn own_lanes(&self, a: usize) -> Option<[[f64; RUNS]; 4]> {
+        let ([att, wall, vertical], [_, sine]) = (&self.own, &self.climb);
+        (att.len() > a).then(|| [att[a], wall[a], vertical[a], sine[a]])
     }
 
     /// The terms of [`RunLanes::own_terms`] and the climb angles' sines for every agent in every
