@@ -223,6 +223,7 @@ pub(crate) fn decide_all_side_by_side(
         let fill =
             (tops_wanted || !in_lanes || !own_alike).then(|| tops.each_mut().map(|t| &mut **t));
         lanes.choose_each_fitting(agents, p, own_alike, fill);
+        let bounds = in_lanes.then(|| LaneBounds::of(p));
         let [o0, o1, o2, o3] = out;
         // Each decision is written where it goes (an array of the four, built first, would be
         // copied by a call to `memcpy` for every agent).
@@ -230,8 +231,8 @@ pub(crate) fn decide_all_side_by_side(
             let (((d0, d1), d2), d3) = d;
             let own = agents.map(|run| &run[a]);
             let noise = noises.map(|run| run[a]);
-            match lanes.own_lanes(a) {
-                Some([att, wall, vertical, sines]) if in_lanes => {
+            match (lanes.own_lanes(a), &bounds) {
+                (Some([att, wall, vertical, sines]), Some(bounds)) => {
                     finish_side_by_side(
                         own,
                         lanes.chosen_sums(a),
@@ -239,6 +240,7 @@ pub(crate) fn decide_all_side_by_side(
                         intruders,
                         noise,
                         p,
+                        bounds,
                         [att, wall, vertical],
                         [d0, d1, d2, d3],
                     );
@@ -273,30 +275,85 @@ fn finish_side_by_side(
     intruders: [&[Vector3<f64>]; RUNS],
     noise: [[f64; 3]; RUNS],
     p: [&Params; RUNS],
+    b: &LaneBounds,
     [attenuation, wall, vertical]: [[f64; RUNS]; 3],
     out: [&mut Decision; RUNS],
 ) {
     // `vertical_smoothing`'s product, of the sine given.
-    let smoothing: [f64; RUNS] = std::array::from_fn(|r| -p[r].g_par * climb_sines[r]);
+    let smoothing: [f64; RUNS] = std::array::from_fn(|r| -b.g_par[r] * climb_sines[r]);
+    // The course target is +0 (`g_nav = 0`), added as `finish_given` adds it.
+    let mut dphi: [f64; RUNS] = std::array::from_fn(|r| attenuation[r] * turn[r] + wall[r] + 0.0);
+    let mut dvz: [f64; RUNS] = std::array::from_fn(|r| dvz[r] + (vertical[r] + smoothing[r]));
     let intruder = intruders.map(|k| k.first());
-    // A lane without an intruder is given its own position for one, whose terms are not used.
-    let avoid = intruder.iter().any(Option::is_some).then(|| {
+    if intruder.iter().any(Option::is_some) {
+        // A lane without an intruder is given its own position for one, whose terms are not
+        // used.
         let k = std::array::from_fn(|r| intruder[r].unwrap_or(&own[r].pos));
-        avoidance_side_by_side(own, k, p)
-    });
-    for (r, out) in out.into_iter().enumerate() {
-        let q = p[r];
-        // The course target is +0 (`g_nav = 0`), added as `finish_given` adds it.
-        let mut dphi = attenuation[r] * turn[r] + wall[r] + 0.0;
-        let mut dvz = dvz[r] + (vertical[r] + smoothing[r]);
-        if let (Some(_), Some((course, climb))) = (intruder[r], &avoid) {
-            dphi += course[r];
-            dvz += climb[r];
+        let (course, climb) = avoidance_side_by_side(own, k, p);
+        for r in (0..RUNS).filter(|&r| intruder[r].is_some()) {
+            dphi[r] += course[r];
+            dvz[r] += climb[r];
         }
-        let dphi = dphi + noise[r][0];
-        let dv = dv[r] + noise[r][1];
-        let dvz = dvz + noise[r][2];
-        *out = commanded(dphi, dv, dvz, q);
+    }
+    let dphi: [f64; RUNS] = std::array::from_fn(|r| dphi[r] + noise[r][0]);
+    let dv: [f64; RUNS] = std::array::from_fn(|r| dv[r] + noise[r][1]);
+    let dvz: [f64; RUNS] = std::array::from_fn(|r| dvz[r] + noise[r][2]);
+    for (r, out) in out.into_iter().enumerate() {
+        *out = Decision {
+            omega: within(dphi[r], -b.omega_max[r], b.omega_max[r]),
+            v_cmd: within(b.v0[r] + dv[r], b.v_min[r], b.v_max[r]),
+            vz_cmd: within(dvz[r], -b.vz_max[r], b.vz_max[r]),
+            dphi: dphi[r],
+            dv: dv[r],
+            dvz: dvz[r],
+        };
+    }
+}
+
+/// What [`commanded`] and the vertical smoothing read of the parameters of each of [`RUNS`]
+/// runs, lane by lane, taken once a tick for all the agents' [`finish_side_by_side`].
+struct LaneBounds {
+    g_par: [f64; RUNS],
+    omega_max: [f64; RUNS],
+    v0: [f64; RUNS],
+    v_min: [f64; RUNS],
+    v_max: [f64; RUNS],
+    vz_max: [f64; RUNS],
+}
+
+impl LaneBounds {
+    /// The runs' bounds; panics where `f64::clamp` would, on a lower bound above the upper
+    /// one (which `Params::check` refuses).
+    fn of(p: [&Params; RUNS]) -> Self {
+        for q in p {
+            for (lo, hi) in [
+                (-q.omega_max, q.omega_max),
+                (q.v_min, q.v_max),
+                (-q.vz_max, q.vz_max),
+            ] {
+                assert!(lo <= hi, "min > max, or either was NaN: {lo} > {hi}");
+            }
+        }
+        LaneBounds {
+            g_par: p.map(|q| q.g_par),
+            omega_max: p.map(|q| q.omega_max),
+            v0: p.map(|q| q.v0),
+            v_min: p.map(|q| q.v_min),
+            v_max: p.map(|q| q.v_max),
+            vz_max: p.map(|q| q.vz_max),
+        }
+    }
+}
+
+/// `x.clamp(lo, hi)` for bounds already checked (`lo <= hi`, [`LaneBounds::of`]): the same
+/// comparisons in the same order, so the same value, NaN included, without the check.
+#[inline(always)]
+fn within(x: f64, lo: f64, hi: f64) -> f64 {
+    let x = if x < lo { lo } else { x };
+    if x > hi {
+        hi
+    } else {
+        x
     }
 }
 
