@@ -42,6 +42,16 @@ fn key(slot: usize, id: usize) -> f64 {
     f64::from_bits(((slot << 6) | id) as u64)
 }
 
+/// [`key`] where `KEYS`, else +0 (a selection that keeps no key).
+#[inline(always)]
+fn key_if<const KEYS: bool>(slot: usize, id: usize) -> f64 {
+    if KEYS {
+        key(slot, id)
+    } else {
+        0.0
+    }
+}
+
 /// The slot and the id of a [`key`].
 #[inline(always)]
 fn unkey(key: f64) -> (usize, u32) {
@@ -287,7 +297,11 @@ impl Pairs {
     /// Observer a's K places in every lane, its candidates offered to them one after the
     /// other ([`offer_last`]); the places stay in registers throughout.
     #[inline(always)]
-    fn select<const K: usize>(&self, n: usize, a: usize) -> [[[f64; RUNS]; FIELDS]; K] {
+    fn select<const K: usize, const KEYS: bool>(
+        &self,
+        n: usize,
+        a: usize,
+    ) -> [[[f64; RUNS]; FIELDS]; K] {
         let (ab, ba) = (run_lanes_of(&self.ab), run_lanes_of(&self.ba));
         let mut places = [EMPTY; K];
         // The candidates in the order of their ids (which [`offer_last`] needs): b < a, seen by
@@ -295,11 +309,11 @@ impl Pairs {
         let offsets = &self.offsets[..n];
         for b in 0..a {
             let q = offsets[a - b] + b;
-            offer_last(&mut places, candidate(&ba, q, key(2 * q + 1, b)));
+            offer_last(&mut places, candidate(&ba, q, key_if::<KEYS>(2 * q + 1, b)));
         }
         for b in a + 1..n {
             let q = offsets[b - a] + a;
-            offer_last(&mut places, candidate(&ab, q, key(2 * q, b)));
+            offer_last(&mut places, candidate(&ab, q, key_if::<KEYS>(2 * q, b)));
         }
         places
     }
@@ -619,7 +633,12 @@ impl RunLanes {
         self.sums.clear();
         let mut tops = tops;
         for a in 0..n {
-            let places = self.pairs.select::<K>(n, a);
+            // The keys are read only to fill `tops`: without them, every place's key stays +0,
+            // and the compiler drops its selections.
+            let places = match tops {
+                Some(_) => self.pairs.select::<K, true>(n, a),
+                None => self.pairs.select::<K, false>(n, a),
+            };
             let (ab, ba) = (&self.pairs.ab, &self.pairs.ba);
             // The terms of the candidate a place holds in lane r.
             let terms = |place: &[[f64; RUNS]; FIELDS], r: usize| {
