@@ -437,7 +437,7 @@ fn finish(
 
 /// The terms of an agent's decision that come from its own state alone: the wall's attenuation
 /// and course term and `floor_ceiling + altitude_hold`, as [`finish_given`] takes them.
-#[inline]
+#[inline(always)]
 fn own_terms(own: &Kinematics, p: &Params) -> [f64; 3] {
     let (attenuation, wall) = wall_terms(own, p);
     let vertical = floor_ceiling(own, p) + altitude_hold(own, p);
@@ -446,7 +446,7 @@ fn own_terms(own: &Kinematics, p: &Params) -> [f64; 3] {
 
 /// The other terms of an agent's decision from its own state alone: the course target and the
 /// vertical smoothing, as [`finish_steered`] takes them.
-#[inline]
+#[inline(always)]
 fn steering_terms(own: &Kinematics, p: &Params) -> [f64; 2] {
     [course_target(own, p), vertical_smoothing(own, p)]
 }
@@ -467,7 +467,7 @@ fn finish_given(
 }
 
 /// [`finish_given`] with the [`steering_terms`] given too.
-#[inline]
+#[inline(always)]
 fn finish_steered(
     own: &Kinematics,
     top: &TopK,
