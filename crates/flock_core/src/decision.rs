@@ -223,7 +223,8 @@ pub(crate) fn decide_all_side_by_side(
         let fill =
             (tops_wanted || !in_lanes || !own_alike).then(|| tops.each_mut().map(|t| &mut **t));
         lanes.choose_each_fitting(agents, p, own_alike, fill);
-        let bounds = in_lanes.then(|| LaneBounds::of(p));
+        // Read where the decisions are finished in lanes: there the own terms come in lanes too.
+        let bounds = (in_lanes && own_alike).then(|| LaneBounds::of(p));
         let [o0, o1, o2, o3] = out;
         // Each decision is written where it goes (an array of the four, built first, would be
         // copied by a call to `memcpy` for every agent).

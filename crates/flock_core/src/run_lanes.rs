@@ -279,10 +279,9 @@ impl Pairs {
         let [ga, gt] = &self.gains;
         let from = self.offsets[d] * RUNS;
         let [xa, ya, za, ca, sa, va] = fields.map(|f| &f[..len]);
+        // Every slice the closures read cut to `len` itself, so that the compiler knows every
+        // index below `len` is in bounds and leaves no check in the vectorised loop.
         let [xb, yb, zb, cb, sb, vb] = fields.map(|f| &f[d * RUNS..n * RUNS][..len]);
-        // The closures' slices cut to `len` itself, so that the compiler knows every index
-        // below `len` is in bounds and leaves no check in the vectorised loop.
-        let (xb, yb, zb) = (&xb[..len], &yb[..len], &zb[..len]);
         let (ga, gt) = (&ga[..len], &gt[..len]);
         both_directions_into(
             k,
@@ -528,8 +527,8 @@ impl RunLanes {
     /// Agent a's terms of `finish` from its own state alone in run r, if the last
     /// [`RunLanes::choose_each`] computed them.
     pub fn own_terms(&self, a: usize, r: usize) -> Option<[f64; 3]> {
-        let [att, wall, vertical] = &self.own;
-        (att.len() > a).then(|| [att[a][r], wall[a][r], vertical[a][r]])
+        self.own_lanes(a)
+            .map(|[att, wall, vertical, _]| [att[r], wall[r], vertical[r]])
     }
 
     /// Agent a's terms of `finish` from its own state alone in every lane (the wall's
