@@ -4,8 +4,9 @@
 //! 100 s from t = 60 s, as in the campaign's intruder job, `t_pause` = 70 s), `profile_run
 //! phase20` (paper-sim without arena at N = 20, as the campaign's second phase diagram),
 //! `profile_run range` (N = 1000 at R_comm = 5 m), `profile_run decide` (one agent's decision
-//! among N = 10 with full knowledge, `flockz bench`'s pair interaction); a second argument
-//! repeats the run that many times, for a profile with enough samples; a third, `reference`,
+//! among N = 10 with full knowledge, `flockz bench`'s pair interaction; a third argument sets
+//! N); a second argument repeats the run that many times, for a profile with enough samples; a
+//! third, `reference`,
 //! runs the straightforward pair path instead of the fast one, and `side` runs the repeats
 //! after the first four at a time side by side (`run_lanes.rs`). It prints the last run's mean
 //! polarization in full (equal text, equal bits), so that two builds can be compared.
@@ -22,8 +23,11 @@ fn main() {
         let repeats: usize = std::env::args()
             .nth(2)
             .map_or(1, |r| r.parse().expect("repeats"));
-        let ns = pair_interaction_ns(10, 100_000 * repeats, 1);
-        println!("decide: {ns:.2} ns per pair interaction at N = 10");
+        let n: usize = std::env::args()
+            .nth(3)
+            .map_or(10, |n| n.parse().expect("agents"));
+        let ns = pair_interaction_ns(n, 1_000_000 * repeats / n, 1);
+        println!("decide: {ns:.2} ns per pair interaction at N = {n}");
         return;
     }
     let (n, duration, p) = match which.as_str() {

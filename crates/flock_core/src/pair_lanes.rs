@@ -20,16 +20,36 @@ use crate::params::{Params, Scales};
 pub const LANES: usize = 4;
 
 /// The shortest loop of one run's decisions that [`Simd::for_length`] runs in eight lanes: below
-/// it, the eight-lane copy would hand every lane to the four-lane one.
+/// it, the eight-lane copy would run nothing but a four-lane step.
 pub const AVX512_FROM: usize = 2 * LANES;
 
-/// Where the eight-lane copy of a loop over `len` lanes hands over to the four-lane one: its
-/// vectors take the lanes below (a multiple of eight); the rest, four lanes or none (every
-/// loop's length is a multiple of [`LANES`]), go through the four-lane copy in one step, where
-/// the eight-lane loop would run them one lane at a time. Every copy gives the same bits.
+/// The lanes of a loop over `len` lanes that the eight-lane copy takes eight at a time (a
+/// multiple of eight); the rest, four lanes or none (every loop's length is a multiple of
+/// [`LANES`]), go in one four-lane step ([`eight_lane_steps`]), where the eight-lane loop would
+/// run them one lane at a time. Every copy gives the same bits.
 #[inline(always)]
 pub(crate) fn in_eights(len: usize) -> usize {
     len - len % (2 * LANES)
+}
+
+/// The steps in which the eight-lane copy runs a loop over `len` lanes (a multiple of
+/// [`LANES`]), each handed to `step` as a range of lanes: the eights before the last in a loop,
+/// then the last eight and the four left over (if any) each as a range of constant length. The
+/// compiler makes those two straight-line code in one function, an eight-lane and a four-lane
+/// step whose chains the CPU overlaps, and takes the constants they need where they are used
+/// instead of holding them for a loop; a decision among N = 10 (twelve lanes) is one of each
+/// (docs/engine.md, "The last eight lanes and the four left over in one run of code").
+#[inline(always)]
+pub(crate) fn eight_lane_steps(len: usize, mut step: impl FnMut(Range<usize>)) {
+    let wide = in_eights(len);
+    if wide > 0 {
+        let last = wide - 2 * LANES;
+        step(0..last);
+        step(last..last + 2 * LANES);
+    }
+    if wide < len {
+        step(wide..wide + LANES);
+    }
 }
 
 /// Which compiled copy of the lane loops runs. All give the same bits: the same IEEE operations
@@ -390,21 +410,20 @@ impl PairBlock {
         );
     }
 
-    /// Eight lanes at a time, the last four (if any) by the four-lane copy ([`in_eights`]).
+    /// Eight lanes at a time, in [`eight_lane_steps`].
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
     unsafe fn compute_avx512(&mut self, k: &Consts) {
-        let (m, wide) = (self.padded(), in_eights(self.padded()));
-        self.lane_loop(k, 0..wide);
-        if wide < m {
-            self.lane_loop_avx2(k, wide..m);
-        }
+        eight_lane_steps(
+            self.padded(),
+            #[inline(always)]
+            |lanes| self.lane_loop(k, lanes),
+        );
     }
 
-    /// Never inlined, so that the eight-lane copy's last four lanes run in this copy's vectors.
+    /// The four-lane copy of [`PairBlock::lane_loop`].
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    #[inline(never)]
     unsafe fn lane_loop_avx2(&mut self, k: &Consts, lanes: Range<usize>) {
         self.lane_loop(k, lanes);
     }
@@ -714,21 +733,20 @@ impl Lanes {
         }
     }
 
-    /// Eight lanes at a time, the last four (if any) by the four-lane copy ([`in_eights`]).
+    /// Eight lanes at a time, in [`eight_lane_steps`].
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
     unsafe fn compute_avx512(&mut self, o: &Own, k: &Consts) {
-        let (m, wide) = (self.x.len(), in_eights(self.x.len()));
-        self.lane_loop(o, k, 0..wide);
-        if wide < m {
-            self.lane_loop_avx2(o, k, wide..m);
-        }
+        eight_lane_steps(
+            self.x.len(),
+            #[inline(always)]
+            |lanes| self.lane_loop(o, k, lanes),
+        );
     }
 
-    /// Never inlined, so that the eight-lane copy's last four lanes run in this copy's vectors.
+    /// The four-lane copy of [`Lanes::lane_loop`].
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    #[inline(never)]
     unsafe fn lane_loop_avx2(&mut self, o: &Own, k: &Consts, lanes: Range<usize>) {
         self.lane_loop(o, k, lanes);
     }
