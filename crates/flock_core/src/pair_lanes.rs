@@ -653,7 +653,8 @@ fn each_candidate(
 
 impl Lanes {
     /// Lay the candidates out; the arrays grow to the largest set seen and never shrink, so a
-    /// thread's scratch stops allocating after its first decisions.
+    /// thread's scratch stops allocating after its first decisions. Never inlined, as
+    /// [`Lanes::choose_with`].
     pub fn load(&mut self, peers: &[Kinematics]) {
         let n = peers.len();
         let padded = n.div_ceil(LANES) * LANES;
@@ -829,6 +830,12 @@ impl Lanes {
         self.choose_with(own, &Consts::of(p), p.k, top);
     }
 
+    /// [`Lanes::choose`] with the pair constants and k given. Never inlined, nor is
+    /// [`Lanes::load`]: so every binary lays an agent's decision out alike (the extension module
+    /// had both inlined into `decision::decide`, whose decision then took 4 % longer than with
+    /// them apart, docs/engine.md, "The last eight lanes and the four left over in one run of
+    /// code").
+    #[inline(never)]
     pub(crate) fn choose_with(&mut self, own: &Kinematics, k: &Consts, kk: usize, top: &mut TopK) {
         let simd = self.copy_for(self.x.len());
         self.compute(own, k, simd);
