@@ -4,12 +4,12 @@
 //! 100 s from t = 60 s, as in the campaign's intruder job, `t_pause` = 70 s), `profile_run
 //! phase20` (paper-sim without arena at N = 20, as the campaign's second phase diagram),
 //! `profile_run range` (N = 1000 at R_comm = 5 m), `profile_run decide` (one agent's decision
-//! among N = 10 with full knowledge, `flockz bench`'s pair interaction; a third argument sets
-//! N); a second argument repeats the run that many times, for a profile with enough samples; a
-//! third, `reference`,
-//! runs the straightforward pair path instead of the fast one, and `side` runs the repeats
-//! after the first four at a time side by side (`run_lanes.rs`). It prints the last run's mean
-//! polarization in full (equal text, equal bits), so that two builds can be compared.
+//! with full knowledge, `flockz bench`'s pair interaction, among N = 10 or the N given third). A
+//! second argument repeats the run that many times, for a profile with enough samples; for the
+//! workloads but `decide` a third, `reference`, runs the straightforward pair path instead of the
+//! fast one, and `side` runs the repeats after the first four at a time side by side
+//! (`run_lanes.rs`). It prints the last run's mean polarization in full (equal text, equal
+//! bits), so that two builds can be compared.
 
 use flock_core::bench::{agent_steps_scenario, pair_interaction_ns};
 use flock_core::engine::simulate_side_by_side;
