@@ -655,6 +655,7 @@ impl Lanes {
     /// Lay the candidates out; the arrays grow to the largest set seen and never shrink, so a
     /// thread's scratch stops allocating after its first decisions. Never inlined, like
     /// `Lanes::choose_with` (whose documentation gives the reason).
+    #[inline(never)]
     pub fn load(&mut self, peers: &[Kinematics]) {
         let n = peers.len();
         let padded = n.div_ceil(LANES) * LANES;
