@@ -10,8 +10,8 @@
 ///
 /// `x = k ln2 + r` with `k = round(x / ln2)` (Cody-Waite, `ln2` in two parts so that `k ln2_hi`
 /// is exact), `|r| <= ln2 / 2`; `e^r` by its Taylor polynomial of degree 13 (truncation below
-/// 4e-18 relatively, each step a fused multiply-add), then `2^k` applied as two exact powers of two so that
-/// subnormal results come out right. Below -746 the result is 0, above `ln(f64::MAX)` it is
+/// 4e-18 relatively, each step a fused multiply-add), then `2^k` applied as two exact powers of
+/// two so that subnormal results come out right. Below -746 the result is 0, above `ln(f64::MAX)` it is
 /// infinite, NaN stays NaN. Measured against the C library's `exp` (itself within 0.51 ulp of
 /// `e^x`): at most 1 ulp apart on normal results (test `fast_exp_is_within_one_ulp_of_libm`).
 #[inline(always)]
@@ -76,8 +76,12 @@ fn exp_clamped_each<const M: usize>(xc: [f64; M]) -> [f64; M] {
         1.0 / 479_001_600.0,
         1.0 / 6_227_020_800.0,
     ];
-    let t = xc.map(|x| x * LOG2E + SHIFT);
-    let kf = t.map(|t| t - SHIFT);
+    // k = round(x / ln 2), ties to even. `t` holds it in its low mantissa bits (for 2^k below);
+    // the chain to r takes it rounded directly, the same value as `t - SHIFT` (|y| < 2^51) and
+    // one addition's latency shorter.
+    let y = xc.map(|x| x * LOG2E);
+    let t = y.map(|y| y + SHIFT);
+    let kf = y.map(f64::round_ties_even);
     let r: [f64; M] = each(|i| fma(-kf[i], LN2_LO, fma(-kf[i], LN2_HI, xc[i])));
     // e^r = 1 + (r + r^2 h(r)), h of degree 11 by Estrin's scheme: a short dependency chain, and
     // the rounding of the two last, largest additions kept as in Horner's.
@@ -89,8 +93,12 @@ fn exp_clamped_each<const M: usize>(xc: [f64; M]) -> [f64; M] {
     let b1: [f64; M] = each(|i| fma(a3[i], r2[i], a2[i]));
     let b2: [f64; M] = each(|i| fma(a5[i], r2[i], a4[i]));
     let h: [f64; M] = each(|i| fma(fma(b2[i], r4[i], b1[i]), r4[i], b0[i]));
-    let p: [f64; M] = each(|i| 1.0 + fma(r2[i], h[i], r[i]));
+    // e^r - 1.
+    let q: [f64; M] = each(|i| fma(r2[i], h[i], r[i]));
     // k + 2048 as an unsigned integer (k is in [-1077, 1025]); 2^k = 2^k1 2^k2, k1 = floor(k/2).
+    // (1 + q) 2^k1 in one fused operation is the rounded 1 + q times 2^k1 exactly (scaling by a
+    // power of two commutes with rounding while the result is normal, and here it always is);
+    // then 2^k2, which rounds once more only where the result is subnormal.
     each(|i| {
         let kb = t[i]
             .to_bits()
@@ -99,7 +107,7 @@ fn exp_clamped_each<const M: usize>(xc: [f64; M]) -> [f64; M] {
         let h = kb >> 1;
         let s1 = f64::from_bits((h - 1) << 52);
         let s2 = f64::from_bits((kb - h - 1) << 52);
-        p[i] * s1 * s2
+        fma(q[i], s1, s1) * s2
     })
 }
 
@@ -238,6 +246,71 @@ mod tests {
             x += 0.017_1;
             n += 1;
         }
+    }
+
+    /// The steps as first written: `k` as `t - SHIFT`, then `1 + q`, then the two powers of
+    /// two as multiplications. The exponential takes `k` rounded directly and `(1 + q) 2^k1` in
+    /// one fused operation, which must give the same bits (a NaN for a NaN).
+    fn exp_as_first_written(x: f64) -> f64 {
+        const SHIFT: f64 = 6_755_399_441_055_744.0;
+        const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+        const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+        let xc = if x < -746.0 { -746.0 } else { x };
+        let xc = if xc > 710.0 { 710.0 } else { xc };
+        let t = xc * std::f64::consts::LOG2_E + SHIFT;
+        let kf = t - SHIFT;
+        let r = fma(-kf, LN2_LO, fma(-kf, LN2_HI, xc));
+        let c = |n: u32| 1.0 / (1..=n).map(f64::from).product::<f64>();
+        let (r2, a) = (r * r, |hi: u32, lo: u32| fma(c(hi), r, c(lo)));
+        let (b0, b1, b2) = (
+            fma(a(5, 4), r2, a(3, 2)),
+            fma(a(9, 8), r2, a(7, 6)),
+            fma(a(13, 12), r2, a(11, 10)),
+        );
+        let r4 = r2 * r2;
+        let p = 1.0 + fma(r2, fma(fma(b2, r4, b1), r4, b0), r);
+        let kb = t.to_bits().wrapping_sub(SHIFT.to_bits()).wrapping_add(2048);
+        let h = kb >> 1;
+        let y = p * f64::from_bits((h - 1) << 52) * f64::from_bits((kb - h - 1) << 52);
+        if x > 709.782_712_893_384 {
+            f64::INFINITY
+        } else {
+            y
+        }
+    }
+
+    #[test]
+    fn the_shorter_chain_gives_the_first_steps_bits() {
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        let mut x = -760.0;
+        while x < 712.0 {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            let v = x + (state >> 11) as f64 / (1u64 << 53) as f64 * 1e-3;
+            assert_eq!(exp(v).to_bits(), exp_as_first_written(v).to_bits(), "{v}");
+            x += 7.3e-4;
+        }
+        // Halfway cases of k, both ends, and what the clamps do.
+        for v in [
+            0.5 * std::f64::consts::LN_2,
+            -0.5 * std::f64::consts::LN_2,
+            1.5 * std::f64::consts::LN_2,
+            -1075.5 * std::f64::consts::LN_2,
+            -745.133_219_101_941_1,
+            -744.44,
+            -708.396_418_532_264_1,
+            709.782_712_893_384,
+            0.0,
+            -0.0,
+            f64::MIN_POSITIVE,
+            -1e-300,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+        ] {
+            assert_eq!(exp(v).to_bits(), exp_as_first_written(v).to_bits(), "{v}");
+        }
+        assert!(exp(f64::NAN).is_nan() && exp_as_first_written(f64::NAN).is_nan());
     }
 
     #[test]
