@@ -300,14 +300,8 @@ fn finish_side_by_side(
     let dv: [f64; RUNS] = std::array::from_fn(|r| dv[r] + noise[r][1]);
     let dvz: [f64; RUNS] = std::array::from_fn(|r| dvz[r] + noise[r][2]);
     for (r, out) in out.into_iter().enumerate() {
-        *out = Decision {
-            omega: within(dphi[r], -b.omega_max[r], b.omega_max[r]),
-            v_cmd: within(b.v0[r] + dv[r], b.v_min[r], b.v_max[r]),
-            vz_cmd: within(dvz[r], -b.vz_max[r], b.vz_max[r]),
-            dphi: dphi[r],
-            dv: dv[r],
-            dvz: dvz[r],
-        };
+        let bounds = [b.omega_max[r], b.v0[r], b.v_min[r], b.v_max[r], b.vz_max[r]];
+        *out = command_within(dphi[r], dv[r], dvz[r], bounds, within);
     }
 }
 
@@ -500,10 +494,25 @@ fn finish_steered(
 /// bounds.
 #[inline(always)]
 fn commanded(dphi: f64, dv: f64, dvz: f64, p: &Params) -> Decision {
+    let bounds = [p.omega_max, p.v0, p.v_min, p.v_max, p.vz_max];
+    command_within(dphi, dv, dvz, bounds, f64::clamp)
+}
+
+/// [`commanded`] with the bounds `[omega_max, V0, V_min, V_max, vz_max]` given and each command
+/// put within its bounds by `clamp(x, lo, hi)`: `f64::clamp`, or [`within`] where the bounds
+/// were checked once for many decisions ([`LaneBounds::of`]).
+#[inline(always)]
+fn command_within(
+    dphi: f64,
+    dv: f64,
+    dvz: f64,
+    [omega_max, v0, v_min, v_max, vz_max]: [f64; 5],
+    clamp: impl Fn(f64, f64, f64) -> f64,
+) -> Decision {
     Decision {
-        omega: dphi.clamp(-p.omega_max, p.omega_max),
-        v_cmd: (p.v0 + dv).clamp(p.v_min, p.v_max),
-        vz_cmd: dvz.clamp(-p.vz_max, p.vz_max),
+        omega: clamp(dphi, -omega_max, omega_max),
+        v_cmd: clamp(v0 + dv, v_min, v_max),
+        vz_cmd: clamp(dvz, -vz_max, vz_max),
         dphi,
         dv,
         dvz,
