@@ -2,14 +2,16 @@
 
 A sweep through the cluster is the local sweep bit for bit; a worker killed with SIGKILL mid-sweep
 costs nothing (Dask reruns its chunk elsewhere, nothing is counted twice); a worker stopped with
-SIGSTOP stalls nothing; a stopped scheduler, an unreachable one, a worker whose engine file
-differs, and a cluster that loses every worker are clear errors. Timings are never asserted.
+SIGSTOP stalls nothing; a stopped scheduler, a killed or restarted one, an unreachable one, a
+worker whose engine file differs, and a cluster that loses every worker are clear errors.
+Timings are never asserted.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import re
 import shutil
@@ -246,33 +248,82 @@ def test_a_worker_that_stops_answering_stalls_neither_the_check_nor_the_sweep(tm
             c.kill_worker(1)
 
 
+def sweep_hit_once(runner: ClusterRunner, hit: Callable[[], None]) -> list[RunResult] | BaseException:
+    """A sweep of 160 runs through ``runner``, ``hit()`` done once, when its first chunk is in:
+    what the sweep returned or raised (the test fails if it still runs after 300 s)."""
+    base = Scenario.from_preset("paper-sim", agents=10, duration=60.0, arena=False)
+    hits: list[int] = []
+
+    def progress(done: int, total: int) -> None:
+        if not hits:
+            hits.append(done)
+            hit()
+
+    got = within(300.0, "the sweep", lambda: sweep(base, {"g_ali": [0.05, 0.1, 0.2, 0.3]},
+                                                   range(40), progress=progress, runner=runner))
+    assert len(hits) == 1, hits
+    return got
+
+
 def test_a_scheduler_that_stops_answering_fails_the_sweep_clearly(tmp_path: Path) -> None:
     # A scheduler stopped with SIGSTOP mid-sweep keeps its connections open and answers nothing.
     # Before, the runner's watch waited for its answer forever, and so did a new client's handshake.
-    base = Scenario.from_preset("paper-sim", agents=10, duration=60.0, arena=False)
     with LoopbackCluster(workers=1, nthreads=1, log_dir=tmp_path / "dask") as c:
         assert c.scheduler is not None
         scheduler = c.scheduler
         runner = ClusterRunner(c.address, timeout=5.0, lost_after=3.0)
-        stopped: list[int] = []
-
-        def progress(done: int, total: int) -> None:
-            if not stopped:
-                stopped.append(done)
-                os.kill(scheduler.pid, signal.SIGSTOP)
-
         try:
-            got = within(300.0, "the sweep", lambda: sweep(base, {"g_ali": [0.05, 0.1, 0.2, 0.3]},
-                                                           range(40), progress=progress, runner=runner))
+            got = sweep_hit_once(runner, lambda: os.kill(scheduler.pid, signal.SIGSTOP))
             # A new client on the stopped scheduler: Dask's handshake is bounded too.
             again = within(60.0, "the connection", lambda: ClusterRunner(c.address, timeout=3.0).open())
         finally:
             os.kill(scheduler.pid, signal.SIGCONT)
             runner.close()
-    assert len(stopped) == 1 and isinstance(got, ClusterError), got
+    assert isinstance(got, ClusterError), got
     assert f"the Dask scheduler at {c.address} has not answered for 3 s" in str(got)
     assert isinstance(again, ClusterError), again
     assert f"cannot reach the Dask scheduler at {c.address} within 3 s (TimeoutError)" in str(again)
+
+
+def test_a_scheduler_killed_mid_sweep_fails_the_sweep_at_once_and_clearly(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    # A scheduler killed with SIGKILL closes its connections. Before, the fetch of a finished
+    # chunk raised Dask's own CommClosedError out of the sweep, and closing the client logged
+    # the cancelled reconnection's traceback after it.
+    with LoopbackCluster(workers=1, nthreads=1, log_dir=tmp_path / "dask") as c:
+        assert c.scheduler is not None
+        scheduler = c.scheduler
+        # lost_after far beyond the test's bound: the failure must not wait for it.
+        runner = ClusterRunner(c.address, timeout=5.0, lost_after=3600.0)
+
+        def kill() -> None:
+            scheduler.kill()
+            scheduler.wait()
+
+        try:
+            got = sweep_hit_once(runner, kill)
+        finally:
+            with caplog.at_level(logging.ERROR, logger="distributed.client"):
+                runner.close()
+    assert isinstance(got, ClusterError), got
+    assert (f"lost the Dask scheduler at {c.address}: its port refuses connections "
+            "(ConnectionRefusedError") in str(got)
+    assert "the sweep cannot finish" in str(got)
+    assert not [r for r in caplog.records if r.name.startswith("distributed")], caplog.records
+
+
+def test_a_scheduler_restarted_mid_sweep_fails_the_sweep_clearly(tmp_path: Path) -> None:
+    # A new scheduler on the same port knows none of the sweep's tasks: Dask cancels them under
+    # the client, and before, the fetch raised Dask's CancelledError out of the sweep.
+    with LoopbackCluster(workers=1, nthreads=1, log_dir=tmp_path / "dask") as c:
+        runner = ClusterRunner(c.address, timeout=5.0, lost_after=3600.0)
+        try:
+            got = sweep_hit_once(runner, c.restart_scheduler)
+        finally:
+            runner.close()
+    assert isinstance(got, ClusterError), got
+    assert re.search(rf"the Dask scheduler at {re.escape(c.address)} dropped chunk \d+ \(\d+ runs\): "
+                     "it lost this client, or was restarted; the sweep cannot finish", str(got)), got
 
 
 def test_an_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:

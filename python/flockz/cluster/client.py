@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import re
+import socket
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -49,13 +50,28 @@ def connect(address: str, timeout: float = 10.0) -> Any:
         return Client(address, timeout=f"{timeout}s", set_as_default=False)
     except (OSError, TimeoutError) as e:
         raise ClusterError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s "
-                           f"({_what(e)}); is `dask scheduler` running there, answering, and the "
+                           f"({describe_error(e)}); is `dask scheduler` running there, answering, and the "
                            "port open?") from None
 
 
-def _what(e: BaseException) -> str:
+def describe_error(e: BaseException) -> str:
     """An exception for a message: its type, and its text when it has one."""
     return f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+
+
+def refusal(address: str, timeout: float) -> ConnectionRefusedError | None:
+    """The refusal of a plain TCP connection to the scheduler's port, which says at once that no
+    scheduler listens there any more; ``None`` when the port accepts it or does not answer."""
+    from distributed.comm.addressing import get_address_host_port
+
+    host, port = get_address_host_port(address)
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except ConnectionRefusedError as e:
+        return e
+    except OSError:
+        pass
+    return None
 
 
 def _handshake(address: str, timeout: float) -> None:
@@ -144,7 +160,7 @@ def check_workers(client: Any, address: str, wait: float = 10.0) -> Workers:
         addresses = sorted(client.nthreads(callback_timeout=wait))
     except (TimeoutError, OSError) as e:
         raise ClusterError(f"the Dask scheduler at {address} did not answer within {wait:g} s "
-                           f"({_what(e)}); is it stopped or hung?") from None
+                           f"({describe_error(e)}); is it stopped or hung?") from None
     answers = client.sync(_ask_each, client, addresses, wait)
     facts: dict[str, dict[str, Any]] = {}
     failed: list[str] = []
@@ -153,7 +169,7 @@ def check_workers(client: Any, address: str, wait: float = 10.0) -> Workers:
         if got is None:
             silent.append(addr)
         elif isinstance(got, BaseException):
-            failed.append(f"worker {addr}: cannot report its build ({_what(got)})")
+            failed.append(f"worker {addr}: cannot report its build ({describe_error(got)})")
         else:
             facts[addr] = got
     if not facts and not failed:

@@ -82,13 +82,35 @@ class LoopbackCluster:
                                 start_new_session=True)
 
     def start(self) -> None:
-        self.scheduler = self._spawn(
-            ["distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(self.port),
-             "--no-dashboard", "--no-show", "--idle-timeout", f"{self.idle_timeout:g}s"],
-            "scheduler", {WORKER_TTL_ENV: f"{self.worker_ttl:g}s"})
+        self.scheduler = self._spawn_scheduler("scheduler")
         for _ in range(self.workers):
             self.add_worker()
         self.wait_for_workers(self.workers)
+
+    def _spawn_scheduler(self, name: str) -> subprocess.Popen[bytes]:
+        return self._spawn(
+            ["distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(self.port),
+             "--no-dashboard", "--no-show", "--idle-timeout", f"{self.idle_timeout:g}s"],
+            name, {WORKER_TTL_ENV: f"{self.worker_ttl:g}s"})
+
+    def restart_scheduler(self) -> None:
+        """Kill the scheduler (SIGKILL: it says goodbye to nobody) and start a new one on the same
+        port, returning once that one accepts connections (a TimeoutError after
+        ``start_timeout``). The workers find it again by themselves; it knows no earlier task."""
+        if self.scheduler is not None and self.scheduler.poll() is None:
+            self.scheduler.kill()
+            self.scheduler.wait(timeout=30)
+        self.scheduler = self._spawn_scheduler("scheduler-restarted")
+        deadline = time.monotonic() + self.start_timeout
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=1.0).close()
+                return
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"no scheduler accepts connections on {self.address} "
+                                       f"{self.start_timeout:g} s after its restart") from None
+                time.sleep(0.1)
 
     def add_worker(self, env: Mapping[str, str] | None = None, *extra: str) -> subprocess.Popen[bytes]:
         """One more worker (``env``: extra environment variables, e.g. another PYTHONPATH)."""

@@ -5,19 +5,29 @@ put back in job order as they complete (``distributed.as_completed``), so they a
 local sweep whatever the number of workers and the order chunks finish in. A worker that dies has
 its chunks rerun by Dask; this runner resubmits nothing and counts each chunk once. Clear errors:
 an unreachable scheduler, a worker with another build, no worker answering the check, a cluster
-that has lost every worker, a scheduler that stops answering.
+that has lost every worker, a scheduler that stops answering, dies, or is restarted.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import pickle
 import time
 from collections.abc import Sequence
 from typing import Any
 
 from flockz.cluster.chunks import Chunk, plan, run_chunk
-from flockz.cluster.client import ENGINE_RESOURCE, ClusterError, Workers, check_workers, connect, mismatches
+from flockz.cluster.client import (
+    ENGINE_RESOURCE,
+    ClusterError,
+    Workers,
+    check_workers,
+    connect,
+    describe_error,
+    mismatches,
+    refusal,
+)
 from flockz.model.batch import Job, Progress, Reduce, RunResult
 from flockz.model.identity import identity
 
@@ -71,10 +81,17 @@ class ClusterRunner:
 
     def close(self) -> None:
         if self._client is not None:
+            # A client that lost its scheduler is reconnecting; closing it cancels that, which
+            # Dask logs as an error with its traceback, after the sweep's own clear one.
+            log = logging.getLogger("distributed.client")
+            level = log.level
+            log.setLevel(logging.CRITICAL)
             try:
                 self._client.close(timeout=self.timeout)
             except Exception:  # noqa: BLE001 - closing a client of a dead cluster may fail any way
                 pass
+            finally:
+                log.setLevel(level)
             self._client = None
 
     def describe(self) -> str:
@@ -164,6 +181,8 @@ class ClusterRunner:
         long to come gets a step long enough. While the cluster has no worker nothing can be in
         transfer, so the steps go back to 1 s and the sweep fails ``lost_after`` after the last
         worker left, not up to twice that."""
+        from concurrent.futures import CancelledError
+
         from distributed.scheduler import KilledWorker
 
         step = 1.0
@@ -177,10 +196,31 @@ class ClusterRunner:
             except TimeoutError:
                 self._watch(time.monotonic())
                 step = 1.0 if self._no_worker_since is not None else step * 2
+            except OSError:
+                # The connection the payload came on closed: the worker that held it died (Dask
+                # computes the chunk again) or the scheduler did, which the watch tells.
+                self._watch(time.monotonic())
+                time.sleep(0.05)
+            except CancelledError:
+                # Only this runner cancels its tasks, and only once it has stopped waiting for
+                # them: a task cancelled under it was dropped by the scheduler, which lost this
+                # client (stopped, killed or restarted).
+                self._watch(time.monotonic())
+                raise ClusterError(f"the Dask scheduler at {self.address} dropped chunk "
+                                   f"{chunk.index} ({chunk.runs} runs): it lost this client, or was "
+                                   "restarted; the sweep cannot finish") from None
 
     def _watch(self, now: float) -> None:
-        """Fail when the cluster has had no worker for ``lost_after`` seconds, or the scheduler has
-        not answered for as long (a scheduler stopped or hung keeps its connection open)."""
+        """Fail when the cluster has had no worker for ``lost_after`` seconds, when the scheduler
+        has not answered for as long (a scheduler stopped or hung keeps its connection open), or
+        at once when the client has lost its connection and the scheduler's port refuses a new
+        one (the scheduler has died)."""
+        if self._client.status != "running":
+            refused = refusal(self.address, self.timeout)
+            if refused is not None:
+                raise ClusterError(f"lost the Dask scheduler at {self.address}: its port refuses "
+                                   f"connections ({describe_error(refused)}), so it has died; the "
+                                   "sweep cannot finish") from None
         try:
             n = len(self._client.nthreads(callback_timeout=self.lost_after))
         except TimeoutError:
@@ -188,7 +228,8 @@ class ClusterRunner:
                                f"{self.lost_after:g} s (stopped, hung or cut off?); the sweep "
                                "cannot finish") from None
         except OSError as e:
-            raise ClusterError(f"lost the Dask scheduler at {self.address} ({e})") from None
+            raise ClusterError(f"lost the Dask scheduler at {self.address} "
+                               f"({describe_error(e)}); the sweep cannot finish") from None
         if n > 0:
             self._no_worker_since = None
         elif self._no_worker_since is None:
