@@ -214,13 +214,13 @@ class ClusterRunner:
         """Fail when the cluster has had no worker for ``lost_after`` seconds, when the scheduler
         has not answered for as long (a scheduler stopped or hung keeps its connection open), or
         at once when the client has lost its connection and the scheduler's port refuses a new
-        one (the scheduler has died)."""
+        one (nothing listens there: the scheduler has gone)."""
         if self._client.status != "running":
             refused = refusal(self.address, self.timeout)
             if refused is not None:
                 raise ClusterError(f"lost the Dask scheduler at {self.address}: its port refuses "
-                                   f"connections ({describe_error(refused)}), so it has died; the "
-                                   "sweep cannot finish") from None
+                                   f"connections ({describe_error(refused)}): no scheduler listens "
+                                   "there any more; the sweep cannot finish") from None
         try:
             n = len(self._client.nthreads(callback_timeout=self.lost_after))
         except TimeoutError:
