@@ -11,9 +11,10 @@
 /// `x = k ln2 + r` with `k = round(x / ln2)` (Cody-Waite, `ln2` in two parts so that `k ln2_hi`
 /// is exact), `|r| <= ln2 / 2`; `e^r` by its Taylor polynomial of degree 13 (truncation below
 /// 4e-18 relatively, each step a fused multiply-add), then `2^k` applied as two exact powers of
-/// two so that subnormal results come out right. Below -746 the result is 0, above `ln(f64::MAX)` it is
-/// infinite, NaN stays NaN. Measured against the C library's `exp` (itself within 0.51 ulp of
-/// `e^x`): at most 1 ulp apart on normal results (test `fast_exp_is_within_one_ulp_of_libm`).
+/// two so that subnormal results come out right. Below -746 the result is 0, above
+/// `ln(f64::MAX)` it is infinite, NaN stays NaN. Measured against the C library's `exp` (itself
+/// within 0.51 ulp of `e^x`): at most 1 ulp apart on normal results (test
+/// `fast_exp_is_within_one_ulp_of_libm`).
 #[inline(always)]
 pub fn exp(x: f64) -> f64 {
     const X_MAX: f64 = 709.782_712_893_384;
