@@ -376,6 +376,22 @@ def test_to_json_is_the_engine_contract():
     assert "NaN" not in s.to_json() and "Infinity" not in s.to_json()
 
 
+def test_the_json_written_once_is_each_scenarios_own():
+    # The text is kept on the scenario after its first writing: a scenario derived from it (new
+    # parameters, another size, a pickled copy) has its own text, never the one kept.
+    s = Scenario.from_preset("paper-sim", g_ali=0.1)
+    first = s.to_json()
+    assert s.to_json() is first
+    derived = {"with_params": s.with_params(g_ali=0.3), "replace": s.replace(agents=12),
+               "pickled": pickle.loads(pickle.dumps(s))}
+    assert json.loads(derived["with_params"].to_json())["params"]["g_ali"] == 0.3
+    assert json.loads(derived["replace"].to_json())["agents"] == 12
+    assert derived["pickled"].to_json() == first
+    for how, d in derived.items():
+        assert d.to_json() == Scenario.from_toml(d.to_toml()).to_json(), how
+    assert json.loads(s.to_json())["params"]["g_ali"] == 0.1
+
+
 def test_defaults_match_rust_core():
     core = pytest.importorskip("flockz._core")
     rust = json.loads(core.default_params_json())

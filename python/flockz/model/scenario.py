@@ -1205,8 +1205,12 @@ class Scenario:
         "schedule": [{"t", "param", "value"}, ...] sorted by t (stable), "intruder": null or
         {"start", "attack_angles" (radians, math.radians of the degrees), "approaches"}}.
         An infinite value (only r_comm may be one: unlimited) is written as null. Floats are
-        written with repr, which reads back as the same double.
+        written with repr, which reads back as the same double. The scenario is immutable, so the
+        text is written once (a sweep's jobs share one scenario per grid point).
         """
+        text: str | None = self.__dict__.get("_json")
+        if text is not None:
+            return text
 
         def finite_or_null(x: ParamValue) -> ParamValue | None:
             return None if isinstance(x, float) and math.isinf(x) else x
@@ -1225,7 +1229,9 @@ class Scenario:
                 "approaches": self.intruder.approaches,
             },
         }
-        return json.dumps(payload, allow_nan=False)
+        text = json.dumps(payload, allow_nan=False)
+        object.__setattr__(self, "_json", text)
+        return text
 
     # ---- dunder ----------------------------------------------------------------------------
 
