@@ -3,6 +3,8 @@
 //! 20 Hz physics, arena), `profile_run intruder` (paper-sim with an intruder approaching every
 //! 100 s from t = 60 s, as in the campaign's intruder job, `t_pause` = 70 s), `profile_run
 //! phase20` (paper-sim without arena at N = 20, as the campaign's second phase diagram),
+//! `profile_run comms` (paper-sim through imperfect links, L0 = 0.2 s and Bernoulli loss 0.1, as
+//! a point of `flockz study comms`: every agent's brain, its receiver and its own decision),
 //! `profile_run range` (N = 1000 at R_comm = 5 m), `profile_run decide` (one agent's decision
 //! with full knowledge, `flockz bench`'s pair interaction, among N = 10 or the N given third). A
 //! second argument repeats the run that many times, for a profile with enough samples; for the
@@ -15,7 +17,7 @@ use flock_core::bench::{agent_steps_scenario, pair_interaction_ns};
 use flock_core::engine::simulate_side_by_side;
 use flock_core::run_lanes::RUNS;
 use flock_core::scenario::IntruderPlan;
-use flock_core::{simulate_with, PairPath, Params, RunOptions, Scenario};
+use flock_core::{simulate_with, LossModel, PairPath, Params, RunOptions, Scenario};
 
 fn main() {
     let which = std::env::args().nth(1).unwrap_or_else(|| "bench".into());
@@ -37,6 +39,16 @@ fn main() {
             3060.0,
             Params {
                 t_pause: 70.0,
+                ..Params::default()
+            },
+        ),
+        "comms" => (
+            10,
+            3000.0,
+            Params {
+                l0: 0.2,
+                p_loss: 0.1,
+                loss_model: LossModel::Bernoulli,
                 ..Params::default()
             },
         ),
