@@ -1047,6 +1047,24 @@ mod tests {
             (named("wide", short(40, 5.0, p)), 3)
         };
         side_by_side_is_each_alone(std::array::from_fn(wide), RunOptions::default());
+        // Swarms whose ids need more than six bits of the candidates' keys, at the largest size
+        // that goes side by side and at the next, which goes run by run.
+        let large = |n: usize| {
+            move |r: usize| {
+                let p = Params {
+                    arena: false,
+                    r_init: 5.0 * (n as f64 / 10.0).sqrt(),
+                    g_ali: gains[r].0,
+                    g_att: gains[r].1,
+                    t_skip: 0.0,
+                    ..Params::default()
+                };
+                (named("large", short(n, 2.0, p)), 60 + r as u64)
+            }
+        };
+        for n in [100, run_lanes::MAX_AGENTS, run_lanes::MAX_AGENTS + 1] {
+            side_by_side_is_each_alone(std::array::from_fn(large(n)), RunOptions::default());
+        }
         // No arena, as the phase diagrams, and summaries from different times (the metrics go
         // in lanes only at the ticks where every run needs them); then an arena of another size
         // in one run, whose own terms (wall, floor, altitude hold) then go run by run while the

@@ -36,10 +36,10 @@ pub const RUNS: usize = 4;
 const FIELDS: usize = 5;
 
 /// A candidate's key: where its terms are (`2 q` for pair q seen by its first agent, `2 q + 1`
-/// by its second) above the 6 bits of its id (below [`MAX_AGENTS`]).
+/// by its second) above the [`ID_BITS`] bits of its id (below [`MAX_AGENTS`]).
 #[inline(always)]
 fn key(slot: usize, id: usize) -> f64 {
-    f64::from_bits(((slot << 6) | id) as u64)
+    f64::from_bits(((slot << ID_BITS) | id) as u64)
 }
 
 /// [`key`] where `KEYS`, else +0 (a selection that keeps no key).
@@ -56,7 +56,10 @@ fn key_if<const KEYS: bool>(slot: usize, id: usize) -> f64 {
 #[inline(always)]
 fn unkey(key: f64) -> (usize, u32) {
     let bits = key.to_bits();
-    ((bits >> 6) as usize, (bits & 63) as u32)
+    (
+        (bits >> ID_BITS) as usize,
+        (bits & ((1 << ID_BITS) - 1)) as u32,
+    )
 }
 
 /// Whether the runs' decisions can go through the lanes together: the same k, and the same
@@ -118,11 +121,18 @@ fn same_but_gains(x: &Consts, y: &Consts) -> bool {
 /// ([`Simd::for_length`]): with fewer agents (below 8) the four-lane copy was faster.
 pub const AVX512_FROM: usize = 28;
 
-/// The largest swarm whose runs go side by side: its pairs' lanes (about 330 KB at 32 agents)
-/// stay in the second-level cache.
-pub const MAX_AGENTS: usize = 32;
-// A candidate's id takes the 6 low bits of its [`key`].
-const _: () = assert!(MAX_AGENTS <= 64);
+/// The largest swarm whose runs go side by side. Its pairs' lanes take 160 N^2 bytes (16 MB at
+/// 320 agents), within a server CPU's last-level cache; beyond that they no longer pay: on this
+/// project's machine four runs of 400 agents side by side were as fast as one at a time, of 640
+/// slower (docs/engine.md, "Runs side by side up to 320 agents").
+pub const MAX_AGENTS: usize = 320;
+
+/// The bits of a [`key`] that hold a candidate's id.
+const ID_BITS: u32 = 9;
+const _: () = assert!(MAX_AGENTS <= 1 << ID_BITS);
+// The highest key, of the last pair seen by its second agent, fits in the 52 bits of a
+// subnormal's fraction (a key is only ever moved and selected, never computed with).
+const _: () = assert!((MAX_AGENTS * MAX_AGENTS) << ID_BITS < 1 << 52);
 
 /// The largest k whose places are held in registers.
 pub const MAX_K: usize = 4;
@@ -813,7 +823,9 @@ mod tests {
         /// to [`MAX_K`], coincident agents and ties.
         #[test]
         fn side_by_side_choices_are_each_runs_own(
-            n in 2usize..=MAX_AGENTS,
+            // Half the cases among the small swarms of the paper, half up to the largest, whose
+            // ids need every bit of the keys.
+            n in prop_oneof![2usize..=33, 2usize..=MAX_AGENTS],
             specs in prop::collection::vec(prop::collection::vec(agent(), MAX_AGENTS), RUNS),
             gains in prop::collection::vec((0.0..0.5f64, 0.0..1.0f64), RUNS),
             k in 0usize..=MAX_K,
