@@ -17,12 +17,15 @@ def stub_names() -> tuple[set[str], dict[str, set[str]]]:
     for node in tree.body:
         if isinstance(node, ast.FunctionDef):
             functions.add(node.name)
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) \
+                and not node.target.id.startswith("_"):
+            functions.add(node.target.id)  # a constant: counted with the functions
         elif isinstance(node, ast.ClassDef):
             classes[node.name] = {n.name for n in node.body if isinstance(n, ast.FunctionDef)}
     return functions, classes
 
 
-def test_every_native_function_and_class_is_in_the_stub_and_nothing_else() -> None:
+def test_every_native_function_constant_and_class_is_in_the_stub_and_nothing_else() -> None:
     functions, classes = stub_names()
     exported = {name for name in dir(_core) if not name.startswith("_")}
     assert functions | set(classes) == exported

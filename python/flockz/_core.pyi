@@ -11,6 +11,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "SIDE_BY_SIDE_MAX_AGENTS",
+    "SIDE_BY_SIDE_RUNS",
     "Agent",
     "Model",
     "RunSummary",
@@ -29,6 +31,10 @@ __all__ = [
 ]
 
 __version__: str
+#: A sweep runs this many runs at once side by side (one to a SIMD lane) ...
+SIDE_BY_SIDE_RUNS: int
+#: ... for swarms of at most this many agents; larger ones run one at a time.
+SIDE_BY_SIDE_MAX_AGENTS: int
 
 _Float = NDArray[np.float64]
 _Verdict = Literal["delivered", "pending", "lost", "out_of_range", "ignored"]

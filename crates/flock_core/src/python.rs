@@ -919,6 +919,9 @@ impl Agent {
 #[pyo3(name = "_core")]
 fn core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    // How a sweep groups its runs: this many at once side by side, for swarms up to this size.
+    m.add("SIDE_BY_SIDE_RUNS", crate::run_lanes::RUNS)?;
+    m.add("SIDE_BY_SIDE_MAX_AGENTS", crate::run_lanes::MAX_AGENTS)?;
     m.add_function(wrap_pyfunction!(default_params_json, m)?)?;
     m.add_function(wrap_pyfunction!(decode_state, m)?)?;
     m.add_function(wrap_pyfunction!(check_scenario_json, m)?)?;

@@ -3,8 +3,9 @@
 A real loopback cluster (``dask scheduler`` and two one-thread ``dask worker`` processes) runs the
 2000-run transect; the in-process sweep on both cores runs it in between, repeat by repeat, so
 both see the same load; the results are checked bit-identical. Then the finite-size campaign's
-wall time for W one-thread workers, estimated from per-run costs measured here and the stages
-(pilot and main sweeps per N) the campaign in ``out/experiments/finite-size`` ran. Nothing here
+wall time for W one-thread workers, estimated from per-run costs measured here (as a sweep runs
+them: side by side where they fit) and the stages (pilot and main sweeps per N) the campaign in
+``out/experiments/finite-size`` ran. Nothing here
 asserts a speed (docs/performance.md keeps the record).
 """
 
@@ -17,9 +18,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from flockz import _core
 from flockz.cluster import ClusterRunner
 from flockz.cluster.loopback import LoopbackCluster
-from flockz.model.batch import simulate, sweep
+from flockz.model.batch import sweep
 from flockz.model.scenario import Scenario
 from flockz.model.table import read_csv
 
@@ -57,16 +59,24 @@ def transect_vs_local(seeds: int = 125, repeats: int = 3, workers: int = 2) -> d
             "identical": identical}
 
 
+def together(n: int) -> int:
+    """How many runs of ``n`` agents a sweep's engine slot computes at once: side by side up to
+    the engine's limit, one at a time beyond."""
+    return _core.SIDE_BY_SIDE_RUNS if n <= _core.SIDE_BY_SIDE_MAX_AGENTS else 1
+
+
 def per_run_cost(n: int, probe_s: float = 30.0) -> float:
-    """One-thread engine seconds per simulated second of a finite-size run of ``n`` agents."""
+    """One-thread engine seconds per simulated second of a finite-size run of ``n`` agents, as a
+    sweep runs it: a group of :func:`together` runs on one thread, its time shared among them."""
     sc = Scenario.from_preset("paper-sim", agents=n, duration=probe_s, g_att=0.5, g_ali=0.1, arena=False,
                          r_init=round(5.0 * math.sqrt(n / 10.0), 3))
+    group = together(n)
     best = math.inf
     for _ in range(2):
         start = time.perf_counter()
-        simulate(sc, seed=0)
+        sweep(sc, None, range(group), threads=1, progress=False)
         best = min(best, time.perf_counter() - start)
-    return best / probe_s
+    return best / (group * probe_s)
 
 
 def campaign_estimate(root: Path, workers: Sequence[int] = (1, 2, 8, 32, 128),
@@ -74,8 +84,9 @@ def campaign_estimate(root: Path, workers: Sequence[int] = (1, 2, 8, 32, 128),
     """The finite-size campaign's wall time for W one-thread workers, from its stages (each a
     sweep: the pilot lengths tried, then the remaining seeds) and per-run costs measured now.
 
-    A stage on W workers takes max(work / W, its longest run); stages run one after another. The
-    ``extra_sizes`` are priced as the largest size was run (its seeds and length)."""
+    A stage on W workers takes max(work / W, its longest group of runs computed together,
+    :func:`together`); stages run one after another. The ``extra_sizes`` are priced as the
+    largest size was run (its seeds and length)."""
     if not (root / "finite_size_equilibration.csv").is_file() or \
             not (root / "finite_size_points.csv").is_file():
         return None
@@ -105,8 +116,9 @@ def campaign_estimate(root: Path, workers: Sequence[int] = (1, 2, 8, 32, 128),
                            "stages": stages}
     for label, include in (("as run", lambda n: n not in extra_sizes), ("with extra", lambda n: True)):
         work = sum(runs * dur * costs[n] for n, runs, dur in stages if include(n))
+        # A stage lasts at least as long as its longest group of runs computed together.
         out[label] = {"cpu_s": work,
-                      "wall_s": {w: sum(max(runs * dur * costs[n] / w, dur * costs[n])
+                      "wall_s": {w: sum(max(runs / w, min(runs, together(n))) * dur * costs[n]
                                         for n, runs, dur in stages if include(n)) for w in workers}}
     return out
 
@@ -138,7 +150,8 @@ def format_report(r: dict[str, Any]) -> str:
                      f"on {m.get('ran_on', 'this process')}, N = {m['agents']}, lengths {m['durations']}")
     c = r.get("campaign")
     if c:
-        lines.append("  per-run cost measured now (one thread, engine s per simulated s): "
+        lines.append("  per-run cost measured now (one thread, engine s per simulated s; runs of up to "
+                     f"{_core.SIDE_BY_SIDE_MAX_AGENTS} agents {_core.SIDE_BY_SIDE_RUNS} side by side): "
                      + ", ".join(f"N={n}: {v:.3g}" for n, v in c["costs"].items()))
         for label in ("as run", "with extra"):
             e = c[label]
