@@ -7,7 +7,8 @@ import math
 from pathlib import Path
 
 from flockz import _core
-from flockz.bench.cluster import campaign_estimate, together
+from flockz.bench.cluster import campaign_estimate
+from flockz.model.batch import runs_together
 from flockz.model.table import write_csv
 
 
@@ -23,7 +24,7 @@ def test_the_estimate_prices_runs_as_sweeps_group_them(tmp_path: Path) -> None:
         {"agents": large, "stage": "pilot", "seeds": 2, "duration": 2.0},
         {"agents": large, "stage": "all runs", "seeds": 2, "duration": 2.0},
     ])
-    assert together(small) == _core.SIDE_BY_SIDE_RUNS == 4 and together(large) == 1
+    assert runs_together(small) == _core.SIDE_BY_SIDE_RUNS == 4 and runs_together(large) == 1
     got = campaign_estimate(tmp_path, workers=(1, 10_000), extra_sizes=())
     assert got is not None
     costs = got["costs"]

@@ -21,7 +21,7 @@ from typing import Any
 from flockz import _core
 from flockz.cluster import ClusterRunner
 from flockz.cluster.loopback import LoopbackCluster
-from flockz.model.batch import sweep
+from flockz.model.batch import runs_together, sweep
 from flockz.model.scenario import Scenario
 from flockz.model.table import read_csv
 
@@ -59,18 +59,12 @@ def transect_vs_local(seeds: int = 125, repeats: int = 3, workers: int = 2) -> d
             "identical": identical}
 
 
-def together(n: int) -> int:
-    """How many runs of ``n`` agents a sweep's engine slot computes at once: side by side up to
-    the engine's limit, one at a time beyond."""
-    return _core.SIDE_BY_SIDE_RUNS if n <= _core.SIDE_BY_SIDE_MAX_AGENTS else 1
-
-
 def per_run_cost(n: int, probe_s: float = 30.0) -> float:
     """One-thread engine seconds per simulated second of a finite-size run of ``n`` agents, as a
-    sweep runs it: a group of :func:`together` runs on one thread, its time shared among them."""
+    sweep runs it: a group of ``runs_together(n)`` runs on one thread, its time shared among them."""
     sc = Scenario.from_preset("paper-sim", agents=n, duration=probe_s, g_att=0.5, g_ali=0.1, arena=False,
                          r_init=round(5.0 * math.sqrt(n / 10.0), 3))
-    group = together(n)
+    group = runs_together(n)
     best = math.inf
     for _ in range(2):
         start = time.perf_counter()
@@ -85,7 +79,7 @@ def campaign_estimate(root: Path, workers: Sequence[int] = (1, 2, 8, 32, 128),
     sweep: the pilot lengths tried, then the remaining seeds) and per-run costs measured now.
 
     A stage on W workers takes max(work / W, its longest group of runs computed together,
-    :func:`together`); stages run one after another. The ``extra_sizes`` are priced as the
+    ``runs_together``); stages run one after another. The ``extra_sizes`` are priced as the
     largest size was run (its seeds and length)."""
     if not (root / "finite_size_equilibration.csv").is_file() or \
             not (root / "finite_size_points.csv").is_file():
@@ -118,7 +112,7 @@ def campaign_estimate(root: Path, workers: Sequence[int] = (1, 2, 8, 32, 128),
         work = sum(runs * dur * costs[n] for n, runs, dur in stages if include(n))
         # A stage lasts at least as long as its longest group of runs computed together.
         out[label] = {"cpu_s": work,
-                      "wall_s": {w: sum(max(runs / w, min(runs, together(n))) * dur * costs[n]
+                      "wall_s": {w: sum(max(runs / w, min(runs, runs_together(n))) * dur * costs[n]
                                         for n, runs, dur in stages if include(n)) for w in workers}}
     return out
 

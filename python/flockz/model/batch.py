@@ -144,6 +144,12 @@ def series_bytes(scenario: Scenario) -> int:
     return rows * per_row * 8
 
 
+def runs_together(agents: int) -> int:
+    """How many runs of swarms of ``agents`` the engine computes at once on one thread: side by
+    side (one to a SIMD lane) up to its limit, one at a time beyond."""
+    return _core.SIDE_BY_SIDE_RUNS if agents <= _core.SIDE_BY_SIDE_MAX_AGENTS else 1
+
+
 def run_jobs(jobs: Sequence[Job], *, threads: int | None = None, series: bool = False,
              reduce: Reduce | None = None, progress: Progress | None = None) -> list[RunResult]:
     """Run ``jobs`` with the engine in this process on ``threads`` threads (None: all cores).
