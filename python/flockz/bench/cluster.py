@@ -5,8 +5,8 @@ A real loopback cluster (``dask scheduler`` and two one-thread ``dask worker`` p
 both see the same load; the results are checked bit-identical. Then the finite-size campaign's
 wall time for W one-thread workers, estimated from per-run costs measured here (as a sweep runs
 them: side by side where they fit) and the stages (pilot and main sweeps per N) the campaign in
-``out/experiments/finite-size`` ran. Nothing here
-asserts a speed (docs/performance.md keeps the record).
+``out/experiments/finite-size`` ran. Nothing here asserts a speed (docs/performance.md keeps the
+record).
 """
 
 from __future__ import annotations
