@@ -18,6 +18,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from flockz import __version__, _core
 from flockz.model.scenario import DEFAULTS
 
@@ -239,6 +241,36 @@ def campaign(threads: int | None = None, progress: bool = True) -> list[Figure]:
     return out
 
 
+def _same_bits(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Whether two runs the engine returned hold the same bits in every array and figure."""
+    def text(v: Any) -> Any:
+        return v.tobytes() if isinstance(v, np.ndarray) else repr(v)
+    return a.keys() == b.keys() and all(text(a[k]) == text(b[k]) for k in a)
+
+
+def larger_swarms(threads: int | None = None) -> list[Figure]:
+    """Sweeps of the finite-size campaign's larger swarms (the g_att = 0.5 transect, unbounded,
+    16 g_ali), on all cores, as sweeps run them (four side by side up to
+    ``_core.SIDE_BY_SIDE_MAX_AGENTS`` agents) and, in the same run, every run alone."""
+    out = []
+    for n, seeds, duration in ((40, 24, 300.0), (160, 4, 100.0)):
+        scs = [_scenario_json(n, duration, arena=False, g_ali=round(0.025 * i, 4), g_att=0.5,
+                              r_init=round(5.0 * (n / 10.0) ** 0.5, 3))
+               for i in range(1, 17) for _ in range(seeds)]
+        seed_list = [s for _ in range(1, 17) for s in range(seeds)]
+        start = time.perf_counter()
+        side = _core.sweep(scs, seed_list, threads=threads, states=False, metrics=True)
+        together = time.perf_counter() - start
+        start = time.perf_counter()
+        each = _core.sweep(scs, seed_list, threads=threads, states=False, metrics=True, side_by_side=False)
+        alone = time.perf_counter() - start
+        same = all(_same_bits(a, b) for a, b in zip(side, each, strict=True))
+        out.append(Figure(f"finite-size transect N={n}: 16 x {seeds} runs x {duration:g} s", together, "s",
+                          f"{len(scs)} runs; every run alone {alone:.3g} s (alone / side by side = "
+                          f"{alone / together:.2f}); bit-identical: {'yes' if same else 'NO'}"))
+    return out
+
+
 def run(campaign_too: bool = False, quick: bool = False, engine_figures: bool = True) -> dict[str, Any]:
     """Every benchmark; returns the figures (also printed by the CLI). ``engine_figures=False``
     leaves out the default ones (agent-steps, pair cost, range scaling): ``flockz bench --peer``."""
@@ -250,6 +282,7 @@ def run(campaign_too: bool = False, quick: bool = False, engine_figures: bool = 
                                  duration=2.0 if quick else 10.0)
     if campaign_too:
         figures += campaign()
+        figures += larger_swarms()
     return {"machine": machine(), "figures": figures}
 
 
