@@ -84,7 +84,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                        "flockz (--peer DIR), the paper's whole campaign or the distributed runtime. "
                        "Prints the figures and the machine.")
     p.add_argument("--campaign", action="store_true",
-                   help="also time the paper's whole simulation campaign")
+                   help="also time the paper's whole simulation campaign, and sweeps of the "
+                        "finite-size campaign's larger swarms (N = 40, 160), each side by side "
+                        "and every run alone")
     p.add_argument("--distributed", action="store_true",
                    help="also measure the distributed runtime (agent processes over Zenoh)")
     p.add_argument("--cluster", action="store_true",
