@@ -19,13 +19,12 @@ from pathlib import Path
 from typing import Any
 
 from flockz import _core
+from flockz.bench.engine import TRANSECT_G_ALI
 from flockz.cluster import ClusterRunner
 from flockz.cluster.loopback import LoopbackCluster
-from flockz.model.batch import runs_together, sweep
+from flockz.model.batch import engine_cost, runs_together, sweep
 from flockz.model.scenario import Scenario
 from flockz.model.table import read_csv
-
-TRANSECT_G_ALI = [round(0.025 * i, 4) for i in range(1, 17)]
 
 
 def transect_base() -> Scenario:
@@ -61,16 +60,9 @@ def transect_vs_local(seeds: int = 125, repeats: int = 3, workers: int = 2) -> d
 
 def per_run_cost(n: int, probe_s: float = 30.0) -> float:
     """One-thread engine seconds per simulated second of a finite-size run of ``n`` agents, as a
-    sweep runs it: a group of ``runs_together(n)`` runs on one thread, its time shared among them."""
-    sc = Scenario.from_preset("paper-sim", agents=n, duration=probe_s, g_att=0.5, g_ali=0.1, arena=False,
-                         r_init=round(5.0 * math.sqrt(n / 10.0), 3))
-    group = runs_together(n)
-    best = math.inf
-    for _ in range(2):
-        start = time.perf_counter()
-        sweep(sc, None, range(group), threads=1, progress=False)
-        best = min(best, time.perf_counter() - start)
-    return best / (group * probe_s)
+    sweep runs it (``engine_cost``: a group side by side where they fit)."""
+    return engine_cost(Scenario.from_preset("paper-sim", agents=n, duration=probe_s, g_att=0.5, g_ali=0.1,
+                                            arena=False, r_init=round(5.0 * math.sqrt(n / 10.0), 3)))
 
 
 def campaign_estimate(root: Path, workers: Sequence[int] = (1, 2, 8, 32, 128),

@@ -241,6 +241,10 @@ def campaign(threads: int | None = None, progress: bool = True) -> list[Figure]:
     return out
 
 
+#: The transect's 16 values of g_ali, 0.025 to 0.4 (the cluster bench's too).
+TRANSECT_G_ALI = [round(0.025 * i, 4) for i in range(1, 17)]
+
+
 def _same_bits(a: dict[str, Any], b: dict[str, Any]) -> bool:
     """Whether two runs the engine returned hold the same bits in every array and figure."""
     def text(v: Any) -> Any:
@@ -254,10 +258,10 @@ def larger_swarms(threads: int | None = None) -> list[Figure]:
     ``_core.SIDE_BY_SIDE_MAX_AGENTS`` agents) and, in the same run, every run alone."""
     out = []
     for n, seeds, duration in ((40, 24, 300.0), (160, 4, 100.0)):
-        scs = [_scenario_json(n, duration, arena=False, g_ali=round(0.025 * i, 4), g_att=0.5,
-                              r_init=round(5.0 * (n / 10.0) ** 0.5, 3))
-               for i in range(1, 17) for _ in range(seeds)]
-        seed_list = [s for _ in range(1, 17) for s in range(seeds)]
+        points = [_scenario_json(n, duration, arena=False, g_ali=g, g_att=0.5,
+                                 r_init=round(5.0 * (n / 10.0) ** 0.5, 3)) for g in TRANSECT_G_ALI]
+        scs = [sc for sc in points for _ in range(seeds)]
+        seed_list = list(range(seeds)) * len(points)
         start = time.perf_counter()
         side = _core.sweep(scs, seed_list, threads=threads, states=False, metrics=True)
         together = time.perf_counter() - start

@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 from flockz import Scenario
 from flockz.experiments._common import PHASE_G_ALI, Context, fig_caption, leave_margins, seed_text
 from flockz.model import analysis
-from flockz.model.batch import LocalRunner, RunResult, current_runner, runs_together, sweep
+from flockz.model.batch import RunResult, current_runner, engine_cost, sweep
 from flockz.model.metrics import polarization, random_heading_polarization
 
 DESCRIPTION = "finite-size scaling of the g_att = 0.5 transect: chi_P peak, halfway, saturation, " \
@@ -155,15 +155,8 @@ def scenario(n: int, duration: float, ctx: Context | None = None) -> Scenario:
 
 def per_run_cost(n: int, probe_s: float = 30.0, ctx: Context | None = None) -> float:
     """Measured one-thread engine seconds of one run of ``n`` agents per simulated second, as the
-    campaign's sweeps run it: a group of ``runs_together(n)`` runs at once, the time shared."""
-    sc = scenario(n, probe_s, ctx).with_params(g_ali=0.1)
-    group = runs_together(n)
-    best = math.inf
-    for _ in range(2):
-        start = time.perf_counter()
-        sweep(sc, None, range(group), series=True, progress=False, runner=LocalRunner(threads=1))
-        best = min(best, time.perf_counter() - start)
-    return best / (group * probe_s)
+    campaign's sweeps run it (``engine_cost``: a group side by side where they fit)."""
+    return engine_cost(scenario(n, probe_s, ctx).with_params(g_ali=0.1), series=True)
 
 
 @dataclass

@@ -13,6 +13,8 @@ import contextlib
 import contextvars
 import itertools
 import json
+import math
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -148,6 +150,20 @@ def runs_together(agents: int) -> int:
     """How many runs of swarms of ``agents`` the engine computes at once on one thread: side by
     side (one to a SIMD lane) up to its limit, one at a time beyond."""
     return _core.SIDE_BY_SIDE_RUNS if agents <= _core.SIDE_BY_SIDE_MAX_AGENTS else 1
+
+
+def engine_cost(scenario: Scenario, *, series: bool = False, repeats: int = 2) -> float:
+    """Measured one-thread engine seconds per simulated second of one run of ``scenario``, as a
+    sweep computes it: a group of ``runs_together`` runs (seeds 0, 1, ...) on one thread in this
+    process, the best of ``repeats``, its time shared among them."""
+    group = runs_together(scenario.agents)
+    jobs = [(scenario, seed) for seed in range(group)]
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run_jobs(jobs, threads=1, series=series)
+        best = min(best, time.perf_counter() - start)
+    return best / (group * scenario.duration)
 
 
 def run_jobs(jobs: Sequence[Job], *, threads: int | None = None, series: bool = False,
