@@ -170,6 +170,9 @@ pub struct Receiver {
     slots: Vec<PeerSlot>,
     /// Counters of links whose slots were dropped, plus out-of-range messages of peers never heard.
     retired: LinkCounters,
+    /// Where the next offer's slot probably is: just after the last one found, since a tick's
+    /// broadcasts are offered in the order of their senders' ids. Only a guess, checked before use.
+    next: usize,
 }
 
 impl Receiver {
@@ -180,6 +183,7 @@ impl Receiver {
             ids: Vec::new(),
             slots: Vec::new(),
             retired: LinkCounters::default(),
+            next: 0,
         }
     }
 
@@ -188,8 +192,16 @@ impl Receiver {
         self.retired
     }
 
+    /// The slot of `id` (`Ok`) or where it would go (`Err`), as `binary_search` gives them.
+    fn find(&self, id: u32) -> Result<usize, usize> {
+        match self.ids.get(self.next) {
+            Some(&at) if at == id => Ok(self.next),
+            _ => self.ids.binary_search(&id),
+        }
+    }
+
     fn slot(&mut self, id: u32) -> &mut PeerSlot {
-        let at = match self.ids.binary_search(&id) {
+        let at = match self.find(id) {
             Ok(at) => at,
             Err(at) => {
                 self.ids.insert(at, id);
@@ -197,6 +209,7 @@ impl Receiver {
                 at
             }
         };
+        self.next = at + 1;
         &mut self.slots[at]
     }
 
@@ -216,7 +229,7 @@ impl Receiver {
         if let Some(r) = p.r_comm {
             // Out of range and never heard: nothing to remember, no slot to make.
             let far = norm2(msg.pos.x - my_pos.x, msg.pos.y - my_pos.y) > r;
-            if far && self.ids.binary_search(&msg.id).is_err() {
+            if far && self.find(msg.id).is_err() {
                 self.retired.dropped += 1;
                 return Some(Fate::OutOfRange);
             }
@@ -483,5 +496,37 @@ mod tests {
         let mut out = Vec::new();
         r.known(2.0, &p, &mut out);
         assert!((out[0].pos.x - 3.0).abs() < 1e-12);
+    }
+
+    proptest::proptest! {
+        /// Broadcasts offered in any order of senders, peers first heard between others: each
+        /// link keeps its own sequence (a newer one delivered, an old one stale), whichever slot
+        /// the last offer found.
+        #[test]
+        fn every_offer_reaches_its_own_link_in_any_order_of_senders(
+            offers in proptest::collection::vec((0u32..12, 0u64..6), 0..80)
+        ) {
+            let p = Params::default();
+            let me = 5;
+            let mut r = Receiver::new(me, 1);
+            let mut newest: std::collections::BTreeMap<u32, (u64, LinkCounters)> =
+                Default::default();
+            for &(id, seq) in &offers {
+                r.offer(&msg(id, seq, 0.0, 0.0), &Vector3::zeros(), 0.0, &p);
+                if id == me {
+                    continue;
+                }
+                let (last, c) = newest.entry(id).or_insert((seq, LinkCounters::default()));
+                if c.delivered + c.stale > 0 && seq <= *last {
+                    c.stale += 1;
+                } else {
+                    *last = seq;
+                    c.delivered += 1;
+                }
+            }
+            let expected: Vec<(u32, LinkCounters)> =
+                newest.into_iter().map(|(id, (_, c))| (id, c)).collect();
+            proptest::prop_assert_eq!(r.counters(), expected);
+        }
     }
 }
