@@ -19,10 +19,10 @@ from pathlib import Path
 from typing import Any
 
 from flockz import _core
-from flockz.bench.engine import TRANSECT_G_ALI
 from flockz.cluster import ClusterRunner
 from flockz.cluster.loopback import LoopbackCluster
 from flockz.model.batch import engine_cost, runs_together, sweep
+from flockz.model.grids import TRANSECT_G_ALI
 from flockz.model.scenario import Scenario
 from flockz.model.table import read_csv
 

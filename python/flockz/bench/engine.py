@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from flockz import __version__, _core
+from flockz.model.grids import TRANSECT_G_ALI
 from flockz.model.scenario import DEFAULTS
 
 
@@ -239,10 +240,6 @@ def campaign(threads: int | None = None, progress: bool = True) -> list[Figure]:
     out.append(Figure("  the same, every run alone", alone, "s",
                       f"alone / side by side = {alone / total:.2f}"))
     return out
-
-
-#: The transect's 16 values of g_ali, 0.025 to 0.4 (the cluster bench's too).
-TRANSECT_G_ALI = [round(0.025 * i, 4) for i in range(1, 17)]
 
 
 def _same_bits(a: dict[str, Any], b: dict[str, Any]) -> bool:

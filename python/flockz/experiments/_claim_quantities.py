@@ -18,10 +18,10 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from flockz import Scenario
-from flockz.experiments._common import PHASE_G_ALI, TRANSECT_G_ALI
 from flockz.experiments._transect import run_samples, with_intruder
 from flockz.model import analysis
 from flockz.model.batch import sweep
+from flockz.model.grids import PHASE_G_ALI, TRANSECT_G_ALI
 from flockz.model.metrics import random_heading_polarization
 from flockz.model.scenario import IntruderPlan, ScheduleEvent
 

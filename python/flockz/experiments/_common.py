@@ -32,12 +32,6 @@ from flockz.model.table import write_csv  # noqa: E402
 
 DEFAULT_ROOT = Path("out/experiments")
 
-#: The paper's transect (figure 3): g_att = 0.5, g_ali 0.025..0.4 step 0.025. Rounded so that each
-#: value is the float the literal (0.075, ...) is, as in the scenarios' decimal ramps.
-TRANSECT_G_ALI: tuple[float, ...] = tuple(round(0.025 * i, 4) for i in range(1, 17))
-#: The phase diagram's axes (figure 2, docs/model.md section 8).
-PHASE_G_ALI: tuple[float, ...] = tuple(round(0.025 * i, 4) for i in range(0, 17))
-PHASE_G_ATT: tuple[float, ...] = tuple(round(0.2 + 0.05 * i, 4) for i in range(0, 13))
 
 
 @dataclass

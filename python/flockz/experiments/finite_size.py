@@ -28,9 +28,10 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from flockz import Scenario
-from flockz.experiments._common import PHASE_G_ALI, Context, fig_caption, leave_margins, seed_text
+from flockz.experiments._common import Context, fig_caption, leave_margins, seed_text
 from flockz.model import analysis
 from flockz.model.batch import RunResult, current_runner, engine_cost, sweep
+from flockz.model.grids import PHASE_G_ALI
 from flockz.model.metrics import polarization, random_heading_polarization
 
 DESCRIPTION = "finite-size scaling of the g_att = 0.5 transect: chi_P peak, halfway, saturation, " \

@@ -21,7 +21,6 @@ from matplotlib.colors import Normalize
 
 from flockz import Scenario, simulate
 from flockz.experiments._common import (
-    TRANSECT_G_ALI,
     Context,
     fig_caption,
     leave_margins,
@@ -32,6 +31,7 @@ from flockz.experiments._transect import ATTACK_ANGLES
 from flockz.experiments.ramp import _series, draw_snapshots
 from flockz.model import analysis, table
 from flockz.model.batch import sweep
+from flockz.model.grids import TRANSECT_G_ALI
 from flockz.model.metrics import random_heading_polarization
 from flockz.model.scenario import IntruderPlan, ScheduleEvent
 

@@ -24,8 +24,6 @@ from matplotlib.colors import LogNorm
 
 from flockz import Scenario
 from flockz.experiments._common import (
-    PHASE_G_ALI,
-    PHASE_G_ATT,
     Context,
     fig_caption,
     leave_margins,
@@ -33,6 +31,7 @@ from flockz.experiments._common import (
 )
 from flockz.model import analysis
 from flockz.model.batch import sweep
+from flockz.model.grids import PHASE_G_ALI, PHASE_G_ATT
 from flockz.model.metrics import random_heading_polarization
 
 DESCRIPTION = "figure 2 / supplementary figure 1: heatmaps over (g_ali, g_att), N = 10 and 20"

@@ -17,9 +17,10 @@ from typing import Any
 import matplotlib.pyplot as plt
 
 from flockz import Scenario
-from flockz.experiments._common import TRANSECT_G_ALI, Context, fig_caption, leave_margins, seeds_for
+from flockz.experiments._common import Context, fig_caption, leave_margins, seeds_for
 from flockz.experiments._transect import run_transect
 from flockz.experiments.transect import base_scenario, plot_transects
+from flockz.model.grids import TRANSECT_G_ALI
 from flockz.model.metrics import random_heading_polarization
 
 DESCRIPTION = "figure 3 A/C/E vs B/D/F: field preset against paper-sim"

@@ -16,9 +16,10 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 
-from flockz.experiments._common import PHASE_G_ALI, Context, fig_caption, leave_margins, seeds_for
+from flockz.experiments._common import Context, fig_caption, leave_margins, seeds_for
 from flockz.experiments._transect import run_transect
 from flockz.experiments.transect import base_scenario
+from flockz.model.grids import PHASE_G_ALI
 from flockz.model.metrics import random_heading_polarization
 
 DESCRIPTION = "docs/model.md section 2: transition location against the vehicle time constant tau"

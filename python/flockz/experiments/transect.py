@@ -20,8 +20,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from flockz import Scenario
-from flockz.experiments._common import TRANSECT_G_ALI, Context, fig_caption, leave_margins, seeds_for
+from flockz.experiments._common import Context, fig_caption, leave_margins, seeds_for
 from flockz.experiments._transect import Transect, run_transect
+from flockz.model.grids import TRANSECT_G_ALI
 from flockz.model.metrics import random_heading_polarization
 
 DESCRIPTION = "figure 3 (simulation): P, D, d_min against g_ali, baseline and intruder"
