@@ -1,5 +1,6 @@
-"""``flockz bench --campaign``'s sweeps of larger swarms: side by side and every run alone, timed in
-one run and checked bit for bit against each other (no timed assertion)."""
+"""``flockz bench``'s comms point beside perfect links, and ``--campaign``'s sweeps of larger swarms:
+side by side and every run alone, timed in one run and checked bit for bit against each other (no
+timed assertion)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import json
 import numpy as np
 
 from flockz import _core
-from flockz.bench.engine import _same_bits, _scenario_json, larger_swarms
+from flockz.bench.engine import COMMS_POINT, _same_bits, _scenario_json, comms_point, larger_swarms
 
 
 def test_larger_swarms_report_the_same_bits_side_by_side_as_alone() -> None:
@@ -32,3 +33,15 @@ def test_same_bits_tells_one_changed_bit() -> None:
     x.flat[0] = np.nextafter(x.flat[0], np.inf)
     changed[arrays[0]] = x
     assert not _same_bits(a, changed)
+
+
+def test_the_comms_point_times_runs_through_imperfect_links_beside_perfect_ones() -> None:
+    lossy, perfect = comms_point(runs=4, repeats=1)
+    assert lossy.name.startswith("agent-steps/s, a comms study's point") and lossy.unit == "steps/s"
+    assert perfect.name.strip() == "the same runs over perfect links"
+    assert lossy.value > 0 and perfect.value > 0
+    assert f"through the links / perfect = {lossy.value / perfect.value:.2f}" in perfect.note
+    # The point's links lose and delay broadcasts: its runs are not the perfect links' runs.
+    runs = [_core.sweep([_scenario_json(10, 300.0, **params)], [0], threads=1, states=False,
+                        metrics=True)[0] for params in (COMMS_POINT, {})]
+    assert not _same_bits(*runs)

@@ -2,8 +2,9 @@
 
 Figures are measurements of this run, never constants: agent-steps per second on one core,
 the cost of one pair interaction, how the cost per agent-step scales with N when the range is
-finite, and (``--campaign``) the wall time of the paper's whole simulation campaign (docs/model.md
-section 8). Benchmarks are not tests: nothing here asserts a speed.
+finite, what a point of a comms study costs beside perfect links, and (``--campaign``) the wall
+time of the paper's whole simulation campaign (docs/model.md section 8). Benchmarks are not
+tests: nothing here asserts a speed.
 """
 
 from __future__ import annotations
@@ -164,6 +165,38 @@ def range_scaling(sizes: tuple[int, ...] = (100, 1000, 10_000), r_comm: float = 
     return out
 
 
+#: A point of ``flockz study comms``: latency 0.2 s and Bernoulli loss 0.1 on every link.
+COMMS_POINT: dict[str, Any] = {"l0": 0.2, "p_loss": 0.1, "loss_model": "bernoulli"}
+
+
+def comms_point(runs: int = 64, repeats: int = 3) -> list[Figure]:
+    """A point of ``flockz study comms``: paper-sim (N = 10, 300 s, control at 2 Hz) through
+    :data:`COMMS_POINT`'s links, where every agent's brain runs (its receiver, the link model's
+    draws and queues, its own decision), ``runs`` seeds on one thread as a sweep runs them;
+    beside the same runs over perfect links, interleaved in this run (best of ``repeats``)."""
+    lossy = [_scenario_json(10, 300.0, **COMMS_POINT)] * runs
+    perfect = [_scenario_json(10, 300.0)] * runs
+    seeds = list(range(runs))
+
+    def timed(scs: list[str]) -> float:
+        start = time.perf_counter()
+        _core.sweep(scs, seeds, threads=1, states=False, metrics=True)
+        return time.perf_counter() - start
+
+    through, ideal = [], []
+    for _ in range(repeats):
+        through.append(timed(lossy))
+        ideal.append(timed(perfect))
+    steps = runs * 10 * round(300.0 / float(DEFAULTS["dt_c"]))
+    rate, base = steps / min(through), steps / min(ideal)
+    return [
+        Figure("agent-steps/s, a comms study's point (L0=0.2 s, loss 0.1), 1 core", rate, "steps/s",
+               f"{runs} runs of paper-sim, N=10, 300 s, as a sweep runs them"),
+        Figure("  the same runs over perfect links", base, "steps/s",
+               f"through the links / perfect = {rate / base:.2f}"),
+    ]
+
+
 def campaign_jobs() -> list[tuple[str, list[str], list[int]]]:
     """The paper's simulation campaign, docs/model.md section 8, as (label, scenarios, seeds)."""
     def grid(lo: int, hi: int, step: int, scale: float) -> list[float]:
@@ -274,13 +307,15 @@ def larger_swarms(threads: int | None = None) -> list[Figure]:
 
 def run(campaign_too: bool = False, quick: bool = False, engine_figures: bool = True) -> dict[str, Any]:
     """Every benchmark; returns the figures (also printed by the CLI). ``engine_figures=False``
-    leaves out the default ones (agent-steps, pair cost, range scaling): ``flockz bench --peer``."""
+    leaves out the default ones (agent-steps, pair cost, range scaling, a comms point): ``flockz bench
+    --peer``."""
     figures: list[Figure] = []
     if engine_figures:
         figures += agent_steps(repeats=1 if quick else 3, duration=100.0 if quick else 1000.0)
         figures += pair_costs((10, 20) if quick else (10, 20, 100, 1000))
         figures += range_scaling((100, 1000) if quick else (100, 1000, 10_000),
                                  duration=2.0 if quick else 10.0)
+        figures += comms_point(runs=8 if quick else 64, repeats=1 if quick else 3)
     if campaign_too:
         figures += campaign()
         figures += larger_swarms()

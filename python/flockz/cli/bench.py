@@ -80,9 +80,10 @@ def cmd_soak(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("bench", help="measure the engine's speed",
                        description="Measure agent-steps per second, the cost of a pair interaction, "
-                       "scaling with N at finite range, and optionally the authors' SwarmFish beside "
-                       "flockz (--peer DIR), the paper's whole campaign or the distributed runtime. "
-                       "Prints the figures and the machine.")
+                       "scaling with N at finite range, a comms study's point beside perfect links, "
+                       "and optionally the authors' SwarmFish beside flockz (--peer DIR), the "
+                       "paper's whole campaign or the distributed runtime. Prints the figures and "
+                       "the machine.")
     p.add_argument("--campaign", action="store_true",
                    help="also time the paper's whole simulation campaign, and sweeps of the "
                         "finite-size campaign's larger swarms (N = 40, 160), each side by side "
