@@ -37,7 +37,7 @@ def test_same_bits_tells_one_changed_bit() -> None:
 
 def test_the_comms_point_times_runs_through_imperfect_links_beside_perfect_ones() -> None:
     lossy, perfect = comms_point(runs=4, repeats=1)
-    assert lossy.name.startswith("agent-steps/s, a comms study's point") and lossy.unit == "steps/s"
+    assert lossy.name.startswith("agent-steps/s, a comms point") and lossy.unit == "steps/s"
     assert perfect.name.strip() == "the same runs over perfect links"
     assert lossy.value > 0 and perfect.value > 0
     assert f"through the links / perfect = {lossy.value / perfect.value:.2f}" in perfect.note

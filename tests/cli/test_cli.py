@@ -83,4 +83,4 @@ def test_bench_quick_prints_its_figures_and_machine() -> None:
                          text=True, timeout=600, check=True).stdout
     assert "agent-steps/s" in out and "ns/pair" in out and "cores" in out
     assert "four runs side by side" in out
-    assert "a comms study's point" in out and "through the links / perfect" in out
+    assert "a comms point" in out and "through the links / perfect" in out

@@ -190,7 +190,7 @@ def comms_point(runs: int = 64, repeats: int = 3) -> list[Figure]:
     steps = runs * 10 * round(300.0 / float(DEFAULTS["dt_c"]))
     rate, base = steps / min(through), steps / min(ideal)
     return [
-        Figure("agent-steps/s, a comms study's point (L0=0.2 s, loss 0.1), 1 core", rate, "steps/s",
+        Figure("agent-steps/s, a comms point, L0=0.2 s, loss 0.1, 1 core", rate, "steps/s",
                f"{runs} runs of paper-sim, N=10, 300 s, as a sweep runs them"),
         Figure("  the same runs over perfect links", base, "steps/s",
                f"through the links / perfect = {rate / base:.2f}"),
