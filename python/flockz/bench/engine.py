@@ -307,8 +307,8 @@ def larger_swarms(threads: int | None = None) -> list[Figure]:
 
 def run(campaign_too: bool = False, quick: bool = False, engine_figures: bool = True) -> dict[str, Any]:
     """Every benchmark; returns the figures (also printed by the CLI). ``engine_figures=False``
-    leaves out the default ones (agent-steps, pair cost, range scaling, a comms point): ``flockz bench
-    --peer``."""
+    leaves out the default ones (agent-steps, pair cost, range scaling, a comms point), as
+    ``flockz bench --peer`` does."""
     figures: list[Figure] = []
     if engine_figures:
         figures += agent_steps(repeats=1 if quick else 3, duration=100.0 if quick else 1000.0)
