@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 from mcap.writer import CompressionType
 
@@ -187,7 +187,16 @@ def test_every_message_type_counts_and_refuses_malformed_messages_and_forged_key
     encoded = {t: wire.encode(t, wire.example(t)) for t in TYPES}
     state = encoded["State"]
 
+    # One structural mutation for each reason asserted below, run before the generated ones: the
+    # generator finds them all in almost every run but not in every one (once a whole run counted
+    # no "non_finite"), and the assertion must not hang on what a random generator draws.
     @FUZZ
+    @example(("replace", 3, float("nan")), ("flip", 0.5, 1, b"\x01"), "flockz", "flockz/demo/agent/1/state")
+    @example(("delete", 1, None), ("truncate", 0.5, 1, b"\x01"), "", "flockz/demo/clock")
+    @example(("add", 0, 1), ("insert", 0.5, 1, b"{"), "agent", "flockz/demo/agent/3/state")
+    @example(("replace", 1, "x"), ("random", 0.0, 3, b"\xff"), "flockz/demo", "flockz//agent/1/state")
+    @example(("version", 0, 99), ("bom", 0.0, 1, b"\x01"), "*", "flockz/demo/agent/007/state")
+    @example(("not_object", 0, 5), ("delete", 0.2, 4, b"\x01"), "a b", "Flockz/demo/agent/1/state")
     @given(struct_plans(), byte_plans(), _RANDOM_KEYS, _STRUCTURED_KEYS)
     def run(
         struct_plan: tuple[str, int, Any], byte_plan: tuple[str, float, int, bytes], key: str, near_key: str
