@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from flockz import __version__, _core
-from flockz.model.grids import TRANSECT_G_ALI
+from flockz.model.grids import PHASE_G_ALI, PHASE_G_ATT, TRANSECT_G_ALI
 from flockz.model.scenario import DEFAULTS
 
 
@@ -174,8 +174,9 @@ def comms_point(runs: int = 64, repeats: int = 3) -> list[Figure]:
     :data:`COMMS_POINT`'s links, where every agent's brain runs (its receiver, the link model's
     draws and queues, its own decision), ``runs`` seeds on one thread as a sweep runs them;
     beside the same runs over perfect links, interleaved in this run (best of ``repeats``)."""
-    lossy = [_scenario_json(10, 300.0, **COMMS_POINT)] * runs
-    perfect = [_scenario_json(10, 300.0)] * runs
+    agents, duration = 10, 300.0
+    lossy = [_scenario_json(agents, duration, **COMMS_POINT)] * runs
+    perfect = [_scenario_json(agents, duration)] * runs
     seeds = list(range(runs))
 
     def timed(scs: list[str]) -> float:
@@ -187,7 +188,7 @@ def comms_point(runs: int = 64, repeats: int = 3) -> list[Figure]:
     for _ in range(repeats):
         through.append(timed(lossy))
         ideal.append(timed(perfect))
-    steps = runs * 10 * round(300.0 / float(DEFAULTS["dt_c"]))
+    steps = runs * agents * round(duration / float(DEFAULTS["dt_c"]))
     rate, base = steps / min(through), steps / min(ideal)
     return [
         Figure("agent-steps/s, a comms point, L0=0.2 s, loss 0.1, 1 core", rate, "steps/s",
@@ -199,17 +200,11 @@ def comms_point(runs: int = 64, repeats: int = 3) -> list[Figure]:
 
 def campaign_jobs() -> list[tuple[str, list[str], list[int]]]:
     """The paper's simulation campaign, docs/model.md section 8, as (label, scenarios, seeds)."""
-    def grid(lo: int, hi: int, step: int, scale: float) -> list[float]:
-        return [round(i * scale, 10) for i in range(lo, hi + 1, step)]
-
-    g_ali_pd = grid(0, 16, 1, 0.025)          # 0 .. 0.4 step 0.025
-    g_att_pd = grid(4, 16, 1, 0.05)           # 0.2 .. 0.8 step 0.05
-    g_ali_tr = grid(1, 16, 1, 0.025)          # 0.025 .. 0.4
     jobs: list[tuple[str, list[str], list[int]]] = []
     for n in (10, 20):
         scs, seeds = [], []
-        for a in g_ali_pd:
-            for b in g_att_pd:
+        for a in PHASE_G_ALI:
+            for b in PHASE_G_ATT:
                 for s in range(10):
                     scs.append(_scenario_json(n, 300.0, arena=False, g_ali=a, g_att=b,
                                               r_init=5.0 if n <= 20 else 1.2 * n ** 0.5))
@@ -217,7 +212,7 @@ def campaign_jobs() -> list[tuple[str, list[str], list[int]]]:
         jobs.append((f"phase diagram N={n}: 17 x 13 x 10 runs x 300 s", scs, seeds))
     for label, intruder in (("baseline", None), ("intruder", True)):
         scs, seeds = [], []
-        for a in g_ali_tr:
+        for a in TRANSECT_G_ALI:
             for s in range(100):
                 d = json.loads(_scenario_json(10, 300.0, g_ali=a, g_att=0.5))
                 if intruder:
@@ -227,7 +222,7 @@ def campaign_jobs() -> list[tuple[str, list[str], list[int]]]:
         jobs.append((f"transect {label}: 16 x 100 runs x 300 s", scs, seeds))
     scs, seeds = [], []
     for angle in range(0, 360, 45):
-        for a in g_ali_tr:
+        for a in TRANSECT_G_ALI:
             # 200 approaches at 100 s each: about 30 s of flight through the swarm, 70 s pause.
             d = json.loads(_scenario_json(10, 60.0 + 200 * 100.0, g_ali=a, g_att=0.5, t_pause=70.0))
             d["intruder"] = {"start": 60.0, "attack_angles": [angle * 3.141592653589793 / 180],
