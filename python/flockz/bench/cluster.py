@@ -11,7 +11,6 @@ record).
 
 from __future__ import annotations
 
-import math
 import statistics
 import time
 from collections.abc import Sequence
@@ -22,7 +21,7 @@ from flockz import _core
 from flockz.cluster import ClusterRunner
 from flockz.cluster.loopback import LoopbackCluster
 from flockz.model.batch import engine_cost, runs_together, sweep
-from flockz.model.grids import TRANSECT_G_ALI
+from flockz.model.grids import TRANSECT_G_ALI, same_density_r_init
 from flockz.model.scenario import Scenario
 from flockz.model.table import read_csv
 
@@ -62,7 +61,7 @@ def per_run_cost(n: int, probe_s: float = 30.0) -> float:
     """One-thread engine seconds per simulated second of a finite-size run of ``n`` agents, as a
     sweep runs it (``engine_cost``: a group side by side where they fit)."""
     return engine_cost(Scenario.from_preset("paper-sim", agents=n, duration=probe_s, g_att=0.5, g_ali=0.1,
-                                            arena=False, r_init=round(5.0 * math.sqrt(n / 10.0), 3)))
+                                            arena=False, r_init=same_density_r_init(n)))
 
 
 def campaign_estimate(root: Path, workers: Sequence[int] = (1, 2, 8, 32, 128),

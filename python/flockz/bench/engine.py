@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from flockz import __version__, _core
-from flockz.model.grids import PHASE_G_ALI, PHASE_G_ATT, TRANSECT_G_ALI
+from flockz.model.grids import PHASE_G_ALI, PHASE_G_ATT, TRANSECT_G_ALI, same_density_r_init
 from flockz.model.scenario import DEFAULTS
 
 
@@ -284,7 +284,7 @@ def larger_swarms(threads: int | None = None) -> list[Figure]:
     out = []
     for n, seeds, duration in ((40, 24, 300.0), (160, 4, 100.0)):
         points = [_scenario_json(n, duration, arena=False, g_ali=g, g_att=0.5,
-                                 r_init=round(5.0 * (n / 10.0) ** 0.5, 3)) for g in TRANSECT_G_ALI]
+                                 r_init=same_density_r_init(n)) for g in TRANSECT_G_ALI]
         scs = [sc for sc in points for _ in range(seeds)]
         seed_list = list(range(seeds)) * len(points)
         start = time.perf_counter()

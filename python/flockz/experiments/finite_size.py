@@ -31,7 +31,7 @@ from flockz import Scenario
 from flockz.experiments._common import Context, fig_caption, leave_margins, seed_text
 from flockz.model import analysis
 from flockz.model.batch import RunResult, current_runner, engine_cost, sweep
-from flockz.model.grids import PHASE_G_ALI
+from flockz.model.grids import PHASE_G_ALI, same_density_r_init
 from flockz.model.metrics import polarization, random_heading_polarization
 
 DESCRIPTION = "finite-size scaling of the g_att = 0.5 transect: chi_P peak, halfway, saturation, " \
@@ -148,9 +148,8 @@ def scenario(n: int, duration: float, ctx: Context | None = None) -> Scenario:
     """The transect's run for N agents: unbounded space, the initial disc of N = 10 scaled to the
     same density (r_init = 5 m sqrt(N / 10)), transient SKIP_FRACTION of the run; on the
     campaign's parameters (``ctx``'s preset and changes, :meth:`Context.rebase`) when given."""
-    r_init = round(5.0 * math.sqrt(n / 10.0), 3)
     sc = Scenario.from_preset("paper-sim", agents=n, duration=duration, g_att=G_ATT, arena=False,
-                              r_init=r_init).with_params(t_skip=SKIP_FRACTION * duration)
+                              r_init=same_density_r_init(n)).with_params(t_skip=SKIP_FRACTION * duration)
     return ctx.rebase(sc) if ctx is not None else sc
 
 
