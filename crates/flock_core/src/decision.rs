@@ -691,14 +691,15 @@ mod tests {
             prop_assert_eq!(top.chosen().len(), k.min(peers.len()));
         }
 
-        /// Up to 40 agents: more than one block of pairs in the fast path's whole-swarm pass.
+        /// Up to 40 agents: more than one block of pairs in the fast path's whole-swarm pass; k
+        /// from 0 to 6: the agents' places in fixed rows (k at most 4) and in their `TopK`s.
         #[test]
         fn test_swarm_decision_equals_each_agents_decision_bit_for_bit(
             agents in prop::collection::vec(kinematics(0), 2..40),
             twins in any::<bool>(),
             level in any::<bool>(),
             arena in any::<bool>(),
-            k in 1usize..4,
+            k in 0usize..7,
         ) {
             let p = Params { arena, k, ..Params::default() };
             let mut agents: Vec<Kinematics> = agents.into_iter().enumerate()

@@ -265,6 +265,10 @@ pub struct Lanes {
     pairs: PairBlock,
     /// Each agent's current k-th influence and its id, while [`Lanes::choose_each`] runs.
     kth: Vec<(f64, u32)>,
+    /// Where k is at most [`PLACES_MAX`], each agent's k places (most influential first) and how
+    /// many of them are taken, while [`Lanes::choose_each`] runs.
+    places: Vec<Chosen>,
+    taken: Vec<u32>,
     /// The copy of the lane loops to run; `None`: by the CPU and the loop's length
     /// ([`Simd::detect`], [`Simd::for_length`]).
     simd: Option<Simd>,
@@ -556,17 +560,33 @@ fn beats(isq: f64, id: u32, (t, t_id): (f64, u32)) -> bool {
     isq <= f64::MAX && (isq > t || (isq == t && id < t_id))
 }
 
-/// Keep a candidate that beats `top`'s k-th; returns the new k-th to beat.
+/// The largest k whose whole-swarm selection keeps its places in a fixed row per agent
+/// ([`place`]) instead of in the agents' `TopK`s.
+const PLACES_MAX: usize = 4;
+
+/// Put candidate `c`, which beats the k-th of `row` (an agent's K places, most influential
+/// first, `taken` of them taken), in its place: in at the end of the taken (or at the last if all
+/// are), then up past every one it beats. `TopK::insert`'s rule on a row of fixed length.
+/// Returns the new k-th to beat.
 #[inline(always)]
-fn keep(top: &mut TopK, k: usize, id: u32, isq: f64, terms: PairTerms) -> (f64, u32) {
-    top.insert(Chosen {
-        id,
-        influence_sq: isq,
-        terms,
-    });
-    match top.chosen() {
-        kept if kept.len() == k => (kept[k - 1].influence_sq, kept[k - 1].id),
-        _ => open_kth(k),
+fn place<const K: usize>(row: &mut [Chosen; K], taken: &mut u32, c: Chosen) -> (f64, u32) {
+    let mut at = (*taken as usize).min(K - 1);
+    *taken = (*taken + 1).min(K as u32);
+    while at > 0
+        && beats(
+            c.influence_sq,
+            c.id,
+            (row[at - 1].influence_sq, row[at - 1].id),
+        )
+    {
+        row[at] = row[at - 1];
+        at -= 1;
+    }
+    row[at] = c;
+    if *taken as usize == K {
+        (row[K - 1].influence_sq, row[K - 1].id)
+    } else {
+        open_kth(K)
     }
 }
 
@@ -847,8 +867,10 @@ impl Lanes {
     /// each, bit for bit. The unordered pairs go through the lanes a block at a time, each
     /// pair's shared part (square roots, divisions, exponentials) computed once for both
     /// directions; then each direction is offered to its observer's running selection, which
-    /// rejects most with one comparison against its current k-th. `f(a, top)` is called for
-    /// every agent a once `tops[a]` holds its choice.
+    /// rejects most with one comparison against its current k-th (and, for k up to
+    /// [`PLACES_MAX`], keeps the others in a row of k places of its own, copied to its `TopK`
+    /// once at the end). `f(a, top)` is called for every agent a once `tops[a]` holds its
+    /// choice.
     pub fn choose_each(
         &mut self,
         agents: &[Kinematics],
@@ -859,24 +881,75 @@ impl Lanes {
         let n = agents.len();
         assert!(tops.len() == n);
         let k = Consts::of(p);
-        for top in tops.iter_mut() {
-            top.reset(p.k);
-        }
         self.kth.clear();
         self.kth.resize(n, open_kth(p.k));
         self.pairs.ensure();
-        let mut at = (0, 1);
-        while at.0 < n {
-            at = self.pairs.fill(agents, at);
-            self.offer_block(agents, &k, p.k, tops);
+        match p.k {
+            1 => self.choose_each_in_places::<1>(agents, &k, tops),
+            2 => self.choose_each_in_places::<2>(agents, &k, tops),
+            3 => self.choose_each_in_places::<3>(agents, &k, tops),
+            4 => self.choose_each_in_places::<4>(agents, &k, tops),
+            kk => {
+                for top in tops.iter_mut() {
+                    top.reset(kk);
+                }
+                let mut at = (0, 1);
+                while at.0 < n {
+                    at = self.pairs.fill(agents, at);
+                    self.offer_block::<0>(agents, &k, kk, tops);
+                }
+            }
         }
         for (a, top) in tops.iter().enumerate() {
             f(a, top);
         }
     }
 
-    /// Compute the loaded block of pairs and offer both directions of each, then empty it.
-    fn offer_block(&mut self, agents: &[Kinematics], k: &Consts, kk: usize, tops: &mut [TopK]) {
+    /// [`Lanes::choose_each`]'s pass for k = `K`, at most [`PLACES_MAX`]: each agent's K places
+    /// in a row of `places` take the candidates that beat its k-th ([`place`]), and its `TopK`
+    /// is written once, at the end, from the places taken.
+    fn choose_each_in_places<const K: usize>(
+        &mut self,
+        agents: &[Kinematics],
+        k: &Consts,
+        tops: &mut [TopK],
+    ) {
+        const { assert!(K >= 1 && K <= PLACES_MAX) };
+        let n = agents.len();
+        if self.places.len() < n * K {
+            let free = Chosen {
+                id: 0,
+                influence_sq: 0.0,
+                terms: PairTerms::default(),
+            };
+            self.places.resize(n * K, free);
+        }
+        self.taken.clear();
+        self.taken.resize(n, 0);
+        let mut at = (0, 1);
+        while at.0 < n {
+            at = self.pairs.fill(agents, at);
+            self.offer_block::<K>(agents, k, K, tops);
+        }
+        let rows = self.places.chunks_exact(K).zip(&self.taken);
+        for (top, (row, &taken)) in tops.iter_mut().zip(rows) {
+            top.reset(K);
+            for c in &row[..taken as usize] {
+                top.push_ranked(*c);
+            }
+        }
+    }
+
+    /// Compute the loaded block of pairs and offer both directions of each, then empty it. A
+    /// candidate that beats its observer's k-th goes, for `K` from 1 to [`PLACES_MAX`] (k = `K`),
+    /// to the observer's row of K places ([`place`]); for `K = 0`, into its `TopK` in `tops`.
+    fn offer_block<const K: usize>(
+        &mut self,
+        agents: &[Kinematics],
+        k: &Consts,
+        kk: usize,
+        tops: &mut [TopK],
+    ) {
         let len = self.pairs.len;
         if len == 0 {
             return;
@@ -884,17 +957,47 @@ impl Lanes {
         let simd = self.copy_for(len.div_ceil(LANES) * LANES);
         self.pairs.compute(k, simd);
         let pb = &self.pairs;
-        let kth = &mut self.kth[..];
+        let n = agents.len();
+        let kth = &mut self.kth[..n];
+        // The rows and their counts, one per agent (none for `K = 0`).
+        let m = if K == 0 { 0 } else { n };
+        let taken = &mut self.taken[..m];
+        let rows: &mut [[Chosen; K]] = match K {
+            0 => &mut [],
+            _ => &mut self.places[..m * K].as_chunks_mut::<K>().0[..m],
+        };
         let (pa, pbb) = (&pb.a[..len], &pb.b[..len]);
         let (isq_ab, isq_ba) = (&pb.ab[4][..len], &pb.ba[4][..len]);
+        let mut keep = |a: usize, c: Chosen| {
+            if K == 0 {
+                let top = &mut tops[a];
+                top.insert(c);
+                match top.chosen() {
+                    kept if kept.len() == kk => (kept[kk - 1].influence_sq, kept[kk - 1].id),
+                    _ => open_kth(kk),
+                }
+            } else {
+                place(&mut rows[a], &mut taken[a], c)
+            }
+        };
         for q in 0..len {
             let (a, b) = (pa[q] as usize, pbb[q] as usize);
             let (id_a, id_b) = (agents[a].id, agents[b].id);
             if beats(isq_ab[q], id_b, kth[a]) {
-                kth[a] = keep(&mut tops[a], kk, id_b, isq_ab[q], pb.terms(true, q));
+                let c = Chosen {
+                    id: id_b,
+                    influence_sq: isq_ab[q],
+                    terms: pb.terms(true, q),
+                };
+                kth[a] = keep(a, c);
             }
             if beats(isq_ba[q], id_a, kth[b]) {
-                kth[b] = keep(&mut tops[b], kk, id_a, isq_ba[q], pb.terms(false, q));
+                let c = Chosen {
+                    id: id_a,
+                    influence_sq: isq_ba[q],
+                    terms: pb.terms(false, q),
+                };
+                kth[b] = keep(b, c);
             }
         }
         self.pairs.len = 0;
