@@ -867,9 +867,8 @@ impl Lanes {
     /// each, bit for bit. The unordered pairs go through the lanes a block at a time, each
     /// pair's shared part (square roots, divisions, exponentials) computed once for both
     /// directions; then each direction is offered to its observer's running selection, which
-    /// rejects most with one comparison against its current k-th (and, for k up to
-    /// [`PLACES_MAX`], keeps the others in a row of k places of its own, copied to its `TopK`
-    /// once at the end). `f(a, top)` is called for every agent a once `tops[a]` holds its
+    /// rejects most with one comparison against its current k-th (and, for k up to 4, keeps the
+    /// others in a row of k places of its own, copied to its `TopK` once at the end). `f(a, top)` is called for every agent a once `tops[a]` holds its
     /// choice.
     pub fn choose_each(
         &mut self,
