@@ -350,7 +350,7 @@ impl PairBlock {
             let (ida, pa) = (ka.id, ka.pos);
             let (c, s, v) = (ka.cos_phi, ka.sin_phi, ka.speed);
             for kb in &agents[b.min(n)..] {
-                if q == PAIR_BLOCK {
+                if q >= PAIR_BLOCK {
                     self.len = q;
                     return (a, b);
                 }

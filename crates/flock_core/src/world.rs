@@ -219,7 +219,8 @@ impl World {
         out.extend(self.intruder.iter().filter(|k| k.active()).map(|k| k.pos));
     }
 
-    /// Integrate from the current tick to the next with one command per vehicle.
+    /// Integrate from the current tick to the next with one command per vehicle (without wind,
+    /// four vehicles at a time in SIMD lanes, [`substeps_side_by_side`]: the same bits).
     pub fn step(&mut self, commands: &[Decision]) {
         // With no intruder flying during the tick, the vehicles do not interact within it: each
         // is taken through all its substeps at once, with the same operations in the same order,
@@ -241,22 +242,29 @@ impl World {
         let substeps = self.consts.substeps;
         let t0 = self.time();
         let h = self.consts.h;
-        self.mid.clear();
-        self.mid.extend(
-            self.vehicles
-                .iter()
-                .zip(commands)
-                .map(|(v, c)| MidCourse::of_tick(v.phi_r, c.omega, h, substeps)),
-        );
         if vehicle_by_vehicle {
-            for (i, ((v, c), mid)) in self
-                .vehicles
-                .iter_mut()
-                .zip(commands)
-                .zip(&self.mid)
-                .enumerate()
-            {
-                let mut mid = *mid;
+            // Without wind (no gusts to draw), four vehicles at a time, one to a lane
+            // (`substeps_side_by_side`: the bits each gets alone); the others one at a time.
+            let in_lanes = match self.consts.wind_kick {
+                0.0 => self.vehicles.len() / RUNS * RUNS,
+                _ => 0,
+            };
+            let (fours, rest) = self.vehicles.split_at_mut(in_lanes);
+            let (four_commands, rest_commands) = commands.split_at(in_lanes);
+            let (fours, _) = fours.as_chunks_mut::<RUNS>();
+            for (v, cmd) in fours.iter_mut().zip(four_commands.as_chunks::<RUNS>().0) {
+                let [a, b, c, d] = v;
+                substeps_side_by_side(
+                    [a, b, c, d],
+                    cmd.each_ref(),
+                    [&self.consts; RUNS],
+                    substeps,
+                    None,
+                );
+            }
+            for (i, (v, c)) in rest.iter_mut().zip(rest_commands).enumerate() {
+                let i = in_lanes + i;
+                let mut mid = MidCourse::of_tick(v.phi_r, c.omega, h, substeps);
                 for s in 0..substeps as u64 {
                     integrate_step_at(v, c, &mid, &self.consts);
                     mid.advance();
@@ -267,6 +275,13 @@ impl World {
             self.tick += 1;
             return;
         }
+        self.mid.clear();
+        self.mid.extend(
+            self.vehicles
+                .iter()
+                .zip(commands)
+                .map(|(v, c)| MidCourse::of_tick(v.phi_r, c.omega, h, substeps)),
+        );
         for s in 0..substeps {
             let vehicles = &self.vehicles;
             intruder_substep(
@@ -400,12 +415,18 @@ mod tests {
 
     #[test]
     fn vehicle_by_vehicle_substeps_give_the_step_by_step_bits() {
-        for (sigma_wind, dt_c, h) in [
+        // Without wind the vehicles go four at a time in lanes and the rest one by one: swarms
+        // of 2 to 9 cover no lanes, lanes alone and lanes with one to three left over.
+        let cases = [
             (0.0, 0.5, 0.05),
             (0.3, 0.5, 0.05),
             (0.3, 0.05, 0.05),
             (0.0, 0.2, 0.05),
-        ] {
+            (0.0, 0.05, 0.05),
+        ];
+        for ((sigma_wind, dt_c, h), n) in
+            cases.into_iter().flat_map(|c| (2..10).map(move |n| (c, n)))
+        {
             let p = Params {
                 sigma_wind,
                 dt_c,
@@ -413,11 +434,11 @@ mod tests {
                 t_share: dt_c,
                 ..Params::default()
             };
-            let sc = Scenario::steady(7, 20.0, p);
+            let sc = Scenario::steady(n, 20.0, p);
             let mut fast = World::new(&sc, 5).expect("valid scenario");
             let mut slow = fast.clone();
             for tick in 0..40u32 {
-                let commands: Vec<Decision> = (0..7u32)
+                let commands: Vec<Decision> = (0..n as u32)
                     .map(|i| Decision {
                         omega: 0.3 * libm::sin((tick * 7 + i) as f64),
                         v_cmd: 1.0 + 0.2 * libm::cos(i as f64 * 0.7),
@@ -429,7 +450,7 @@ mod tests {
                 slow.step_with(&commands, false);
                 assert_eq!(
                     fast.vehicles, slow.vehicles,
-                    "wind {sigma_wind}, dt_c {dt_c}, tick {tick}"
+                    "wind {sigma_wind}, dt_c {dt_c}, {n} vehicles, tick {tick}"
                 );
                 assert_eq!(
                     (fast.physics_step, fast.tick),
