@@ -9,7 +9,8 @@
 
 use nalgebra::Vector3;
 
-use crate::arena::{floor_ceiling, wall_terms};
+use crate::arena::{floor_ceiling, floor_ceiling_at, wall_terms, wall_terms_at};
+use crate::exp::exp;
 #[cfg(test)]
 use crate::geometry::relative_geometry;
 use crate::geometry::{Kinematics, Separation};
@@ -17,14 +18,17 @@ use crate::geometry::{Kinematics, Separation};
 use crate::interaction::pair_terms;
 use crate::interaction::{terms_with, Profiles};
 use crate::intruder::{avoidance_side_by_side, intruder_climb, intruder_course};
-use crate::navigation::{altitude_hold, course_target, vertical_smoothing};
+use crate::navigation::{
+    altitude_hold, altitude_hold_at, climb_angle_at, course_target, vertical_smoothing,
+};
 #[cfg(test)]
 use crate::neighbors::influence;
 use crate::neighbors::{influence_squared, Chosen, TopK};
-use crate::pair_lanes::{with_scratch, Consts};
+use crate::pair_lanes::{with_scratch, with_thread_scratch, Consts};
 use crate::params::{Params, Scales};
 use crate::rng::{Purpose, Stream};
 use crate::run_lanes::{with_run_lanes, RUNS};
+use crate::trig::sin_each;
 use crate::ziggurat;
 
 /// The command vector of one control tick (the paper's `(v_i, v_i^z, omega_i)`), and the
@@ -188,11 +192,186 @@ pub fn decide_all(
     assert!(
         noises.len() == agents.len() && tops.len() == agents.len() && out.len() == agents.len()
     );
-    with_scratch(|lanes| {
-        lanes.choose_each(agents, p, tops, |a, top| {
-            out[a] = finish(&agents[a], top, intruders, noises[a], p);
-        });
+    with_scratch(|lanes| lanes.choose_each(agents, p, tops, |_, _| {}));
+    // In an arena, where no more than one intruder is in flight and there is no course target,
+    // the agents' own terms come from one lane loop over them and four decisions are finished at
+    // a time, as runs side by side finish theirs across runs; the last one to three alone.
+    // Without the arena's wall terms the lanes cost about what they save (docs/engine.md, "One
+    // run's decisions finished four at a time").
+    if !p.arena || intruders.len() > 1 || p.g_nav != 0.0 || agents.len() < RUNS {
+        for (a, (own, top)) in agents.iter().zip(tops.iter()).enumerate() {
+            out[a] = finish(own, top, intruders, noises[a], p);
+        }
+        return;
+    }
+    with_thread_scratch(&OWN, |own| {
+        own.compute(agents, p);
+        let bounds = LaneBounds::of([p; RUNS]);
+        let four_at_a_time = agents.len() / RUNS * RUNS;
+        let groups = agents
+            .as_chunks::<RUNS>()
+            .0
+            .iter()
+            .zip(tops.as_chunks::<RUNS>().0)
+            .zip(noises.as_chunks::<RUNS>().0)
+            .zip(out.as_chunks_mut::<RUNS>().0);
+        let own_lanes = fours(&own.sine)
+            .iter()
+            .zip(fours(&own.att))
+            .zip(fours(&own.wall))
+            .zip(fours(&own.vertical));
+        for ((((agents, tops), noise), d), (((sine, att), wall), vertical)) in groups.zip(own_lanes)
+        {
+            let sums = tops.each_ref().map(chosen_sums);
+            finish_side_by_side(
+                agents.each_ref(),
+                [0, 1, 2].map(|t| sums.map(|s| s[t])),
+                *sine,
+                [intruders; RUNS],
+                *noise,
+                [p; RUNS],
+                &bounds,
+                [*att, *wall, *vertical],
+                d.each_mut(),
+            );
+        }
+        for a in four_at_a_time..agents.len() {
+            let given = [own.att[a], own.wall[a], own.vertical[a]];
+            out[a] = finish_given(&agents[a], &tops[a], intruders, noises[a], p, given);
+        }
     });
+}
+
+/// The own terms of each of a set of agents and the sines of their climb angles, with the
+/// functions of one agent's decision (`own_terms`, `vertical_smoothing`) given `exp::exp`, which
+/// is what `exp::exp1` runs, and the sines four at a time with `libm`'s bits: from `[x, y, z, cos
+/// phi, sin phi, vx, vy, vz]`, one slice per quantity, into `[attenuation, wall, vertical, climb
+/// angle, its sine]`, all of one length. Branch-free but for the arena's test, so that the
+/// compiler vectorises each loop over the agents (one run's, [`decide_all`], or four runs' lane by
+/// lane, `RunLanes::own_lane_loop`).
+#[inline(always)]
+pub(crate) fn own_terms_each(
+    [x, y, z, c, s, vx, vy, vz]: [&[f64]; 8],
+    p: &Params,
+    [att, wall, vertical, angle, sine]: [&mut [f64]; 5],
+) {
+    let m = x.len();
+    let (y, z, c, s) = (&y[..m], &z[..m], &c[..m], &s[..m]);
+    let (att, wall, vertical) = (&mut att[..m], &mut wall[..m], &mut vertical[..m]);
+    if p.arena {
+        for e in 0..m {
+            (att[e], wall[e]) = wall_terms_at(x[e], y[e], c[e], s[e], p, exp);
+            vertical[e] = floor_ceiling_at(z[e], p, exp) + altitude_hold_at(z[e], p, exp);
+        }
+    } else {
+        for e in 0..m {
+            (att[e], wall[e]) = (1.0, 0.0);
+            vertical[e] = 0.0 + altitude_hold_at(z[e], p, exp);
+        }
+    }
+    let (vx, vy, vz) = (&vx[..m], &vy[..m], &vz[..m]);
+    let angle = &mut angle[..m];
+    for e in 0..m {
+        angle[e] = climb_angle_at(vx[e], vy[e], vz[e]);
+    }
+    sin_each(angle, &mut sine[..m]);
+}
+
+/// `v` four at a time (what is left over, left out).
+#[inline(always)]
+fn fours(v: &[f64]) -> &[[f64; RUNS]] {
+    v.as_chunks::<RUNS>().0
+}
+
+/// The sums over an agent's chosen, in rank order, that its decision adds up (`finish_steered`'s):
+/// `[sum of dphi_ali + dphi_att, sum of dv, sum of dvz]`.
+#[inline(always)]
+fn chosen_sums(top: &TopK) -> [f64; 3] {
+    let (mut turn, mut dv, mut dvz) = (0.0, 0.0, 0.0);
+    for c in top.chosen() {
+        turn += c.terms.dphi_ali + c.terms.dphi_att;
+        dv += c.terms.dv;
+        dvz += c.terms.dvz;
+    }
+    [turn, dv, dvz]
+}
+
+/// One run's agents as [`decide_all`] finishes them four at a time: their own terms (the wall's
+/// attenuation and turn; the floor, ceiling and altitude hold's climb) and their climb angles'
+/// sines, from one lane loop over the agents with the functions of one agent's decision, as runs
+/// side by side compute them across runs (`RunLanes::own_lane_loop`). Grows once, then reused.
+#[derive(Default)]
+struct OwnLanes {
+    /// `x, y, z, cos phi, sin phi, vx, vy, vz` of each agent.
+    input: [Vec<f64>; 8],
+    att: Vec<f64>,
+    wall: Vec<f64>,
+    vertical: Vec<f64>,
+    angle: Vec<f64>,
+    sine: Vec<f64>,
+}
+
+thread_local! {
+    static OWN: std::cell::RefCell<OwnLanes> = std::cell::RefCell::new(OwnLanes::default());
+}
+
+impl OwnLanes {
+    fn compute(&mut self, agents: &[Kinematics], p: &Params) {
+        let n = agents.len();
+        let outputs = [
+            &mut self.att,
+            &mut self.wall,
+            &mut self.vertical,
+            &mut self.angle,
+            &mut self.sine,
+        ];
+        // Resized only when the swarm's size changes: every element is written below.
+        for v in self.input.iter_mut().chain(outputs) {
+            if v.len() != n {
+                v.resize(n, 0.0);
+            }
+        }
+        let [x, y, z, c, s, vx, vy, vz] = &mut self.input;
+        for (a, k) in agents.iter().enumerate() {
+            (x[a], y[a], z[a]) = (k.pos.x, k.pos.y, k.pos.z);
+            (c[a], s[a]) = (k.cos_phi, k.sin_phi);
+            (vx[a], vy[a], vz[a]) = (k.vel.x, k.vel.y, k.vel.z);
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the CPU has AVX2 and FMA, checked just above.
+                return unsafe { self.lane_loop_avx2(p) };
+            }
+        }
+        self.lane_loop(p);
+    }
+
+    /// [`OwnLanes::lane_loop`] compiled for AVX2 and FMA: the same bits.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn lane_loop_avx2(&mut self, p: &Params) {
+        self.lane_loop(p);
+    }
+
+    /// [`own_terms_each`] of the laid-out agents.
+    #[inline(always)]
+    fn lane_loop(&mut self, p: &Params) {
+        let [x, y, z, c, s, vx, vy, vz] = &self.input;
+        own_terms_each(
+            [x, y, z, c, s, vx, vy, vz].map(|v| &v[..]),
+            p,
+            [
+                &mut self.att,
+                &mut self.wall,
+                &mut self.vertical,
+                &mut self.angle,
+                &mut self.sine,
+            ],
+        );
+    }
 }
 
 /// [`decide_all`] for [`RUNS`] runs at once, one to a lane (`run_lanes.rs`): each run's
@@ -472,12 +651,7 @@ fn finish_steered(
     [attenuation, wall, vertical]: [f64; 3],
     [course, smoothing]: [f64; 2],
 ) -> Decision {
-    let (mut turn, mut dv, mut dvz) = (0.0, 0.0, 0.0);
-    for c in top.chosen() {
-        turn += c.terms.dphi_ali + c.terms.dphi_att;
-        dv += c.terms.dv;
-        dvz += c.terms.dvz;
-    }
+    let [turn, mut dv, mut dvz] = chosen_sums(top);
     let mut dphi = attenuation * turn + wall + course;
     dvz += vertical + smoothing;
     for k in intruders {

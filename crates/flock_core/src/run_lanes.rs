@@ -13,17 +13,14 @@
 
 use std::cell::RefCell;
 
-use crate::arena::{floor_ceiling_at, wall_terms_at};
-use crate::exp::exp;
+use crate::decision::own_terms_each;
 use crate::geometry::Kinematics;
 use crate::interaction::PairTerms;
-use crate::navigation::{altitude_hold_at, climb_angle_at};
 use crate::neighbors::{Chosen, TopK};
 use crate::pair_lanes::{
     both_directions_into, in_eights, with_thread_scratch, Consts, Simd, LANES,
 };
 use crate::params::{Params, Scales};
-use crate::trig::sin_each;
 
 /// Runs per pass: one to each lane of an AVX2 vector of `f64`.
 pub const RUNS: usize = 4;
@@ -559,45 +556,14 @@ impl RunLanes {
     fn own_lane_loop(&mut self, p: &Params) {
         let [x, y, z, c, s, _] = &self.agents;
         let m = x.len() * RUNS;
-        let (x, y, z, c, s) = (
-            &x.as_flattened()[..m],
-            &y.as_flattened()[..m],
-            &z.as_flattened()[..m],
-            &c.as_flattened()[..m],
-            &s.as_flattened()[..m],
-        );
-        let [att, wall, vertical] = &mut self.own;
-        let (att, wall, vertical) = (
-            &mut att.as_flattened_mut()[..m],
-            &mut wall.as_flattened_mut()[..m],
-            &mut vertical.as_flattened_mut()[..m],
-        );
-        if p.arena {
-            for e in 0..m {
-                (att[e], wall[e]) = wall_terms_at(x[e], y[e], c[e], s[e], p, exp);
-                vertical[e] = floor_ceiling_at(z[e], p, exp) + altitude_hold_at(z[e], p, exp);
-            }
-        } else {
-            for e in 0..m {
-                (att[e], wall[e]) = (1.0, 0.0);
-                vertical[e] = 0.0 + altitude_hold_at(z[e], p, exp);
-            }
-        }
         let [vx, vy, vz] = &self.vel;
-        let (vx, vy, vz) = (
-            &vx.as_flattened()[..m],
-            &vy.as_flattened()[..m],
-            &vz.as_flattened()[..m],
-        );
+        let [att, wall, vertical] = &mut self.own;
         let [angle, sine] = &mut self.climb;
-        let (angle, sine) = (
-            &mut angle.as_flattened_mut()[..m],
-            &mut sine.as_flattened_mut()[..m],
+        own_terms_each(
+            [x, y, z, c, s, vx, vy, vz].map(|v| &v.as_flattened()[..m]),
+            p,
+            [att, wall, vertical, angle, sine].map(|v| &mut v.as_flattened_mut()[..m]),
         );
-        for e in 0..m {
-            angle[e] = climb_angle_at(vx[e], vy[e], vz[e]);
-        }
-        sin_each(angle, sine);
     }
 
     /// Every pair through the lanes, every observer's selection, by the widest copy this CPU
