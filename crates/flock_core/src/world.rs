@@ -245,9 +245,10 @@ impl World {
         if vehicle_by_vehicle {
             // Without wind (no gusts to draw), four vehicles at a time, one to a lane
             // (`substeps_side_by_side`: the bits each gets alone); the others one at a time.
-            let in_lanes = match self.consts.wind_kick {
-                0.0 => self.vehicles.len() / RUNS * RUNS,
-                _ => 0,
+            let in_lanes = if self.consts.wind_kick == 0.0 {
+                self.vehicles.len() / RUNS * RUNS
+            } else {
+                0
             };
             let (fours, rest) = self.vehicles.split_at_mut(in_lanes);
             let (four_commands, rest_commands) = commands.split_at(in_lanes);
