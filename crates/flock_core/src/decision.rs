@@ -192,7 +192,7 @@ pub fn decide_all(
     assert!(
         noises.len() == agents.len() && tops.len() == agents.len() && out.len() == agents.len()
     );
-    with_scratch(|lanes| lanes.choose_each(agents, p, tops, |_, _| {}));
+    with_scratch(|lanes| lanes.choose_each(agents, p, tops));
     // In an arena, where no more than one intruder is in flight and there is no course target,
     // the agents' own terms come from one lane loop over them and four decisions are finished at
     // a time, as runs side by side finish theirs across runs; the last one to three alone.
@@ -339,10 +339,10 @@ impl OwnLanes {
         }
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                // SAFETY: the CPU has AVX2 and FMA, checked just above.
+            use crate::pair_lanes::Simd;
+            if Simd::detect() != Simd::Baseline {
+                // SAFETY: the CPU has AVX2 and FMA (`Simd::detect`: both copies above the
+                // baseline need them).
                 return unsafe { self.lane_loop_avx2(p) };
             }
         }

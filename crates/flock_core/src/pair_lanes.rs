@@ -868,15 +868,8 @@ impl Lanes {
     /// pair's shared part (square roots, divisions, exponentials) computed once for both
     /// directions; then each direction is offered to its observer's running selection, which
     /// rejects most with one comparison against its current k-th (and, for k up to 4, keeps the
-    /// others in a row of k places of its own, copied to its `TopK` once at the end). `f(a, top)` is called for every agent a once `tops[a]` holds its
-    /// choice.
-    pub fn choose_each(
-        &mut self,
-        agents: &[Kinematics],
-        p: &Params,
-        tops: &mut [TopK],
-        mut f: impl FnMut(usize, &TopK),
-    ) {
+    /// others in a row of k places of its own, copied to its `TopK` once at the end).
+    pub fn choose_each(&mut self, agents: &[Kinematics], p: &Params, tops: &mut [TopK]) {
         let n = agents.len();
         assert!(tops.len() == n);
         let k = Consts::of(p);
@@ -898,9 +891,6 @@ impl Lanes {
                     self.offer_block::<0>(agents, &k, kk, tops);
                 }
             }
-        }
-        for (a, top) in tops.iter().enumerate() {
-            f(a, top);
         }
     }
 
@@ -1217,7 +1207,7 @@ mod tests {
                 let mut lanes = Lanes::default();
                 lanes.force(Some(simd));
                 let mut tops = vec![TopK::new(k); agents.len()];
-                lanes.choose_each(&agents, &p, &mut tops, |_, _| {});
+                lanes.choose_each(&agents, &p, &mut tops);
                 format!("{:?}", tops.iter().map(|t| t.chosen().iter()
                     .map(|c| (c.id, c.influence_sq.to_bits(), c.terms.dphi_ali.to_bits(),
                               c.terms.dphi_att.to_bits(), c.terms.dv.to_bits(), c.terms.dvz.to_bits()))

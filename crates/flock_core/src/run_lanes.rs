@@ -805,7 +805,7 @@ mod tests {
             // order's lane.
             let alone_with = |run: &[Kinematics], p: &Params| {
                 let mut tops = vec![TopK::new(k); n];
-                Lanes::default().choose_each(run, p, &mut tops, |_, _| {});
+                Lanes::default().choose_each(run, p, &mut tops);
                 bits(&tops)
             };
             let alone: Vec<_> = runs.iter().zip(&params).map(|(run, p)| alone_with(run, p)).collect();
