@@ -29,8 +29,9 @@ pub fn exp(x: f64) -> f64 {
     }
 }
 
-/// [`exp`] of a non-positive argument (or NaN), the same bits without the test for overflow:
-/// the pair terms' Gaussians and one-`exp` `tanh` take `exp(-u)`, `u >= 0`.
+/// [`exp`] of a non-positive argument (or NaN), the same bits without the test for overflow and
+/// with `2^k` in fewer steps ([`exp_nonpositive_each`]): the pair terms' Gaussians and one-`exp`
+/// `tanh` take `exp(-u)`, `u >= 0`.
 #[inline(always)]
 pub fn exp_nonpositive(x: f64) -> f64 {
     exp_nonpositive_each([x])[0]
@@ -47,14 +48,51 @@ fn exp_clamped(xc: f64) -> f64 {
 /// together, and the compiler then broadcasts most of the constants once for the three (in the
 /// agent's decision loop 45 broadcasts instead of 57; docs/engine.md, "A pair's three
 /// exponentials step by step").
+///
+/// For an argument in [-746, 0], `k` is in [-1077, 0], so `2^(k + 64)` is a normal number and
+/// `(1 + q) 2^(k + 64)` in one fused operation is the rounded `1 + q` times `2^(k + 64)`
+/// exactly; times `2^-64` it is then rounded once more only where the result is subnormal: the
+/// same value as [`exp`]'s two powers of two (the rounded `1 + q` times `2^k`, rounded once),
+/// in fewer steps, as one power of two comes from `k` and the other is a constant.
 #[inline(always)]
 pub fn exp_nonpositive_each<const M: usize>(x: [f64; M]) -> [f64; M] {
-    exp_clamped_each(x.map(|x| if x < -746.0 { -746.0 } else { x }))
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    let (t, q) = reduced_each(x.map(|x| if x < -746.0 { -746.0 } else { x }));
+    each(|i| {
+        let biased = t[i]
+            .to_bits()
+            .wrapping_sub(SHIFT.to_bits())
+            .wrapping_add(1023 + 64);
+        let s = f64::from_bits(biased << 52);
+        fma(q[i], s, s) * f64::from_bits((1023 - 64) << 52)
+    })
 }
 
 /// [`exp_clamped`] of several arguments, step by step.
 #[inline(always)]
 fn exp_clamped_each<const M: usize>(xc: [f64; M]) -> [f64; M] {
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    let (t, q) = reduced_each(xc);
+    // k + 2048 as an unsigned integer (k is in [-1077, 1025]); 2^k = 2^k1 2^k2, k1 = floor(k/2).
+    // (1 + q) 2^k1 in one fused operation is the rounded 1 + q times 2^k1 exactly (scaling by a
+    // power of two commutes with rounding while the result is normal, and here it always is);
+    // then 2^k2, which rounds once more only where the result is subnormal.
+    each(|i| {
+        let kb = t[i]
+            .to_bits()
+            .wrapping_sub(SHIFT.to_bits())
+            .wrapping_add(2048);
+        let h = kb >> 1;
+        let s1 = f64::from_bits((h - 1) << 52);
+        let s2 = f64::from_bits((kb - h - 1) << 52);
+        fma(q[i], s1, s1) * s2
+    })
+}
+
+/// The steps of [`exp_clamped_each`] before its powers of two: `t`, which holds `k = round(x /
+/// ln 2)` in its low mantissa bits, and `q = e^r - 1`.
+#[inline(always)]
+fn reduced_each<const M: usize>(xc: [f64; M]) -> ([f64; M], [f64; M]) {
     const LOG2E: f64 = std::f64::consts::LOG2_E;
     // fdlibm's split of ln 2: the high part has 32 significant bits.
     const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
@@ -95,21 +133,7 @@ fn exp_clamped_each<const M: usize>(xc: [f64; M]) -> [f64; M] {
     let b2: [f64; M] = each(|i| fma(a5[i], r2[i], a4[i]));
     let h: [f64; M] = each(|i| fma(fma(b2[i], r4[i], b1[i]), r4[i], b0[i]));
     // e^r - 1.
-    let q: [f64; M] = each(|i| fma(r2[i], h[i], r[i]));
-    // k + 2048 as an unsigned integer (k is in [-1077, 1025]); 2^k = 2^k1 2^k2, k1 = floor(k/2).
-    // (1 + q) 2^k1 in one fused operation is the rounded 1 + q times 2^k1 exactly (scaling by a
-    // power of two commutes with rounding while the result is normal, and here it always is);
-    // then 2^k2, which rounds once more only where the result is subnormal.
-    each(|i| {
-        let kb = t[i]
-            .to_bits()
-            .wrapping_sub(SHIFT.to_bits())
-            .wrapping_add(2048);
-        let h = kb >> 1;
-        let s1 = f64::from_bits((h - 1) << 52);
-        let s2 = f64::from_bits((kb - h - 1) << 52);
-        fma(q[i], s1, s1) * s2
-    })
+    (t, each(|i| fma(r2[i], h[i], r[i])))
 }
 
 /// `[f(0), ..., f(M - 1)]`: one step of [`exp_clamped_each`] for each argument.
@@ -204,9 +228,32 @@ mod tests {
             assert_eq!(exp_nonpositive(x).to_bits(), exp(x).to_bits(), "{x}");
             x += 0.011_3;
         }
-        for v in [f64::NAN, f64::NEG_INFINITY, -0.0, 0.0, -1e-300, -f64::MAX] {
+        // Densely where the results are subnormal or the smallest normal ones: each is rounded
+        // on the subnormal grid once, by either way of applying 2^k.
+        let mut x = -746.0;
+        while x < -700.0 {
+            assert_eq!(exp_nonpositive(x).to_bits(), exp(x).to_bits(), "{x}");
+            x += 3.7e-4;
+        }
+        // Where the results turn subnormal, the smallest ones, and halfway cases of k.
+        for v in [
+            f64::NEG_INFINITY,
+            -0.0,
+            0.0,
+            -1e-300,
+            -f64::MAX,
+            -0.5 * std::f64::consts::LN_2,
+            -1075.5 * std::f64::consts::LN_2,
+            -1021.5 * std::f64::consts::LN_2,
+            -708.396_418_532_264_1,
+            -708.396_418_532_264,
+            -745.133_219_101_941_1,
+            -744.44,
+            -746.0,
+        ] {
             assert_eq!(exp_nonpositive(v).to_bits(), exp(v).to_bits(), "{v}");
         }
+        assert!(exp_nonpositive(f64::NAN).is_nan());
     }
 
     #[test]
