@@ -56,14 +56,9 @@ fn exp_clamped(xc: f64) -> f64 {
 /// in fewer steps, as one power of two comes from `k` and the other is a constant.
 #[inline(always)]
 pub fn exp_nonpositive_each<const M: usize>(x: [f64; M]) -> [f64; M] {
-    const SHIFT: f64 = 6_755_399_441_055_744.0;
-    let (t, q) = reduced_each(x.map(|x| if x < -746.0 { -746.0 } else { x }));
+    let (k, q) = reduced_each(x.map(|x| if x < -746.0 { -746.0 } else { x }));
     each(|i| {
-        let biased = t[i]
-            .to_bits()
-            .wrapping_sub(SHIFT.to_bits())
-            .wrapping_add(1023 + 64);
-        let s = f64::from_bits(biased << 52);
+        let s = f64::from_bits(k[i].wrapping_add(1023 + 64) << 52);
         fma(q[i], s, s) * f64::from_bits((1023 - 64) << 52)
     })
 }
@@ -71,17 +66,13 @@ pub fn exp_nonpositive_each<const M: usize>(x: [f64; M]) -> [f64; M] {
 /// [`exp_clamped`] of several arguments, step by step.
 #[inline(always)]
 fn exp_clamped_each<const M: usize>(xc: [f64; M]) -> [f64; M] {
-    const SHIFT: f64 = 6_755_399_441_055_744.0;
-    let (t, q) = reduced_each(xc);
+    let (k, q) = reduced_each(xc);
     // k + 2048 as an unsigned integer (k is in [-1077, 1025]); 2^k = 2^k1 2^k2, k1 = floor(k/2).
     // (1 + q) 2^k1 in one fused operation is the rounded 1 + q times 2^k1 exactly (scaling by a
     // power of two commutes with rounding while the result is normal, and here it always is);
     // then 2^k2, which rounds once more only where the result is subnormal.
     each(|i| {
-        let kb = t[i]
-            .to_bits()
-            .wrapping_sub(SHIFT.to_bits())
-            .wrapping_add(2048);
+        let kb = k[i].wrapping_add(2048);
         let h = kb >> 1;
         let s1 = f64::from_bits((h - 1) << 52);
         let s2 = f64::from_bits((kb - h - 1) << 52);
@@ -89,10 +80,10 @@ fn exp_clamped_each<const M: usize>(xc: [f64; M]) -> [f64; M] {
     })
 }
 
-/// The steps of [`exp_clamped_each`] before its powers of two: `t`, which holds `k = round(x /
-/// ln 2)` in its low mantissa bits, and `q = e^r - 1`.
+/// The steps of [`exp_clamped_each`] and [`exp_nonpositive_each`] before their powers of two:
+/// `k = round(x / ln 2)` as a 64-bit two's complement integer, and `q = e^r - 1`.
 #[inline(always)]
-fn reduced_each<const M: usize>(xc: [f64; M]) -> ([f64; M], [f64; M]) {
+fn reduced_each<const M: usize>(xc: [f64; M]) -> ([u64; M], [f64; M]) {
     const LOG2E: f64 = std::f64::consts::LOG2_E;
     // fdlibm's split of ln 2: the high part has 32 significant bits.
     const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
@@ -132,8 +123,12 @@ fn reduced_each<const M: usize>(xc: [f64; M]) -> ([f64; M], [f64; M]) {
     let b1: [f64; M] = each(|i| fma(a3[i], r2[i], a2[i]));
     let b2: [f64; M] = each(|i| fma(a5[i], r2[i], a4[i]));
     let h: [f64; M] = each(|i| fma(fma(b2[i], r4[i], b1[i]), r4[i], b0[i]));
+    // k from t's low mantissa bits (t is in [2^52, 2^53), so its bits are SHIFT's plus k), and
     // e^r - 1.
-    (t, each(|i| fma(r2[i], h[i], r[i])))
+    (
+        t.map(|t| t.to_bits().wrapping_sub(SHIFT.to_bits())),
+        each(|i| fma(r2[i], h[i], r[i])),
+    )
 }
 
 /// `[f(0), ..., f(M - 1)]`: one step of [`exp_clamped_each`] for each argument.
