@@ -232,6 +232,7 @@ mod tests {
         }
         // Where the results turn subnormal, the smallest ones, and halfway cases of k.
         for v in [
+            f64::NAN,
             f64::NEG_INFINITY,
             -0.0,
             0.0,
@@ -248,7 +249,6 @@ mod tests {
         ] {
             assert_eq!(exp_nonpositive(v).to_bits(), exp(v).to_bits(), "{v}");
         }
-        assert!(exp_nonpositive(f64::NAN).is_nan());
     }
 
     #[test]
