@@ -31,7 +31,8 @@ pub fn exp(x: f64) -> f64 {
 
 /// [`exp`] of a non-positive argument (or NaN), the same bits without the test for overflow and
 /// with `2^k` in fewer steps ([`exp_nonpositive_each`]): the pair terms' Gaussians and one-`exp`
-/// `tanh` take `exp(-u)`, `u >= 0`.
+/// `tanh` take `exp(-u)`, `u >= 0`. A positive argument is outside its domain: what it gives for
+/// one is not `e^x`.
 #[inline(always)]
 pub fn exp_nonpositive(x: f64) -> f64 {
     exp_nonpositive_each([x])[0]
