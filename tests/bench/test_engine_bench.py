@@ -5,8 +5,11 @@ timed assertion)."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+import pytest
 
 from flockz import _core
 from flockz.bench.engine import COMMS_POINT, _same_bits, _scenario_json, comms_point, larger_swarms
@@ -45,3 +48,29 @@ def test_the_comms_point_times_runs_through_imperfect_links_beside_perfect_ones(
     runs = [_core.sweep([_scenario_json(10, 300.0, **params)], [0], threads=1, states=False,
                         metrics=True)[0] for params in (COMMS_POINT, {})]
     assert not _same_bits(*runs)
+
+
+def test_the_machine_and_its_load_are_read_before_the_figures(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The report says "load average at start": the machine is read before any figure runs.
+    The figures themselves are replaced here by recorders (each is run for real elsewhere)."""
+    from flockz.bench import engine
+
+    order: list[str] = []
+    real_machine = engine.machine
+
+    def machine() -> dict[str, Any]:
+        order.append("machine")
+        return real_machine()
+
+    def recorder(name: str) -> Callable[..., list[Any]]:
+        def figures(*args: Any, **kwargs: Any) -> list[Any]:
+            order.append(name)
+            return []
+        return figures
+
+    monkeypatch.setattr(engine, "machine", machine)
+    for name in ("agent_steps", "pair_costs", "range_scaling", "comms_point"):
+        monkeypatch.setattr(engine, name, recorder(name))
+    result = engine.run(quick=True)
+    assert order == ["machine", "agent_steps", "pair_costs", "range_scaling", "comms_point"]
+    assert result["machine"]["load_average"] is not None

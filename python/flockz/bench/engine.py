@@ -304,6 +304,8 @@ def run(campaign_too: bool = False, quick: bool = False, engine_figures: bool = 
     """Every benchmark; returns the figures (also printed by the CLI). ``engine_figures=False``
     leaves out the default ones (agent-steps, pair cost, range scaling, a comms point), as
     ``flockz bench --peer`` does."""
+    # The machine first: its load average is the one the figures started from.
+    machine_before = machine()
     figures: list[Figure] = []
     if engine_figures:
         figures += agent_steps(repeats=1 if quick else 3, duration=100.0 if quick else 1000.0)
@@ -314,7 +316,7 @@ def run(campaign_too: bool = False, quick: bool = False, engine_figures: bool = 
     if campaign_too:
         figures += campaign()
         figures += larger_swarms()
-    return {"machine": machine(), "figures": figures}
+    return {"machine": machine_before, "figures": figures}
 
 
 def report(result: dict[str, Any]) -> str:
