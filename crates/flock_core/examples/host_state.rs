@@ -9,8 +9,6 @@
 //! the core issues to this thread). A shared host's states show in which of these move with the
 //! decision (docs/engine.md, "The host's states"). x86-64 with AVX-512 F only.
 
-use std::time::Instant;
-
 use flock_core::bench::pair_interaction_ns;
 
 fn main() {
@@ -48,16 +46,6 @@ fn main() {
     }
 }
 
-/// The best (least) of three timings of `f`, which returns the nanoseconds of one operation.
-fn best(f: impl Fn() -> f64) -> f64 {
-    (0..3).map(|_| f()).fold(f64::INFINITY, f64::min)
-}
-
-/// Nanoseconds since `start`, per operation of `ops`.
-fn per_op(start: Instant, ops: usize) -> f64 {
-    start.elapsed().as_secs_f64() * 1e9 / ops as f64
-}
-
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::asm;
@@ -65,9 +53,17 @@ mod x86 {
     use std::hint::black_box;
     use std::time::Instant;
 
-    use super::{best, per_op};
-
     const ITERATIONS: usize = 400_000;
+
+    /// The best (least) of three timings of `f`, which returns the nanoseconds of one operation.
+    fn best(f: impl Fn() -> f64) -> f64 {
+        (0..3).map(|_| f()).fold(f64::INFINITY, f64::min)
+    }
+
+    /// Nanoseconds since `start`, per operation of `ops`.
+    fn per_op(start: Instant, ops: usize) -> f64 {
+        start.elapsed().as_secs_f64() * 1e9 / ops as f64
+    }
 
     /// `[dependent fma, fma ymm, fma zmm, div ymm, div zmm, sqrt ymm, sqrt zmm]` in ns each, then
     /// integer additions a ns.
