@@ -41,6 +41,14 @@ fn bench_swarm(n: usize, seed: u64) -> Vec<Kinematics> {
         .collect()
 }
 
+/// The benchmarks' parameters as the compiler cannot know them. Where a binary's only decisions
+/// are a benchmark's (the examples), link-time optimisation would otherwise fold the constant
+/// parameters into the decision it times (the reciprocals of the length scales among them), and
+/// time a decision no caller makes (docs/engine.md, "The host's states").
+fn opaque(p: Params) -> Params {
+    std::hint::black_box(p)
+}
+
 /// [`pair_interaction_ns`] of the straightforward pair path, on the same swarm.
 pub fn pair_interaction_ns_reference(n: usize, reps: usize, seed: u64) -> f64 {
     pair_interaction_ns_with(PairPath::Reference, n, reps, seed)
@@ -48,10 +56,10 @@ pub fn pair_interaction_ns_reference(n: usize, reps: usize, seed: u64) -> f64 {
 
 /// [`pair_interaction_ns`] through either path.
 pub fn pair_interaction_ns_with(path: PairPath, n: usize, reps: usize, seed: u64) -> f64 {
-    let p = Params {
+    let p = opaque(Params {
         arena: false,
         ..Params::default()
-    };
+    });
     let agents = bench_swarm(n, seed);
     let mut top = TopK::new(p.k);
     let start = Instant::now();
@@ -72,10 +80,10 @@ pub fn pair_interaction_ns_with(path: PairPath, n: usize, reps: usize, seed: u64
 /// computed once for both directions) on the swarm of [`pair_interaction_ns`], through either
 /// path, averaged over `reps` decisions of the swarm.
 pub fn swarm_pair_ns_with(path: PairPath, n: usize, reps: usize, seed: u64) -> f64 {
-    let p = Params {
+    let p = opaque(Params {
         arena: false,
         ..Params::default()
-    };
+    });
     let agents = bench_swarm(n, seed);
     let mut tops = vec![TopK::new(p.k); n];
     let mut out = vec![Decision::default(); n];
