@@ -1,6 +1,6 @@
 """``flockz bench``'s comms point beside perfect links, and ``--campaign``'s sweeps of larger swarms:
 side by side and every run alone, timed in one run and checked bit for bit against each other (no
-timed assertion)."""
+timed assertion); and that a run reads the machine it reports before its figures."""
 
 from __future__ import annotations
 
