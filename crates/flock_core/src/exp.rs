@@ -217,6 +217,11 @@ mod tests {
         assert!(exp(f64::NAN).is_nan());
     }
 
+    /// NaN, -inf, both zeros, a tiny and the most negative argument: the special values that
+    /// the tests of `exp_nonpositive` and `exp_nonpositive_each` take beside their own.
+    const NONPOSITIVE_SPECIALS: [f64; 6] =
+        [f64::NAN, f64::NEG_INFINITY, -0.0, 0.0, -1e-300, -f64::MAX];
+
     #[test]
     fn nonpositive_arguments_give_exps_bits() {
         let mut x = -760.0;
@@ -231,14 +236,9 @@ mod tests {
             assert_eq!(exp_nonpositive(x).to_bits(), exp(x).to_bits(), "{x}");
             x += 3.7e-4;
         }
-        // Where the results turn subnormal, the smallest ones, and halfway cases of k.
-        for v in [
-            f64::NAN,
-            f64::NEG_INFINITY,
-            -0.0,
-            0.0,
-            -1e-300,
-            -f64::MAX,
+        // The special values, where the results turn subnormal, the smallest ones, and halfway
+        // cases of k.
+        for v in NONPOSITIVE_SPECIALS.into_iter().chain([
             -0.5 * std::f64::consts::LN_2,
             -1075.5 * std::f64::consts::LN_2,
             -1021.5 * std::f64::consts::LN_2,
@@ -247,22 +247,14 @@ mod tests {
             -745.133_219_101_941_1,
             -744.44,
             -746.0,
-        ] {
+        ]) {
             assert_eq!(exp_nonpositive(v).to_bits(), exp(v).to_bits(), "{v}");
         }
     }
 
     #[test]
     fn arguments_taken_together_each_give_their_own_bits() {
-        let specials = [
-            f64::NAN,
-            f64::NEG_INFINITY,
-            -0.0,
-            0.0,
-            -1e-300,
-            -f64::MAX,
-            -745.9,
-        ];
+        let specials: Vec<f64> = NONPOSITIVE_SPECIALS.into_iter().chain([-745.9]).collect();
         // The bits, but any NaN for a NaN: IEEE 754 leaves a NaN's sign to the operations.
         let bits = |v: f64| {
             if v.is_nan() {
