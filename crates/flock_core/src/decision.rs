@@ -128,10 +128,7 @@ pub fn decide(
     // works them out while the pair loops' long chains of dependent operations run.
     let (given, steering) = (own_terms(own, p), steering_terms(own, p));
     let k = Consts::of(p);
-    with_scratch(|lanes| {
-        lanes.load(peers);
-        lanes.choose_with(own, &k, p.k, top);
-    });
+    with_scratch(|lanes| lanes.choose_with(own, peers, &k, p.k, top));
     finish_steered(own, top, intruders, noise, p, given, steering)
 }
 

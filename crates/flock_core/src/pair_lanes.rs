@@ -245,16 +245,11 @@ fn pair(
     terms(o, k, (k.g_ali, k.g_att), &h, cj, sj)
 }
 
-/// The candidates of one decision (inputs) and their terms (outputs), one array per quantity.
+/// The terms of one decision's candidates (the outputs of its lane steps, which read the
+/// candidates where the caller keeps them, `step_from`), one array per quantity, and the
+/// whole-swarm pass's block of pairs.
 #[derive(Clone, Debug, Default)]
 pub struct Lanes {
-    n: usize,
-    id: Vec<u32>,
-    x: Vec<f64>,
-    y: Vec<f64>,
-    z: Vec<f64>,
-    c: Vec<f64>,
-    s: Vec<f64>,
     ali: Vec<f64>,
     att: Vec<f64>,
     dv: Vec<f64>,
@@ -610,14 +605,15 @@ const SCREEN_FROM: usize = 32;
 #[inline(always)]
 fn pick(
     isq: &[f64],
-    id: &[u32],
+    peers: &[Kinematics],
     own_id: u32,
     k: usize,
     picked: &mut Vec<usize>,
     j: usize,
     kth: &mut (f64, u32),
 ) {
-    if !beats(isq[j], id[j], *kth) || id[j] == own_id {
+    let id = |j: usize| peers[j].id;
+    if !beats(isq[j], id(j), *kth) || id(j) == own_id {
         return;
     }
     if picked.len() == k {
@@ -625,15 +621,50 @@ fn pick(
     }
     picked.push(j);
     let mut at = picked.len() - 1;
-    while at > 0 && beats(isq[j], id[j], (isq[picked[at - 1]], id[picked[at - 1]])) {
+    while at > 0 && beats(isq[j], id(j), (isq[picked[at - 1]], id(picked[at - 1]))) {
         picked[at] = picked[at - 1];
         at -= 1;
     }
     picked[at] = j;
     if picked.len() == k {
         let last = picked[k - 1];
-        *kth = (isq[last], id[last]);
+        *kth = (isq[last], id(last));
     }
+}
+
+/// One lane step of a decision: [`each_candidate`] of the `W` candidates from `at` on, their
+/// positions and courses read from `peers` straight into lanes (where `at + W` passes the last
+/// candidate, the last is read again into the lanes left over, whose results are never read),
+/// the results into the outputs' lanes `at..at + W`. The lanes are built in registers from
+/// the candidates' records: copied first into one array a field and read back from there, an
+/// agent's decision among 9 took about a sixth longer (docs/engine.md, "Lanes built from the
+/// candidates' records").
+#[inline(always)]
+fn step_from<const W: usize>(
+    o: &Own,
+    k: &Consts,
+    peers: &[Kinematics],
+    at: usize,
+    [ali, att, dv, dvz, isq]: [&mut [f64]; 5],
+) {
+    let last = peers.len() - 1;
+    let q: [&Kinematics; W] = std::array::from_fn(|l| &peers[(at + l).min(last)]);
+    let x = q.map(|j| j.pos.x);
+    let y = q.map(|j| j.pos.y);
+    let z = q.map(|j| j.pos.z);
+    let c = q.map(|j| j.cos_phi);
+    let s = q.map(|j| j.sin_phi);
+    let l = at..at + W;
+    each_candidate(
+        o,
+        k,
+        [&x, &y, &z, &c, &s],
+        &mut ali[l.clone()],
+        &mut att[l.clone()],
+        &mut dv[l.clone()],
+        &mut dvz[l.clone()],
+        &mut isq[l],
+    );
 }
 
 /// [`pair`] of every candidate, from the candidates' lanes `[x, y, z, cos phi, sin phi]` into
@@ -672,21 +703,13 @@ fn each_candidate(
 }
 
 impl Lanes {
-    /// Lay the candidates out; the arrays grow to the largest set seen and never shrink, so a
-    /// thread's scratch stops allocating after its first decisions. Never inlined, like
-    /// `Lanes::choose_with` (whose documentation gives the reason).
-    #[inline(never)]
-    pub fn load(&mut self, peers: &[Kinematics]) {
-        let n = peers.len();
+    /// Make room for the terms of `n` candidates, padded to [`LANES`]; the arrays grow to the
+    /// largest set seen and never shrink, so a thread's scratch stops allocating after its
+    /// first decisions.
+    fn ensure(&mut self, n: usize) {
         let padded = n.div_ceil(LANES) * LANES;
-        self.n = n;
-        if self.x.len() != padded {
+        if self.ali.len() < padded {
             for v in [
-                &mut self.x,
-                &mut self.y,
-                &mut self.z,
-                &mut self.c,
-                &mut self.s,
                 &mut self.ali,
                 &mut self.att,
                 &mut self.dv,
@@ -695,48 +718,13 @@ impl Lanes {
             ] {
                 v.resize(padded, 0.0);
             }
-            self.id.resize(padded, 0);
-        }
-        let (id, x, y, z) = (
-            &mut self.id[..padded],
-            &mut self.x[..padded],
-            &mut self.y[..padded],
-            &mut self.z[..padded],
-        );
-        let (c, s) = (&mut self.c[..padded], &mut self.s[..padded]);
-        // Four candidates at a time: a quarter of the loop's counting and tests.
-        let (fours, rest) = peers.as_chunks::<LANES>();
-        for (g, four) in fours.iter().enumerate() {
-            let at = g * LANES..g * LANES + LANES;
-            id[at.clone()].copy_from_slice(&four.each_ref().map(|j| j.id));
-            x[at.clone()].copy_from_slice(&four.each_ref().map(|j| j.pos.x));
-            y[at.clone()].copy_from_slice(&four.each_ref().map(|j| j.pos.y));
-            z[at.clone()].copy_from_slice(&four.each_ref().map(|j| j.pos.z));
-            c[at.clone()].copy_from_slice(&four.each_ref().map(|j| j.cos_phi));
-            s[at].copy_from_slice(&four.each_ref().map(|j| j.sin_phi));
-        }
-        for (n, j) in rest.iter().enumerate() {
-            let n = fours.len() * LANES + n;
-            id[n] = j.id;
-            x[n] = j.pos.x;
-            y[n] = j.pos.y;
-            z[n] = j.pos.z;
-            c[n] = j.cos_phi;
-            s[n] = j.sin_phi;
-        }
-        // Padding: unit-distance dummies whose results are never read.
-        for n in n..padded {
-            x[n] = 1.0;
-            y[n] = 0.0;
-            z[n] = 0.0;
-            c[n] = 1.0;
-            s[n] = 0.0;
         }
     }
 
-    /// The terms and influences of every candidate seen by `own`, by the given copy of the lane
-    /// loop, which the CPU must run ([`Simd::detect`]).
-    fn compute(&mut self, own: &Kinematics, k: &Consts, simd: Simd) {
+    /// The terms and influences of every candidate in `peers` seen by `own`, into the lanes
+    /// `0..lanes` (`peers.len()` padded to [`LANES`], room made by [`Lanes::ensure`]), by the
+    /// given copy of the lane loop, which the CPU must run ([`Simd::detect`]).
+    fn compute(&mut self, own: &Kinematics, peers: &[Kinematics], k: &Consts, simd: Simd) {
         let o = Own {
             x: own.pos.x,
             y: own.pos.y,
@@ -745,54 +733,67 @@ impl Lanes {
             s: own.sin_phi,
             speed: own.speed,
         };
+        let lanes = peers.len().div_ceil(LANES) * LANES;
         match simd {
             // SAFETY: `simd` is `Simd::detect()` or one of `Simd::available()`.
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx512 => unsafe { self.compute_avx512(&o, k) },
+            Simd::Avx512 => unsafe { self.compute_avx512(&o, peers, k, lanes) },
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx2 => unsafe { self.lane_loop_avx2(&o, k, 0..self.x.len()) },
-            _ => self.lane_loop(&o, k, 0..self.x.len()),
+            Simd::Avx2 => unsafe { self.lane_loop_avx2(&o, peers, k, 0..lanes) },
+            _ => self.lane_loop(&o, peers, k, 0..lanes),
         }
     }
 
     /// Eight lanes at a time, in [`eight_lane_steps`].
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
-    unsafe fn compute_avx512(&mut self, o: &Own, k: &Consts) {
+    unsafe fn compute_avx512(&mut self, o: &Own, peers: &[Kinematics], k: &Consts, lanes: usize) {
         eight_lane_steps(
-            self.x.len(),
+            lanes,
             #[inline(always)]
-            |lanes| self.lane_loop(o, k, lanes),
+            |l| {
+                if l.len() == LANES {
+                    step_from::<LANES>(o, k, peers, l.start, self.outputs());
+                } else {
+                    for at in l.step_by(2 * LANES) {
+                        step_from::<{ 2 * LANES }>(o, k, peers, at, self.outputs());
+                    }
+                }
+            },
         );
     }
 
     /// The four-lane copy of [`Lanes::lane_loop`].
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn lane_loop_avx2(&mut self, o: &Own, k: &Consts, lanes: Range<usize>) {
-        self.lane_loop(o, k, lanes);
+    unsafe fn lane_loop_avx2(
+        &mut self,
+        o: &Own,
+        peers: &[Kinematics],
+        k: &Consts,
+        lanes: Range<usize>,
+    ) {
+        self.lane_loop(o, peers, k, lanes);
     }
 
-    /// [`pair`] of the loaded candidates in `lanes`.
+    /// [`pair`] of the candidates in `lanes` (a multiple of [`LANES`] long), [`LANES`] at a time.
     #[inline(always)]
-    fn lane_loop(&mut self, o: &Own, k: &Consts, lanes: Range<usize>) {
-        let l = lanes;
-        each_candidate(
-            o,
-            k,
-            [
-                &self.x[l.clone()],
-                &self.y[l.clone()],
-                &self.z[l.clone()],
-                &self.c[l.clone()],
-                &self.s[l.clone()],
-            ],
-            &mut self.ali[l.clone()],
-            &mut self.att[l.clone()],
-            &mut self.dv[l.clone()],
-            &mut self.dvz[l.clone()],
-            &mut self.isq[l],
-        );
+    fn lane_loop(&mut self, o: &Own, peers: &[Kinematics], k: &Consts, lanes: Range<usize>) {
+        for at in lanes.step_by(LANES) {
+            step_from::<LANES>(o, k, peers, at, self.outputs());
+        }
+    }
+
+    /// The output arrays, each its own parameter for [`step_from`].
+    #[inline(always)]
+    fn outputs(&mut self) -> [&mut [f64]; 5] {
+        [
+            &mut self.ali,
+            &mut self.att,
+            &mut self.dv,
+            &mut self.dvz,
+            &mut self.isq,
+        ]
     }
 
     /// The `k` most influential candidates other than `own_id` into `top`, most influential
@@ -800,12 +801,12 @@ impl Lanes {
     /// pass; the candidates are looked at [`LANES`] at a time, and only where one of them has an
     /// `I^2` at least the current k-th's (which beating it needs) is each compared with the k-th,
     /// and inserted among the k (k is small) when it beats it.
-    fn select(&mut self, own_id: u32, k: usize, top: &mut TopK) {
+    fn select(&mut self, peers: &[Kinematics], own_id: u32, k: usize, top: &mut TopK) {
         let picked = &mut self.picked;
         picked.clear();
-        let (isq, id) = (&self.isq[..self.n], &self.id[..self.n]);
+        let isq = &self.isq[..peers.len()];
         let mut kth = open_kth(k);
-        let mut consider = |j, kth: &mut (f64, u32)| pick(isq, id, own_id, k, picked, j, kth);
+        let mut consider = |j, kth: &mut (f64, u32)| pick(isq, peers, own_id, k, picked, j, kth);
         if isq.len() < SCREEN_FROM {
             // A few candidates, one by one: most of them would pass the chunks' test.
             for j in 0..isq.len() {
@@ -827,15 +828,15 @@ impl Lanes {
         }
         top.reset(k);
         for &j in self.picked.iter() {
-            top.push_ranked(self.chosen(j));
+            top.push_ranked(self.chosen(peers, j));
         }
     }
 
-    /// Loaded candidate j with its computed terms and influence.
+    /// Candidate j of `peers` with its computed terms and influence.
     #[inline(always)]
-    fn chosen(&self, j: usize) -> Chosen {
+    fn chosen(&self, peers: &[Kinematics], j: usize) -> Chosen {
         Chosen {
-            id: self.id[j],
+            id: peers[j].id,
             influence_sq: self.isq[j],
             terms: PairTerms {
                 dphi_ali: self.ali[j],
@@ -846,21 +847,28 @@ impl Lanes {
         }
     }
 
-    /// `own`'s chosen neighbours among the loaded candidates (those with its id are skipped).
-    pub fn choose(&mut self, own: &Kinematics, p: &Params, top: &mut TopK) {
-        self.choose_with(own, &Consts::of(p), p.k, top);
+    /// `own`'s chosen neighbours among `peers` (those with its id are skipped).
+    pub fn choose(&mut self, own: &Kinematics, peers: &[Kinematics], p: &Params, top: &mut TopK) {
+        self.choose_with(own, peers, &Consts::of(p), p.k, top);
     }
 
-    /// [`Lanes::choose`] with the pair constants and k given. Never inlined, nor is
-    /// [`Lanes::load`]: so every binary lays an agent's decision out alike (the extension module
-    /// had both inlined into `decision::decide`, whose decision then took 4 % longer than with
-    /// them apart, docs/engine.md, "The last eight lanes and the four left over in one run of
-    /// code").
+    /// [`Lanes::choose`] with the pair constants and k given. Never inlined: so every binary
+    /// lays an agent's decision out alike (the extension module had it inlined into
+    /// `decision::decide`, whose decision then took 4 % longer than with it apart,
+    /// docs/engine.md, "The last eight lanes and the four left over in one run of code").
     #[inline(never)]
-    pub(crate) fn choose_with(&mut self, own: &Kinematics, k: &Consts, kk: usize, top: &mut TopK) {
-        let simd = self.copy_for(self.x.len());
-        self.compute(own, k, simd);
-        self.select(own.id, kk, top);
+    pub(crate) fn choose_with(
+        &mut self,
+        own: &Kinematics,
+        peers: &[Kinematics],
+        k: &Consts,
+        kk: usize,
+        top: &mut TopK,
+    ) {
+        self.ensure(peers.len());
+        let simd = self.copy_for(peers.len().div_ceil(LANES) * LANES);
+        self.compute(own, peers, k, simd);
+        self.select(peers, own.id, kk, top);
     }
 
     /// Every agent's chosen neighbours among all the others: what [`Lanes::choose`] gives
@@ -1113,8 +1121,8 @@ mod tests {
                 cands.push(t);
             }
             let mut lanes = Lanes::default();
-            lanes.load(&cands);
-            lanes.compute(&own, &Consts::of(&p), Simd::detect());
+            lanes.ensure(cands.len());
+            lanes.compute(&own, &cands, &Consts::of(&p), Simd::detect());
             for (n, j) in cands.iter().enumerate() {
                 let t = pair_terms(&relative_geometry(&own, j, &s), &p, &s);
                 let q = influence_squared(&t, own.speed);
@@ -1137,17 +1145,17 @@ mod tests {
                 .collect();
             let own = agent(0, 0.5, -0.2, 1.0, 0.3, 1.0);
             let mut a = Lanes::default();
-            a.load(&peers);
-            a.compute(&own, &Consts::of(&p), Simd::Baseline);
+            a.ensure(peers.len());
+            a.compute(&own, &peers, &Consts::of(&p), Simd::Baseline);
             for simd in Simd::available() {
                 let mut b = a.clone();
                 // No output left from the baseline's pass: a lane a copy skipped shows.
                 for v in [&mut b.ali, &mut b.att, &mut b.dv, &mut b.dvz, &mut b.isq] {
                     v.fill(f64::NAN);
                 }
-                b.compute(&own, &Consts::of(&p), simd);
+                b.compute(&own, &peers, &Consts::of(&p), simd);
                 for (u, v) in [(&a.ali, &b.ali), (&a.att, &b.att), (&a.dv, &b.dv), (&a.dvz, &b.dvz), (&a.isq, &b.isq)] {
-                    for (x, y) in u[..a.n].iter().zip(&v[..a.n]) {
+                    for (x, y) in u[..peers.len()].iter().zip(&v[..peers.len()]) {
                         prop_assert_eq!(x.to_bits(), y.to_bits(), "{:?}", simd);
                     }
                 }
@@ -1177,12 +1185,11 @@ mod tests {
                 .collect();
             let mut lanes = Lanes::default();
             let mut top = TopK::new(k);
-            lanes.load(&peers);
-            lanes.choose(&own, &p, &mut top);
+            lanes.choose(&own, &peers, &p, &mut top);
             let mut expected = TopK::new(k);
             for (n, j) in peers.iter().enumerate() {
                 if j.id != own.id {
-                    expected.offer(lanes.chosen(n));
+                    expected.offer(lanes.chosen(&peers, n));
                 }
             }
             let bits = |t: &TopK| format!("{:?}", t.chosen().iter()
