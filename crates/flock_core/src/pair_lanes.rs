@@ -637,7 +637,7 @@ fn pick(
 /// candidate, the last is read again into the lanes left over, whose results are never read),
 /// the results into the outputs' lanes `at..at + W`. The lanes are built in registers from
 /// the candidates' records: copied first into one array a field and read back from there, an
-/// agent's decision among 9 took about a sixth longer (docs/engine.md, "Lanes built from the
+/// agent's decision among 9 others took about 15 % longer (docs/engine.md, "Lanes built from the
 /// candidates' records").
 #[inline(always)]
 fn step_from<const W: usize>(
