@@ -19,6 +19,12 @@ use crate::params::{Params, Scales};
 /// Candidates per chunk of the lane loop; the candidate arrays are padded to a multiple of it.
 pub const LANES: usize = 4;
 
+/// `n` lanes rounded up to a multiple of [`LANES`]: the length of the loops over them.
+#[inline(always)]
+fn padded(n: usize) -> usize {
+    n.div_ceil(LANES) * LANES
+}
+
 /// The shortest loop of one run's decisions that [`Simd::for_length`] runs in eight lanes: below
 /// it, the eight-lane copy would run nothing but a four-lane step.
 pub const AVX512_FROM: usize = 2 * LANES;
@@ -386,7 +392,7 @@ impl PairBlock {
 
     /// The loaded length rounded up to [`LANES`].
     fn padded(&self) -> usize {
-        self.len.div_ceil(LANES) * LANES
+        padded(self.len)
     }
 
     /// Both directions of the loaded pairs in `lanes`.
@@ -707,8 +713,8 @@ impl Lanes {
     /// largest set seen and never shrink, so a thread's scratch stops allocating after its
     /// first decisions.
     fn ensure(&mut self, n: usize) {
-        let padded = n.div_ceil(LANES) * LANES;
-        if self.ali.len() < padded {
+        let lanes = padded(n);
+        if self.ali.len() < lanes {
             for v in [
                 &mut self.ali,
                 &mut self.att,
@@ -716,7 +722,7 @@ impl Lanes {
                 &mut self.dvz,
                 &mut self.isq,
             ] {
-                v.resize(padded, 0.0);
+                v.resize(lanes, 0.0);
             }
         }
     }
@@ -733,7 +739,7 @@ impl Lanes {
             s: own.sin_phi,
             speed: own.speed,
         };
-        let lanes = peers.len().div_ceil(LANES) * LANES;
+        let lanes = padded(peers.len());
         match simd {
             // SAFETY: `simd` is `Simd::detect()` or one of `Simd::available()`.
             #[cfg(target_arch = "x86_64")]
@@ -866,7 +872,7 @@ impl Lanes {
         top: &mut TopK,
     ) {
         self.ensure(peers.len());
-        let simd = self.copy_for(peers.len().div_ceil(LANES) * LANES);
+        let simd = self.copy_for(padded(peers.len()));
         self.compute(own, peers, k, simd);
         self.select(peers, own.id, kk, top);
     }
@@ -951,7 +957,7 @@ impl Lanes {
         if len == 0 {
             return;
         }
-        let simd = self.copy_for(len.div_ceil(LANES) * LANES);
+        let simd = self.copy_for(self.pairs.padded());
         self.pairs.compute(k, simd);
         let pb = &self.pairs;
         let n = agents.len();
