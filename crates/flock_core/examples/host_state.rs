@@ -29,9 +29,7 @@ fn main() {
         for _ in 0..rounds {
             // SAFETY: the CPU has AVX-512 F and FMA (checked above).
             let r = unsafe { x86::reading() };
-            let pair = (0..3)
-                .map(|_| pair_interaction_ns(10, 20_000, 1))
-                .fold(f64::INFINITY, f64::min);
+            let pair = x86::best(|| pair_interaction_ns(10, 20_000, 1));
             println!(
                 "{:.3} | {:.3} {:.3} | {:.3} {:.3} | {:.3} {:.3} | {:.2} | {:.2}",
                 r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], pair
@@ -56,7 +54,7 @@ mod x86 {
     const ITERATIONS: usize = 400_000;
 
     /// The best (least) of three timings of `f`, which returns the nanoseconds of one operation.
-    fn best(f: impl Fn() -> f64) -> f64 {
+    pub(super) fn best(f: impl Fn() -> f64) -> f64 {
         (0..3).map(|_| f()).fold(f64::INFINITY, f64::min)
     }
 
